@@ -1,0 +1,26 @@
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: demo test bench clean
+
+# The venv is rebuilt when pyproject.toml changes.
+$(VENV): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	# torch first, exactly, so that no resolver step can reach for a CUDA build.
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[test]'
+	touch $(VENV)
+
+demo: $(VENV)
+	$(BIN)/vhfi experiment id --kp 100,500,2000,5000 --modes zoh,interp --duration 2 --out out/demo --json out/demo/results.json
+
+test: $(VENV)
+	$(BIN)/python -m pytest -q
+
+bench: $(VENV)
+	$(BIN)/vhfi bench --json out/bench.json
+
+clean:
+	rm -rf $(VENV) out

@@ -1,0 +1,1 @@
+"""uOmodri firmware emulation: pure tick logic, shared by every executor."""

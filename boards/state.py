@@ -1,0 +1,124 @@
+"""The firmware's memory: flat numpy arrays the compiled tick reads and writes.
+
+The same layout backs every executor: in-process the arrays are private, in
+the fleet they can live in shared memory. Nothing here is allocated per tick.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .config import FirmwareConfig
+
+# Board modes.
+IDLE, ARMED, SAFE = 0, 1, 2
+MODE_NAMES = ("idle", "armed", "safe")
+
+# Why a board is not applying its law.
+REASON_NONE, REASON_LAW_TIMEOUT, REASON_STALE_PEER, REASON_LIMIT, REASON_DISARMED = range(5)
+REASON_NAMES = ("", "law_timeout", "stale_peer", "limit", "disarmed")
+
+# Pending arm requests.
+ARM_NONE, ARM_ARM, ARM_DISARM = 0, 1, 2
+
+# Columns of the per-board integer status row.
+(
+    F_MODE,
+    F_REASON,
+    F_LAW_ACTIVE,
+    F_LAST_SWAP,
+    F_PEND_VALID,
+    F_PEND_APPLY,
+    F_LAW_SEQ,
+    F_PEND_SEQ,
+    F_INIT,
+    F_ARM_REQ,
+    F_N_SWAPS,
+    F_N_LATCH,
+    F_N_SATURATED,
+    F_PUB_TICK,
+    F_SAFE_TICK,
+    F_LAW_STATE_TICK,
+    F_PEND_STATE_TICK,
+    F_LAST_TICK,
+) = range(18)
+N_FIELDS = 18
+
+# Integer parameters handed to the compiled tick.
+P_N_BOARDS, P_HOP, P_DECIMATION, P_PUBLISH, P_LAW_TIMEOUT, P_PEER_STALE, P_SAFE_ZERO = range(7)
+# Float parameters.
+P_DT, P_ALPHA, P_TAU_MAX, P_SAFE_KD, P_V_LIMIT = range(5)
+
+
+@dataclasses.dataclass
+class FirmwareMemory:
+    """All boards' firmware state; row b belongs to board b.
+
+    ``link_*[b]`` is board b's outgoing ring link to its successor, with H + 1
+    slots so a frame written this tick never overwrites the one being read.
+    """
+
+    int_params: np.ndarray
+    float_params: np.ndarray
+    joint_index: np.ndarray  # (B, 2) robot joint of each motor
+    status: np.ndarray  # (B, N_FIELDS) int64
+    q_prev_rad: np.ndarray  # (B, 2) last encoder sample
+    v_est_rad_s: np.ndarray  # (B, 2) velocity estimate
+    known_x: np.ndarray  # (B, 2n) each board's assembled full state
+    known_tick: np.ndarray  # (B, B) tick stamp of each board's part of known_x
+    tau_cmd_nm: np.ndarray  # (B, 2) held motor torque
+    law_A: np.ndarray  # (B, 2, 2n) active law rows
+    law_b: np.ndarray  # (B, 2)
+    pend_A: np.ndarray  # (B, 2, 2n) the other buffer
+    pend_b: np.ndarray  # (B, 2)
+    link_x: np.ndarray  # (B, H+1, 2n)
+    link_tick: np.ndarray  # (B, H+1, B) stamps carried by the frame
+    link_sent: np.ndarray  # (B, H+1) tick each frame was sent, -1 if none
+    pub_x: np.ndarray  # (B, 4): q0, q1, v0, v1 at the last publish tick
+
+    @classmethod
+    def allocate(cls, cfg: FirmwareConfig) -> "FirmwareMemory":
+        B, S, H = cfg.n_boards, cfg.n_state, cfg.hop_ticks
+        int_params = np.zeros(7, dtype=np.int64)
+        int_params[P_N_BOARDS] = B
+        int_params[P_HOP] = H
+        int_params[P_DECIMATION] = cfg.decimation
+        int_params[P_PUBLISH] = cfg.publish_every_ticks
+        int_params[P_LAW_TIMEOUT] = cfg.law_timeout_ticks
+        int_params[P_PEER_STALE] = cfg.peer_stale_ticks
+        int_params[P_SAFE_ZERO] = 1 if cfg.safe_mode == "zero" else 0
+        float_params = np.array(
+            [cfg.dt_s, cfg.velocity_alpha, cfg.torque_limit_nm, cfg.safe_damping_nms_per_rad, cfg.joint_velocity_limit_rad_s]
+        )
+        status = np.zeros((B, N_FIELDS), dtype=np.int64)
+        status[:, F_LAW_SEQ] = -1
+        status[:, F_PEND_SEQ] = -1
+        status[:, F_PUB_TICK] = -1
+        status[:, F_SAFE_TICK] = -1
+        status[:, F_LAW_STATE_TICK] = -1
+        status[:, F_LAST_TICK] = -1
+        return cls(
+            int_params=int_params,
+            float_params=float_params,
+            joint_index=cfg.index_array(),
+            status=status,
+            q_prev_rad=np.zeros((B, 2)),
+            v_est_rad_s=np.zeros((B, 2)),
+            known_x=np.zeros((B, S)),
+            known_tick=np.full((B, B), -1, dtype=np.int64),
+            tau_cmd_nm=np.zeros((B, 2)),
+            law_A=np.zeros((B, 2, S)),
+            law_b=np.zeros((B, 2)),
+            pend_A=np.zeros((B, 2, S)),
+            pend_b=np.zeros((B, 2)),
+            link_x=np.zeros((B, H + 1, S)),
+            link_tick=np.full((B, H + 1, B), -1, dtype=np.int64),
+            link_sent=np.full((B, H + 1), -1, dtype=np.int64),
+            pub_x=np.zeros((B, 4)),
+        )
+
+    def as_args(self) -> tuple:
+        """The arrays in the order the compiled tick takes them."""
+        return tuple(getattr(self, f.name) for f in dataclasses.fields(self))

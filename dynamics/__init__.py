@@ -1,0 +1,1 @@
+"""Robotics core: Bolt model, plant, controllers, derivatives and linearizer."""

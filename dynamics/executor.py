@@ -1,0 +1,159 @@
+"""The in-process executor: plant, three boards, controller and linearizer in order.
+
+Virtual time, like the fleet's lockstep mode: the boards publish every 40
+ticks, the controller runs on the newest published full state at its own
+rate, and its law swaps in L ticks later. Deterministic by construction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+
+import numpy as np
+
+from vhfi.boards.bank import BoardBank
+from vhfi.boards.state import F_MODE, SAFE
+
+from .controllers.base import TorqueController
+from .errors import ConfigError, PhysicsError
+from .fused import FusedLoop
+from .linearizer import Linearizer
+from .parameters import TICK_HZ, TICK_S
+from .plant import Plant
+from .reference import CircleReference
+from .robot import N_JOINTS
+from .run_config import RunConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """The 1 kHz log of a run: true link state (not what the encoders saw)."""
+
+    t_s: np.ndarray  # (T,)
+    q_rad: np.ndarray  # (T, 6)
+    v_rad_s: np.ndarray  # (T, 6)
+    tau_nm: np.ndarray  # (T, 6) torque applied by the motors
+    board_mode: np.ndarray  # (T, n_boards)
+    aborted: bool
+    abort_reason: str
+    abort_time_s: float | None
+    laws_applied: int
+    controller_evaluations: int
+
+    def sha256(self) -> str:
+        """Fingerprint of the joint-state log, for bit-identity checks across executors."""
+        h = hashlib.sha256()
+        h.update(np.ascontiguousarray(self.q_rad).tobytes())
+        h.update(np.ascontiguousarray(self.v_rad_s).tobytes())
+        return h.hexdigest()
+
+
+def make_controller(cfg: RunConfig) -> TorqueController:
+    if cfg.controller == "id":
+        from .controllers.inverse_dynamics import InverseDynamicsController
+
+        reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane)
+        return InverseDynamicsController(kp=cfg.kp, kd_rule=cfg.kd_rule, reference=reference)
+    raise ConfigError(f"unknown controller {cfg.controller!r}")
+
+
+class InProcessExecutor:
+    """Builds every part of a run from one RunConfig and steps them in order."""
+
+    def __init__(self, cfg: RunConfig, controller: TorqueController | None = None, compiled: bool = True):
+        self.cfg = cfg
+        self.fw = cfg.firmware_config()
+        self.plant = Plant(cfg.profile)
+        self.bank = BoardBank(self.fw)
+        self.loop = FusedLoop(self.plant, self.bank, use_compiled=compiled)
+        self.controller = controller if controller is not None else make_controller(cfg)
+        period = TICK_HZ / self.controller.rate_hz
+        if abs(period - round(period)) > 1e-9:
+            raise ConfigError(f"controller rate {self.controller.rate_hz} Hz must divide the {TICK_HZ} Hz tick")
+        self.controller_period_ticks = int(round(period))
+        self.linearizer = Linearizer(self.fw.joint_index, cfg.mode, cfg.latency_ticks)
+        self._seq = 0
+        self.x_published = np.zeros(2 * N_JOINTS)
+
+    def assemble_published_state(self) -> int:
+        """x from the boards' last publications; returns their common tick."""
+        ticks = set()
+        for b in range(self.fw.n_boards):
+            tick, q, v = self.bank.published(b)
+            rows = self.fw.joint_index[b]
+            self.x_published[list(rows)] = q
+            self.x_published[[N_JOINTS + r for r in rows]] = v
+            ticks.add(tick)
+        if len(ticks) != 1:
+            raise PhysicsError(f"boards published at different ticks {sorted(ticks)}")
+        return ticks.pop()
+
+    def control_step(self, k: int) -> None:
+        """Controller on the state published at tick k, then linearizer, then laws to boards."""
+        state_tick = self.assemble_published_state()
+        tau_k, A = self.controller.evaluate(state_tick * TICK_S, self.x_published)
+        laws = self.linearizer.build(self.x_published, tau_k, A, state_tick)
+        for law in laws:
+            self.bank.install_law(law.board_id, law.A_rows, law.b_nm, law.apply_tick, self._seq, state_tick)
+        self._seq += 1
+
+    def run(self, progress=None) -> Trajectory:
+        """Run cfg.duration_s; ``progress(done_ticks, total_ticks)`` is called now and then."""
+        cfg, fw = self.cfg, self.fw
+        n_total = cfg.n_ticks
+        publish = fw.publish_every_ticks
+        n_log = n_total // publish + 1
+        t_s = np.zeros(n_log)
+        q = np.zeros((n_log, N_JOINTS))
+        v = np.zeros((n_log, N_JOINTS))
+        tau = np.zeros((n_log, N_JOINTS))
+        modes = np.zeros((n_log, fw.n_boards), dtype=np.int8)
+        status = self.bank.mem.status
+        aborted, reason, abort_time = False, "", None
+        evaluations = 0
+
+        self.loop.run(0, 1)  # tick 0: first publication
+        for b in range(fw.n_boards):
+            self.bank.request_arm(b)
+        k, i = 0, 0
+        while True:
+            # Tick k has run, so the plant is at tick k + 1.
+            t_s[i] = (k + 1) * TICK_S
+            q[i] = self.plant.q_link_rad
+            v[i] = self.plant.v_link_rad_s
+            tau[i] = self.loop.tau_hold_nm
+            modes[i] = status[:, F_MODE]
+            i += 1
+            if np.any(status[:, F_MODE] == SAFE):
+                aborted, abort_time = True, k * TICK_S
+                reason = "board SAFE: " + ", ".join(
+                    f"{b}={self.bank.status(b).safe_reason}" for b in range(fw.n_boards) if status[b, F_MODE] == SAFE
+                )
+                break
+            if k % self.controller_period_ticks == 0:
+                self.control_step(k)
+                evaluations += 1
+            if k + publish > n_total:
+                break
+            self.loop.run(k + 1, publish)
+            k += publish
+            if not (np.all(np.isfinite(self.plant.qpos))):
+                aborted, abort_time, reason = True, k * TICK_S, "plant diverged"
+                break
+            if progress is not None and k % 4000 == 0:
+                progress(k, n_total)
+        if progress is not None:
+            progress(n_total, n_total)
+        return Trajectory(
+            t_s=t_s[:i],
+            q_rad=q[:i],
+            v_rad_s=v[:i],
+            tau_nm=tau[:i],
+            board_mode=modes[:i],
+            aborted=aborted,
+            abort_reason=reason,
+            abort_time_s=abort_time,
+            laws_applied=int(sum(self.bank.status(b).laws_applied for b in range(fw.n_boards))),
+            controller_evaluations=evaluations,
+        )

@@ -1,0 +1,115 @@
+"""Every physical parameter of the emulated Bolt, in one place, with its source.
+
+Values marked ``estimate`` are not published for Bolt; the sensitivity sweep
+(``vhfi experiment sensitivity``) shows how much the paper's effect depends on
+each of them. All torques, angles and inertias are joint-side (after the 9:1
+transmission) unless a name says ``motor``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from .errors import ConfigError
+
+TICK_HZ = 40_000  # uOmodri control loop rate, the paper's "up to 40 kHz"
+TICK_S = 1.0 / TICK_HZ
+
+
+@dataclasses.dataclass(frozen=True)
+class ActuatorParams:
+    """ODRI actuator module (T-Motor Antigravity 4004 + 9:1 belt drive)."""
+
+    kt_nm_per_a: float = 0.025  # source: ODRI open_robot_actuator_hardware
+    gear_ratio: float = 9.0  # source: ODRI actuator, two-stage 3:1 belts
+    current_limit_a: float = 12.0  # source: ODRI uOmodri / Bolt configs
+    rotor_inertia_kgm2: float = 4.5e-6  # motor side; source: ODRI actuator docs
+    encoder_counts_per_motor_turn: int = 20_000  # 5000-line quadrature x4; source: ODRI
+
+    def __post_init__(self) -> None:
+        for name in ("kt_nm_per_a", "gear_ratio", "current_limit_a", "rotor_inertia_kgm2"):
+            _require_positive(self, name)
+        if self.encoder_counts_per_motor_turn <= 0:
+            raise ConfigError(
+                f"encoder_counts_per_motor_turn must be a positive integer, got {self.encoder_counts_per_motor_turn}"
+            )
+
+    @property
+    def torque_limit_nm(self) -> float:
+        """Joint-side torque limit: 12 A * 0.025 Nm/A * 9 = 2.7 Nm."""
+        return self.current_limit_a * self.kt_nm_per_a * self.gear_ratio
+
+    @property
+    def reflected_inertia_kgm2(self) -> float:
+        """Rotor inertia seen at the joint: J_rotor * N^2."""
+        return self.rotor_inertia_kgm2 * self.gear_ratio**2
+
+    @property
+    def encoder_rad_per_count(self) -> float:
+        """Joint-side angle of one motor encoder count."""
+        return 2.0 * math.pi / (self.encoder_counts_per_motor_turn * self.gear_ratio)
+
+
+@dataclasses.dataclass(frozen=True)
+class TransmissionParams:
+    """Belt between rotor and link, modelled as a spring-damper (joint side)."""
+
+    # estimate: gives a rotor-against-belt mode near 100 Hz, typical of
+    # small timing-belt drives; Bolt's belts have no published stiffness.
+    belt_stiffness_nm_per_rad: float = 150.0
+    # estimate: about 5 % damping ratio on that mode.
+    belt_damping_nms_per_rad: float = 0.025
+
+    def __post_init__(self) -> None:
+        _require_positive(self, "belt_stiffness_nm_per_rad")
+        _require_non_negative(self, "belt_damping_nms_per_rad")
+
+
+@dataclasses.dataclass(frozen=True)
+class FrictionParams:
+    """Joint friction, applied on the motor side of the belt (joint units)."""
+
+    coulomb_nm: float = 0.02  # estimate: ~1 % of the torque limit
+    viscous_nms_per_rad: float = 0.002  # estimate
+
+    def __post_init__(self) -> None:
+        _require_non_negative(self, "coulomb_nm")
+        _require_non_negative(self, "viscous_nms_per_rad")
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetyParams:
+    """Board watchdog thresholds and the SAFE law.
+
+    Sources: the ODRI master board disables motors after 20 ms without a
+    packet, the uOmodri SPI timeout is 5 ms, and odri_control_interface's
+    safety controller damps with Kd = 0.3 Nm.s/rad on Bolt.
+    """
+
+    law_timeout_s: float = 0.005  # source: uOmodri SPI timeout
+    peer_stale_s: float = 0.001  # estimate: 40 ticks of ring silence
+    safe_damping_nms_per_rad: float = 0.3  # source: odri_control_interface, Bolt
+    safe_mode: str = "damping"  # "damping" or "zero"
+    # estimate: a joint spinning this fast is out of control on a leg this size;
+    # crossing it is the "prevent hardware damage" cutoff of the paper.
+    joint_velocity_limit_rad_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        for name in ("law_timeout_s", "peer_stale_s", "joint_velocity_limit_rad_s"):
+            _require_positive(self, name)
+        _require_non_negative(self, "safe_damping_nms_per_rad")
+        if self.safe_mode not in ("damping", "zero"):
+            raise ConfigError(f"safe_mode must be 'damping' or 'zero', got {self.safe_mode!r}")
+
+
+def _require_positive(obj: object, name: str) -> None:
+    value = getattr(obj, name)
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ConfigError(f"{type(obj).__name__}.{name} must be a finite positive number, got {value!r}")
+
+
+def _require_non_negative(obj: object, name: str) -> None:
+    value = getattr(obj, name)
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+        raise ConfigError(f"{type(obj).__name__}.{name} must be a finite number >= 0, got {value!r}")

@@ -1,0 +1,146 @@
+"""The MuJoCo model of Bolt in its two plant profiles, built with MjSpec.
+
+``hardware``: per joint a rotor dof (reflected inertia as armature) joined to
+the link by a fixed tendon acting as the belt spring-damper, friction on the
+rotor, a torque limit, and a motor-side encoder. ``nominal``: rigid bodies
+only, motors on the link joints. Both share the URDF's link inertias.
+
+Layout of qpos/qvel (fixed, relied on by the plant's views):
+links [0:6] in JOINT_NAMES order, then rotors [6:12] (hardware only).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from .errors import ConfigError, ModelError
+from .parameters import TICK_S, ActuatorParams, FrictionParams, TransmissionParams
+from .robot import JOINT_NAMES, N_JOINTS, RIGHT_FOOT_FRAME, find_bolt_urdf
+
+PROFILES = ("hardware", "nominal")
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantProfile:
+    """What the plant models beyond rigid bodies."""
+
+    name: str = "hardware"
+    actuator: ActuatorParams = ActuatorParams()
+    transmission: TransmissionParams = TransmissionParams()
+    friction: FrictionParams = FrictionParams()
+
+    def __post_init__(self) -> None:
+        if self.name not in PROFILES:
+            raise ConfigError(f"unknown plant profile {self.name!r}; valid profiles: {', '.join(PROFILES)}")
+
+    @property
+    def has_rotors(self) -> bool:
+        return self.name == "hardware"
+
+    @property
+    def quantized_encoders(self) -> bool:
+        return self.name == "hardware"
+
+
+def build_model(profile: PlantProfile, urdf_path=None, timestep_s: float = TICK_S) -> mujoco.MjModel:
+    """Compile Bolt for one profile. Contacts are off: the robot hangs on a stand."""
+    urdf = find_bolt_urdf(urdf_path)
+    try:
+        spec = mujoco.MjSpec.from_file(str(urdf))
+    except Exception as exc:
+        raise ModelError(f"MuJoCo could not parse {urdf}: {exc}") from exc
+
+    # Only inertias matter on a stand; dropping meshes keeps the model free of
+    # package:// paths and collision work.
+    for geom in list(spec.geoms):
+        spec.delete(geom)
+    for mesh in list(spec.meshes):
+        spec.delete(mesh)
+    spec.option.timestep = timestep_s
+    spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+
+    foot = spec.body(RIGHT_FOOT_FRAME)
+    if foot is None:
+        raise ModelError(f"URDF {urdf} has no body {RIGHT_FOOT_FRAME!r}")
+    foot.add_site(name="right_foot", pos=[0, 0, 0])
+
+    joints = [spec.joint(name) for name in JOINT_NAMES]
+    if any(j is None for j in joints):
+        raise ModelError(f"URDF {urdf} lacks one of the joints {JOINT_NAMES}")
+
+    a = profile.actuator
+    if profile.has_rotors:
+        _add_rotors_and_belts(spec, joints, profile)
+    else:
+        for joint in joints:
+            spec.add_actuator(
+                name=f"{joint.name}_motor",
+                target=joint.name,
+                trntype=mujoco.mjtTrn.mjTRN_JOINT,
+            )
+    model = spec.compile()
+    _check_layout(model, profile)
+    if a.torque_limit_nm <= 0:  # pragma: no cover - guarded by ActuatorParams
+        raise ConfigError("torque limit must be positive")
+    return model
+
+
+def _add_rotors_and_belts(spec: mujoco.MjSpec, joints, profile: PlantProfile) -> None:
+    a, t, f = profile.actuator, profile.transmission, profile.friction
+    limit = a.torque_limit_nm
+    for joint in joints:
+        # The rotor is its own 1-dof body; armature carries J_rotor * N^2, so
+        # the body's own (tiny) inertia and placement do not matter.
+        rotor = spec.worldbody.add_body(name=f"{joint.name}_rotor", mass=1e-6, inertia=[1e-12, 1e-12, 1e-12])
+        rotor.explicitinertial = True
+        rotor.add_joint(
+            name=f"{joint.name}_rotor",
+            type=mujoco.mjtJoint.mjJNT_HINGE,
+            axis=[0, 0, 1],
+            armature=a.reflected_inertia_kgm2,
+            frictionloss=f.coulomb_nm,
+            damping=f.viscous_nms_per_rad,
+        )
+        belt = spec.add_tendon(
+            name=f"{joint.name}_belt",
+            stiffness=[t.belt_stiffness_nm_per_rad, 0, 0],
+            damping=[t.belt_damping_nms_per_rad, 0, 0],
+            springlength=[0.0, 0.0],
+        )
+        belt.wrap_joint(f"{joint.name}_rotor", 1.0)
+        belt.wrap_joint(joint.name, -1.0)
+        spec.add_actuator(
+            name=f"{joint.name}_motor",
+            target=f"{joint.name}_rotor",
+            trntype=mujoco.mjtTrn.mjTRN_JOINT,
+            forcelimited=True,
+            forcerange=[-limit, limit],
+        )
+
+
+def _check_layout(model: mujoco.MjModel, profile: PlantProfile) -> None:
+    expected_nq = 2 * N_JOINTS if profile.has_rotors else N_JOINTS
+    if model.nq != expected_nq or model.nv != expected_nq or model.nu != N_JOINTS:
+        raise ModelError(f"compiled model has nq={model.nq}, nu={model.nu}; expected nq={expected_nq}, nu={N_JOINTS}")
+    for i, name in enumerate(JOINT_NAMES):
+        if model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)] != i:
+            raise ModelError(f"joint {name} is not at qpos[{i}]; the plant's views rely on this layout")
+        if profile.has_rotors:
+            jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{name}_rotor")
+            if model.jnt_qposadr[jid] != N_JOINTS + i:
+                raise ModelError(f"rotor of {name} is not at qpos[{N_JOINTS + i}]")
+
+
+def motor_side_joint_slice(profile: PlantProfile) -> slice:
+    """Where the encoders read in qpos: rotors on hardware, links on nominal."""
+    return slice(N_JOINTS, 2 * N_JOINTS) if profile.has_rotors else slice(0, N_JOINTS)
+
+
+def home_qpos(profile: PlantProfile, q_rad: np.ndarray) -> np.ndarray:
+    """qpos with links at q and rotors aligned to them (belts unstretched)."""
+    q = np.asarray(q_rad, dtype=float)
+    return np.concatenate([q, q]) if profile.has_rotors else q.copy()

@@ -1,0 +1,125 @@
+"""Bolt, fixed base: joint names, the board map, and the Pinocchio model.
+
+Pinocchio and MuJoCo are both built from the same example-robot-data URDF, so
+the controller's model and the plant's rigid bodies cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import pathlib
+
+import numpy as np
+
+from .errors import ConfigError, ModelError
+
+JOINT_NAMES: tuple[str, ...] = ("FL_HAA", "FL_HFE", "FL_KFE", "FR_HAA", "FR_HFE", "FR_KFE")
+N_JOINTS = len(JOINT_NAMES)
+N_STATE = 2 * N_JOINTS  # x = (q, v)
+
+RIGHT_FOOT_FRAME = "FR_FOOT"
+LEFT_FOOT_FRAME = "FL_FOOT"
+
+# Three uOmodri boards of two motors each. The hip abduction pair sits in the
+# body; each leg's flexion pair is on its own board. This map is an
+# assumption (Bolt's wiring is not published) and is the only place it lives.
+DEFAULT_BOARD_MAP: tuple[tuple[str, str], ...] = (
+    ("FL_HAA", "FR_HAA"),
+    ("FL_HFE", "FL_KFE"),
+    ("FR_HFE", "FR_KFE"),
+)
+
+# Posture held by the left leg and the start of every run [rad]; knees bent
+# so the right leg's 3x3 foot Jacobian is far from singular.
+Q_HOME_RAD = np.array([0.0, 0.8, -1.6, 0.0, 0.8, -1.6])
+Q_HOME_RAD.setflags(write=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class BoardMap:
+    """Which joints each board drives; validated against the robot's joint names."""
+
+    boards: tuple[tuple[str, ...], ...] = DEFAULT_BOARD_MAP
+
+    def __post_init__(self) -> None:
+        seen: list[str] = []
+        for board_id, joints in enumerate(self.boards):
+            if len(joints) != 2:
+                raise ConfigError(f"board {board_id} drives {len(joints)} joints; a uOmodri drives exactly 2")
+            for name in joints:
+                if name not in JOINT_NAMES:
+                    raise ConfigError(f"board {board_id}: unknown joint {name!r}; valid joints: {', '.join(JOINT_NAMES)}")
+                seen.append(name)
+        missing = sorted(set(JOINT_NAMES) - set(seen))
+        duplicated = sorted({n for n in seen if seen.count(n) > 1})
+        if missing or duplicated:
+            raise ConfigError(f"board map must cover each joint exactly once; missing {missing}, duplicated {duplicated}")
+
+    @property
+    def n_boards(self) -> int:
+        return len(self.boards)
+
+    def joint_indices(self, board_id: int) -> tuple[int, ...]:
+        """Indices into the joint vector (JOINT_NAMES order) of one board's motors."""
+        if not 0 <= board_id < self.n_boards:
+            raise ConfigError(f"unknown board {board_id}; valid boards: 0..{self.n_boards - 1}")
+        return tuple(JOINT_NAMES.index(name) for name in self.boards[board_id])
+
+    def index_array(self) -> np.ndarray:
+        """(n_boards, 2) joint indices, for the batched firmware."""
+        return np.array([self.joint_indices(b) for b in range(self.n_boards)], dtype=np.int64)
+
+    def board_of_joint(self, joint_name: str) -> int:
+        for board_id, joints in enumerate(self.boards):
+            if joint_name in joints:
+                return board_id
+        raise ConfigError(f"unknown joint {joint_name!r}; valid joints: {', '.join(JOINT_NAMES)}")
+
+
+def find_bolt_urdf(urdf_path: str | pathlib.Path | None = None) -> pathlib.Path:
+    """Locate Bolt's URDF: an explicit path, or the installed example-robot-data."""
+    if urdf_path is not None:
+        path = pathlib.Path(urdf_path)
+        if not path.is_file():
+            raise ModelError(f"URDF not found at {path}; pass the path of bolt.urdf or install example-robot-data")
+        return path
+    # example-robot-data installs its files under site-packages/cmeel.prefix.
+    candidates = [
+        pathlib.Path(p) / "share/example-robot-data/robots/bolt_description/robots/bolt.urdf"
+        for p in _cmeel_prefixes()
+    ]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise ModelError(
+        "Bolt URDF not found: example-robot-data is not installed in this environment "
+        f"(looked in {[str(c) for c in candidates]}); run `make .venv` or pass --urdf"
+    )
+
+
+def _cmeel_prefixes() -> list[str]:
+    import site
+    import sys
+
+    roots = list(site.getsitepackages()) + [p for p in sys.path if p.endswith("site-packages")]
+    return [str(pathlib.Path(r) / "cmeel.prefix") for r in dict.fromkeys(roots)]
+
+
+@functools.lru_cache(maxsize=4)
+def _load_pinocchio(urdf: str):
+    import pinocchio as pin
+
+    try:
+        model = pin.buildModelFromUrdf(urdf)
+    except Exception as exc:  # Pinocchio raises bare RuntimeErrors on parse failures
+        raise ModelError(f"could not parse URDF {urdf}: {exc}") from exc
+    names = tuple(model.names[1:])
+    if names != JOINT_NAMES or model.nq != N_JOINTS or model.nv != N_JOINTS:
+        raise ModelError(f"URDF {urdf} has joints {names}; expected Bolt's {JOINT_NAMES}")
+    return model
+
+
+def pinocchio_model(urdf_path: str | pathlib.Path | None = None):
+    """Fixed-base Bolt as a Pinocchio model (6 revolute joints, rigid bodies only)."""
+    return _load_pinocchio(str(find_bolt_urdf(urdf_path)))

@@ -1,0 +1,78 @@
+"""One run's configuration: plant, firmware, controller, linearizer; validated once."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from vhfi.boards.config import FirmwareConfig
+
+from .errors import ConfigError
+from .linearizer import MODES
+from .parameters import TICK_HZ, SafetyParams
+from .plant_model import PlantProfile
+from .robot import BoardMap
+
+CONTROLLERS = ("id",)
+KD_RULES = ("paper", "critical")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Everything that decides a trajectory. Two equal configs give equal bits."""
+
+    controller: str = "id"
+    kp: float = 500.0  # [1/s^2]
+    kd_rule: str = "paper"  # Kd = sqrt(2 Kp) as in the paper, or "critical": 2 sqrt(Kp)
+    mode: str = "interp"
+    duration_s: float = 5.0
+    profile: PlantProfile = PlantProfile()
+    safety: SafetyParams = SafetyParams()
+    board_map: BoardMap = BoardMap()
+    latency_ticks: int = 40  # L: Pi <-> board link, 1 ms
+    decimation: int = 1  # D: law evaluated at 40 kHz / D
+    hop_ticks: int = 1  # H: ring hop
+    velocity_filter: str = "lpf"
+    velocity_cutoff_hz: float = 1000.0  # estimate
+    radius_m: float = 0.04
+    frequency_hz: float = 1.0
+    plane: str = "xz"
+    settle_s: float = 0.5  # metrics ignore the start-up transient
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise ConfigError(f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
+        if not (isinstance(self.kp, (int, float)) and math.isfinite(self.kp) and self.kp > 0):
+            raise ConfigError(f"kp must be a finite number > 0 [1/s^2], got {self.kp!r}")
+        if self.kd_rule not in KD_RULES:
+            raise ConfigError(f"unknown kd_rule {self.kd_rule!r}; valid: {', '.join(KD_RULES)}")
+        if self.mode not in MODES:
+            raise ConfigError(f"unknown mode {self.mode!r}; valid modes: {', '.join(MODES)}")
+        if not (isinstance(self.duration_s, (int, float)) and math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ConfigError(f"duration_s must be a finite number > 0, got {self.duration_s!r}")
+        if not (0 <= self.settle_s < self.duration_s):
+            raise ConfigError(f"settle_s must be in [0, duration_s={self.duration_s}), got {self.settle_s!r}")
+        self.firmware_config()  # validates D, H, filter
+
+    @property
+    def n_ticks(self) -> int:
+        return int(round(self.duration_s * TICK_HZ))
+
+    def firmware_config(self) -> FirmwareConfig:
+        s = self.safety
+        return FirmwareConfig(
+            joint_index=tuple(tuple(int(j) for j in row) for row in self.board_map.index_array()),
+            decimation=self.decimation,
+            hop_ticks=self.hop_ticks,
+            velocity_filter=self.velocity_filter,
+            velocity_cutoff_hz=self.velocity_cutoff_hz,
+            torque_limit_nm=self.profile.actuator.torque_limit_nm,
+            law_timeout_ticks=max(1, int(round(s.law_timeout_s * TICK_HZ))),
+            peer_stale_ticks=max(1, int(round(s.peer_stale_s * TICK_HZ))),
+            safe_mode=s.safe_mode,
+            safe_damping_nms_per_rad=s.safe_damping_nms_per_rad,
+            joint_velocity_limit_rad_s=s.joint_velocity_limit_rad_s,
+        )
+
+    def replace(self, **changes) -> "RunConfig":
+        return dataclasses.replace(self, **changes)

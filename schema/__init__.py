@@ -1,0 +1,1 @@
+"""Wire contract: immutable messages with strict msgpack encode/decode."""
