@@ -1,0 +1,112 @@
+"""The paper's inverse-dynamics experiment: one run, and a sweep over Kp and modes."""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import os
+import time
+
+import numpy as np
+
+from .executor import InProcessExecutor, Trajectory
+from .metrics import foot_track, highpass_rms, percentiles
+from .reference import CircleReference
+from .run_config import RunConfig
+
+LOG_HZ = 1000.0
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    """One run's numbers (the JSON record) plus the series the figures need."""
+
+    record: dict
+    t_s: np.ndarray
+    pos_err_m: np.ndarray
+    vel_err_m_s: np.ndarray
+    foot_speed_m_s: np.ndarray
+
+
+def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float) -> RunResult:
+    reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane)
+    track = foot_track(traj.t_s, traj.q_rad, traj.v_rad_s, reference)
+    window = traj.t_s >= cfg.settle_s
+    if traj.aborted and not window.any():
+        # Aborted before settling: judge what ran rather than report nothing.
+        window = np.ones_like(window)
+    simulated_s = float(traj.t_s[-1]) if len(traj.t_s) else 0.0
+    record = {
+        "controller": cfg.controller,
+        "kp": float(cfg.kp),
+        "kd": _kd(cfg),
+        "kd_rule": cfg.kd_rule,
+        "mode": cfg.mode,
+        "profile": cfg.profile.name,
+        "pos_err_mm": percentiles(track.pos_err_m[window] * 1000.0),
+        "vel_err": percentiles(track.vel_err_m_s[window]),
+        "vel_err_unit": "m/s (foot)",
+        "vibration": highpass_rms(traj.v_rad_s[window], LOG_HZ),
+        "vibration_unit": "rad/s RMS of joint velocity above 20 Hz",
+        "metrics_window_s": [float(traj.t_s[window][0]), float(traj.t_s[window][-1])] if window.any() else None,
+        "aborted": bool(traj.aborted),
+        "abort_reason": traj.abort_reason,
+        "abort_time_s": traj.abort_time_s,
+        "duration_s": simulated_s,
+        "requested_duration_s": cfg.duration_s,
+        "wall_s": wall_s,
+        "rtf": simulated_s / wall_s if wall_s > 0 else None,
+        "trajectory_sha256": traj.sha256(),
+        "latency_ticks": cfg.latency_ticks,
+        "decimation": cfg.decimation,
+    }
+    return RunResult(
+        record=record,
+        t_s=traj.t_s,
+        pos_err_m=track.pos_err_m,
+        vel_err_m_s=track.vel_err_m_s,
+        foot_speed_m_s=np.linalg.norm(track.pdot_m_s, axis=1),
+    )
+
+
+def _kd(cfg: RunConfig) -> float:
+    return float(np.sqrt(2.0 * cfg.kp) if cfg.kd_rule == "paper" else 2.0 * np.sqrt(cfg.kp))
+
+
+def run_one(cfg: RunConfig) -> RunResult:
+    """Build, run and evaluate one configuration in this process."""
+    executor = InProcessExecutor(cfg)
+    start = time.perf_counter()
+    traj = executor.run()
+    return evaluate_run(cfg, traj, time.perf_counter() - start)
+
+
+def default_workers() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def run_many(configs: list[RunConfig], workers: int | None = None, on_done=None) -> list[RunResult]:
+    """Run configs, in parallel processes when workers > 1; results keep the input order.
+
+    Each run is deterministic and self-contained, so parallelism cannot
+    change any number.
+    """
+    workers = default_workers() if workers is None else workers
+    results: list[RunResult | None] = [None] * len(configs)
+    if workers <= 1 or len(configs) <= 1:
+        for i, cfg in enumerate(configs):
+            results[i] = run_one(cfg)
+            if on_done:
+                on_done(results[i])
+        return results  # type: ignore[return-value]
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(run_one, cfg): i for i, cfg in enumerate(configs)}
+        for future in concurrent.futures.as_completed(futures):
+            results[futures[future]] = future.result()
+            if on_done:
+                on_done(results[futures[future]])
+    return results  # type: ignore[return-value]
+
+
+def sweep_configs(base: RunConfig, kps, modes) -> list[RunConfig]:
+    return [base.replace(kp=float(kp), mode=mode) for kp in kps for mode in modes]

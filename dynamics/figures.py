@@ -1,0 +1,92 @@
+"""Figures of the paper's ID experiment (Fig. 2 and Fig. 3), written as PNG."""
+
+from __future__ import annotations
+
+import pathlib
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+MODE_STYLE = {"zoh": ("tab:red", "o"), "interp": ("tab:blue", "s"), "diag": ("tab:green", "^")}
+
+
+def position_error_vs_kp(results, path: pathlib.Path) -> pathlib.Path:
+    """Paper Fig. 2: foot position error (p5/p50/p95) against Kp, per mode; aborts marked."""
+    fig, (ax, ax_vib) = plt.subplots(1, 2, figsize=(11, 4.2))
+    modes = sorted({r.record["mode"] for r in results}, key=lambda m: list(MODE_STYLE).index(m))
+    for offset, mode in zip(_offsets(len(modes)), modes):
+        color, marker = MODE_STYLE.get(mode, ("k", "o"))
+        runs = sorted((r for r in results if r.record["mode"] == mode), key=lambda r: r.record["kp"])
+        for r in runs:
+            rec = r.record
+            x = rec["kp"] * offset
+            pe = rec["pos_err_mm"]
+            if rec["aborted"]:
+                ax.plot([x], [_top(results)], marker="x", color=color, markersize=10, linestyle="none")
+                ax.annotate("abort", (x, _top(results)), textcoords="offset points", xytext=(0, 6),
+                            ha="center", fontsize=7, color=color)
+            elif pe["p50"] == pe["p50"]:  # not NaN
+                ax.errorbar([x], [pe["p50"]], yerr=[[pe["p50"] - pe["p5"]], [pe["p95"] - pe["p50"]]],
+                            color=color, marker=marker, capsize=3, linestyle="none")
+        ax.plot([], [], color=color, marker=marker, linestyle="none", label=mode)
+        ok = [r.record for r in runs if r.record["vibration"] == r.record["vibration"]]
+        ax_vib.plot([rec["kp"] for rec in ok], [rec["vibration"] for rec in ok], color=color, marker=marker,
+                    label=mode)
+        for rec in (r.record for r in runs if r.record["aborted"]):
+            ax_vib.axvline(rec["kp"], color=color, linestyle=":", alpha=0.6)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("Kp [1/s²]")
+    ax.set_ylabel("right-foot position error [mm] (p5–p50–p95)")
+    ax.set_title("Tracking error vs gain (hardware profile)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    ax_vib.set_xscale("log")
+    ax_vib.set_yscale("log")
+    ax_vib.set_xlabel("Kp [1/s²]")
+    ax_vib.set_ylabel("joint velocity RMS above 20 Hz [rad/s]")
+    ax_vib.set_title("Vibration (dotted: run aborted)")
+    ax_vib.grid(True, which="both", alpha=0.3)
+    ax_vib.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def velocity_error_over_time(results, kp: float, path: pathlib.Path) -> pathlib.Path | None:
+    """Paper Fig. 3: foot velocity error over time at one Kp, zoh against interp."""
+    chosen = [r for r in results if abs(r.record["kp"] - kp) < 1e-9]
+    if not chosen:
+        return None
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for r in sorted(chosen, key=lambda r: r.record["mode"], reverse=True):
+        mode = r.record["mode"]
+        color, _ = MODE_STYLE.get(mode, ("k", "o"))
+        ve = r.record["vel_err"]
+        label = f"{mode} (p5–p95 {ve['p5']:.3f}–{ve['p95']:.3f} m/s)"
+        if r.record["aborted"]:
+            label += f", aborted at {r.record['abort_time_s']:.2f} s"
+        ax.plot(r.t_s, r.vel_err_m_s, color=color, linewidth=0.8, label=label)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("right-foot velocity error [m/s]")
+    ax.set_title(f"Velocity error at Kp = {kp:g} 1/s²")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _offsets(n: int):
+    # Side by side on a log axis so the error bars do not overlap.
+    return [1.0 + 0.06 * (i - (n - 1) / 2) for i in range(n)]
+
+
+def _top(results) -> float:
+    values = [r.record["pos_err_mm"]["p95"] for r in results if not r.record["aborted"]]
+    values = [v for v in values if v == v]
+    return max(values) * 1.5 if values else 100.0

@@ -1,0 +1,140 @@
+"""`vhfi bench`: speed figures of the in-process executor and the linearization.
+
+Ratios taken in one run are what to compare; absolute numbers move with the
+machine's load. docs/benchmarks.md records them with the machine they came from.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import platform
+import time
+
+import mujoco
+import numba
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from vhfi.boards.bank import BoardBank
+from vhfi.boards.tick import boards_tick
+from vhfi.dynamics.controllers.base import finite_difference_jacobian
+from vhfi.dynamics.executor import InProcessExecutor, make_controller
+from vhfi.dynamics.parameters import TICK_HZ
+from vhfi.dynamics.plant import Plant
+from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
+from vhfi.dynamics.run_config import RunConfig
+
+console = Console(stderr=True)
+
+
+@numba.njit
+def _firmware_only(n_ticks, enc, tau, local, *args):
+    for k in range(n_ticks):
+        boards_tick(local, k, enc, tau, *args)
+
+
+def _percentiles_us(samples_s: list[float]) -> dict[str, float]:
+    arr = np.asarray(samples_s) * 1e6
+    return {"p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99))}
+
+
+def bench_fused(duration_s: float, kp: float) -> dict:
+    cfg = RunConfig(kp=kp, mode="interp", duration_s=duration_s)
+    InProcessExecutor(cfg.replace(duration_s=0.01)).run()  # compile outside the timing
+    executor = InProcessExecutor(cfg)
+    start = time.perf_counter()
+    traj = executor.run()
+    wall = time.perf_counter() - start
+    simulated = float(traj.t_s[-1])
+    return {"fused_rtf": simulated / wall, "fused_tick_us": wall / (simulated * TICK_HZ) * 1e6,
+            "aborted": traj.aborted}  # fmt: skip
+
+
+def bench_tick_parts(n_ticks: int) -> dict:
+    cfg = RunConfig()
+    plant = Plant(cfg.profile)
+    start = time.perf_counter()
+    mujoco.mj_step(plant.model, plant.data, nstep=n_ticks)
+    mj_step_us = (time.perf_counter() - start) / n_ticks * 1e6
+
+    bank = BoardBank(cfg.firmware_config())
+    enc = np.tile(Q_HOME_RAD, 1)
+    tau = np.zeros(N_JOINTS)
+    _firmware_only(10, enc, tau, bank.local_ids, *bank.tick_args)
+    start = time.perf_counter()
+    _firmware_only(n_ticks, enc, tau, bank.local_ids, *bank.tick_args)
+    firmware_us = (time.perf_counter() - start) / n_ticks * 1e6
+
+    start = time.perf_counter()
+    for k in range(n_ticks // 10):
+        bank.tick(k, enc, tau)
+    python_call_us = (time.perf_counter() - start) / (n_ticks // 10) * 1e6
+
+    ctrl = make_controller(cfg)
+    x = np.concatenate([Q_HOME_RAD, np.zeros(N_JOINTS)])
+    samples = []
+    for i in range(500):
+        t0 = time.perf_counter()
+        ctrl.evaluate(i * 0.002, x)
+        samples.append(time.perf_counter() - t0)
+    per_eval_us = float(np.median(samples)) * 1e6
+    period = TICK_HZ / ctrl.rate_hz
+    return {
+        "mj_step": mj_step_us,
+        "firmware_3_boards_compiled": firmware_us,
+        "firmware_3_boards_python_call": python_call_us,
+        "controller_amortized": per_eval_us / period,
+    }
+
+
+def bench_linearize(n: int, seed: int = 0) -> dict:
+    ctrl = make_controller(RunConfig())
+    rng = np.random.default_rng(seed)
+    states = [np.concatenate([Q_HOME_RAD + rng.uniform(-0.2, 0.2, N_JOINTS), rng.uniform(-1, 1, N_JOINTS)])
+              for _ in range(n)]  # fmt: skip
+    analytic, fd = [], []
+    for i, x in enumerate(states):
+        t0 = time.perf_counter()
+        ctrl.evaluate(i * 0.002, x)
+        analytic.append(time.perf_counter() - t0)
+    for i, x in enumerate(states[: max(10, n // 10)]):
+        t0 = time.perf_counter()
+        ctrl.evaluate(i * 0.002, x)
+        finite_difference_jacobian(ctrl, i * 0.002, x)
+        fd.append(time.perf_counter() - t0)
+    a, f = _percentiles_us(analytic), _percentiles_us(fd)
+    return {"id_linearize_us_p50": a["p50"], "id_linearize_us_p99": a["p99"], "fd_linearize_us_p50": f["p50"],
+            "fd_over_analytic": f["p50"] / a["p50"]}  # fmt: skip
+
+
+def machine() -> dict:
+    return {"host": platform.node(), "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+            "python": platform.python_version(), "mujoco": mujoco.__version__, "numba": numba.__version__}  # fmt: skip
+
+
+def cmd_bench(args) -> int:
+    console.print("benchmarking (about a minute)...")
+    fused = bench_fused(args.duration, kp=500.0)
+    parts = bench_tick_parts(args.ticks)
+    lin = bench_linearize(args.samples)
+    result = {**fused, "tick_us": parts, **lin, "machine": machine()}
+    table = Table(title="vhfi bench")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    table.add_row("fused_rtf (3 boards + ID controller, 40 kHz)", f"{fused['fused_rtf']:.2f}")
+    table.add_row("fused tick [µs]", f"{fused['fused_tick_us']:.2f}")
+    for name, value in parts.items():
+        table.add_row(f"  {name} [µs/tick]", f"{value:.2f}")
+    table.add_row("id_linearize_us_p50", f"{lin['id_linearize_us_p50']:.1f}")
+    table.add_row("fd_linearize_us_p50", f"{lin['fd_linearize_us_p50']:.1f}")
+    table.add_row("fd / analytic", f"{lin['fd_over_analytic']:.1f}x")
+    Console().print(table)
+    if args.json:
+        path = pathlib.Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=2))
+        console.print(f"wrote {path}")
+    return 0

@@ -1,0 +1,73 @@
+"""The `vhfi` command: one entry point, one subcommand per job."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from vhfi.schema.errors import VhfiError
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--kp", default="100,200,500,1000,2000,5000", help="comma-separated Kp values [1/s^2]")
+    p.add_argument("--modes", default="zoh,interp", help="comma-separated: interp, zoh, diag")
+    p.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
+    p.add_argument("--kd-rule", default="paper", help="paper: Kd = sqrt(2 Kp); critical: 2 sqrt(Kp)")
+    p.add_argument("--profile", default="hardware", help="plant profile: hardware or nominal")
+    p.add_argument("--latency-ticks", type=int, default=40, help="host-link latency L [ticks of 25 us]")
+    p.add_argument("--decimation", type=int, default=1, help="board feedback decimation D (rate 40 kHz / D)")
+    p.add_argument("--velocity-filter", default="lpf", help="lpf or diff")
+    p.add_argument("--velocity-cutoff-hz", type=float, default=1000.0)
+    p.add_argument("--radius", type=float, default=0.04, help="circle radius [m]")
+    p.add_argument("--frequency", type=float, default=1.0, help="circle frequency [Hz]")
+    p.add_argument("--plane", default="xz", help="circle plane: xz, yz or xy")
+    p.add_argument("--workers", type=int, default=None, help="parallel runs (default: up to 2 cores)")
+    p.add_argument("--json", default=None, help="write machine-readable results here")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vhfi", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    exp = sub.add_parser("experiment", help="run the paper's experiments in-process")
+    exp_sub = exp.add_subparsers(dest="experiment", required=True)
+    id_p = exp_sub.add_parser("id", help="inverse-dynamics circle tracking, Kp sweep (paper Fig. 2, 3)")
+    _add_run_options(id_p)
+    id_p.add_argument("--out", default="out/experiment-id", help="folder for the figures")
+    id_p.add_argument("--fig3-kp", type=float, default=500.0, help="Kp of the velocity-error figure")
+    sens = exp_sub.add_parser("sensitivity", help="sweep the estimated plant/firmware parameters")
+    _add_run_options(sens)
+    sens.set_defaults(kp="500,2000", duration=2.0)
+
+    bench = sub.add_parser("bench", help="speed figures (in-process executor, linearization)")
+    bench.add_argument("--duration", type=float, default=4.0, help="simulated seconds for fused_rtf")
+    bench.add_argument("--ticks", type=int, default=200_000, help="ticks per tick-part measurement")
+    bench.add_argument("--samples", type=int, default=2000, help="linearizations timed")
+    bench.add_argument("--json", default=None)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "experiment":
+            from . import experiment_cmd
+
+            if args.experiment == "id":
+                return experiment_cmd.cmd_experiment_id(args)
+            return experiment_cmd.cmd_experiment_sensitivity(args)
+        if args.command == "bench":
+            from .bench import cmd_bench
+
+            return cmd_bench(args)
+    except VhfiError as exc:
+        print(f"vhfi: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("vhfi: interrupted", file=sys.stderr)
+        return 130
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

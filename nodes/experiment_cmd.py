@@ -1,0 +1,164 @@
+"""`vhfi experiment id` and `vhfi experiment sensitivity`: sweeps with progress, JSON and figures."""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from vhfi.dynamics import figures
+from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.experiment import run_many, sweep_configs
+from vhfi.dynamics.parameters import FrictionParams, TransmissionParams
+from vhfi.dynamics.plant_model import PlantProfile
+from vhfi.dynamics.run_config import RunConfig
+
+console = Console(stderr=True)
+
+
+def parse_floats(text: str, what: str) -> list[float]:
+    try:
+        values = [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise ConfigError(f"{what} must be a comma-separated list of numbers, got {text!r}") from None
+    if not values or not all(math.isfinite(v) for v in values):
+        raise ConfigError(f"{what} must hold finite numbers, got {text!r}")
+    return values
+
+
+def parse_modes(text: str) -> list[str]:
+    modes = [m.strip() for m in text.split(",") if m.strip()]
+    if not modes:
+        raise ConfigError("--modes must name at least one of interp, zoh, diag")
+    return modes
+
+
+def base_config(args) -> RunConfig:
+    return RunConfig(
+        controller="id",
+        kd_rule=args.kd_rule,
+        duration_s=args.duration,
+        latency_ticks=args.latency_ticks,
+        decimation=args.decimation,
+        velocity_filter=args.velocity_filter,
+        velocity_cutoff_hz=args.velocity_cutoff_hz,
+        radius_m=args.radius,
+        frequency_hz=args.frequency,
+        plane=args.plane,
+        profile=PlantProfile(args.profile),
+    )
+
+
+def run_with_progress(configs: list[RunConfig], workers: int | None, label: str):
+    with Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        TextColumn("{task.fields[last]}"), console=console,
+    ) as progress:  # fmt: skip
+        task = progress.add_task(label, total=len(configs), last="")
+
+        def done(result):
+            rec = result.record
+            status = "ABORT" if rec["aborted"] else f"{rec['pos_err_mm']['p50']:.2f} mm"
+            progress.update(task, advance=1, last=f"last: Kp={rec['kp']:g} {rec['mode']} {status}")
+
+        return run_many(configs, workers=workers, on_done=done)
+
+
+def print_table(records: list[dict], title: str, extra_cols: tuple[str, ...] = ()) -> None:
+    table = Table(title=title)
+    for col in ("Kp", "mode", *extra_cols, "pos err p50 [mm]", "p5–p95 [mm]", "vel err p5–p95 [m/s]", "vibration [rad/s]", "aborted"):
+        table.add_column(col, justify="right")
+    for rec in records:
+        pe, ve = rec["pos_err_mm"], rec["vel_err"]
+        table.add_row(
+            f"{rec['kp']:g}", rec["mode"], *[str(rec.get(c, "")) for c in extra_cols],
+            f"{pe['p50']:.2f}", f"{pe['p5']:.2f}–{pe['p95']:.2f}", f"{ve['p5']:.3f}–{ve['p95']:.3f}",
+            f"{rec['vibration']:.3f}", f"yes ({rec['abort_reason']})" if rec["aborted"] else "no",
+        )  # fmt: skip
+    Console().print(table)
+
+
+def cmd_experiment_id(args) -> int:
+    kps = parse_floats(args.kp, "--kp")
+    modes = parse_modes(args.modes)
+    base = base_config(args)
+    configs = sweep_configs(base, kps, modes)  # validates every Kp and mode before any run
+    results = run_with_progress(configs, args.workers, f"ID sweep, {len(configs)} runs of {args.duration:g} s")
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig2 = figures.position_error_vs_kp(results, out / "fig2_position_error_vs_kp.png")
+    fig3 = figures.velocity_error_over_time(results, args.fig3_kp, out / f"fig3_velocity_error_kp{args.fig3_kp:g}.png")
+    records = [r.record for r in results]
+    print_table(records, f"ID experiment, {base.profile.name} profile, {args.duration:g} s per run")
+    payload = {"experiment": "id", "profile": base.profile.name, "runs": records,
+               "figures": [str(p) for p in (fig2, fig3) if p is not None]}  # fmt: skip
+    if args.json:
+        _write_json(args.json, payload)
+    console.print(f"figures in {out}/")
+    return 0
+
+
+# The estimated parameters and the values the sensitivity sweep visits.
+SENSITIVITY = {
+    "belt_stiffness_nm_per_rad": (50.0, 150.0, 500.0, 2000.0),
+    "coulomb_nm": (0.0, 0.02, 0.06),
+    "velocity_cutoff_hz": (250.0, 1000.0, 4000.0),
+    "latency_ticks": (8, 40, 120),
+}
+
+
+def sensitivity_configs(base: RunConfig, kps, modes) -> list[tuple[str, float, RunConfig]]:
+    out = []
+    for name, values in SENSITIVITY.items():
+        for value in values:
+            if name == "belt_stiffness_nm_per_rad":
+                profile = PlantProfile(base.profile.name, transmission=TransmissionParams(belt_stiffness_nm_per_rad=value))
+                cfg = base.replace(profile=profile)
+            elif name == "coulomb_nm":
+                profile = PlantProfile(base.profile.name, friction=FrictionParams(coulomb_nm=value))
+                cfg = base.replace(profile=profile)
+            elif name == "velocity_cutoff_hz":
+                cfg = base.replace(velocity_cutoff_hz=value)
+            else:
+                cfg = base.replace(latency_ticks=int(value))
+            for c in sweep_configs(cfg, kps, modes):
+                out.append((name, value, c))
+    return out
+
+
+def cmd_experiment_sensitivity(args) -> int:
+    kps = parse_floats(args.kp, "--kp")
+    modes = parse_modes(args.modes)
+    triples = sensitivity_configs(base_config(args), kps, modes)
+    results = run_with_progress([c for _, _, c in triples], args.workers, f"sensitivity, {len(triples)} runs")
+    records = []
+    for (name, value, _), result in zip(triples, results):
+        rec = dict(result.record, parameter=name, value=value)
+        records.append(rec)
+    for name in SENSITIVITY:
+        print_table([r for r in records if r["parameter"] == name], f"sensitivity to {name}", ("value",))
+    if args.json:
+        _write_json(args.json, {"experiment": "sensitivity", "runs": records})
+    return 0
+
+
+def _json_safe(value):
+    """NaN (no samples, e.g. a run aborted before settling) becomes null: JSON has no NaN."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def _write_json(path: str, payload: dict) -> None:
+    p = pathlib.Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(_json_safe(payload), indent=2, allow_nan=False))
+    console.print(f"wrote {p}")
