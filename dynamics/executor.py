@@ -7,6 +7,7 @@ rate, and its law swaps in L ticks later. Deterministic by construction.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
 
@@ -22,7 +23,7 @@ from .linearizer import Linearizer
 from .parameters import TICK_HZ, TICK_S
 from .plant import Plant
 from .reference import CircleReference
-from .robot import N_JOINTS
+from .robot import N_JOINTS, pinocchio_model
 from .run_config import RunConfig
 
 
@@ -53,8 +54,9 @@ def make_controller(cfg: RunConfig) -> TorqueController:
     if cfg.controller == "id":
         from .controllers.inverse_dynamics import InverseDynamicsController
 
-        reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane)
-        return InverseDynamicsController(kp=cfg.kp, kd_rule=cfg.kd_rule, reference=reference)
+        model = pinocchio_model(cfg.urdf_path)
+        reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane, model=model)
+        return InverseDynamicsController(kp=cfg.kp, kd_rule=cfg.kd_rule, reference=reference, model=model)
     raise ConfigError(f"unknown controller {cfg.controller!r}")
 
 
@@ -64,7 +66,7 @@ class InProcessExecutor:
     def __init__(self, cfg: RunConfig, controller: TorqueController | None = None, compiled: bool = True):
         self.cfg = cfg
         self.fw = cfg.firmware_config()
-        self.plant = Plant(cfg.profile)
+        self.plant = Plant(cfg.profile, cfg.urdf_path)
         self.bank = BoardBank(self.fw)
         self.loop = FusedLoop(self.plant, self.bank, use_compiled=compiled)
         self.controller = controller if controller is not None else make_controller(cfg)
@@ -75,6 +77,9 @@ class InProcessExecutor:
         self.linearizer = Linearizer(self.fw.joint_index, cfg.mode, cfg.latency_ticks)
         self._seq = 0
         self.x_published = np.zeros(2 * N_JOINTS)
+        # Laws on the host link: they reach the boards' pending buffer when
+        # due, so a law in flight never overwrites one about to swap in.
+        self.in_flight: collections.deque = collections.deque()
 
     def assemble_published_state(self) -> int:
         """x from the boards' last publications; returns their common tick."""
@@ -94,9 +99,15 @@ class InProcessExecutor:
         state_tick = self.assemble_published_state()
         tau_k, A = self.controller.evaluate(state_tick * TICK_S, self.x_published)
         laws = self.linearizer.build(self.x_published, tau_k, A, state_tick)
-        for law in laws:
-            self.bank.install_law(law.board_id, law.A_rows, law.b_nm, law.apply_tick, self._seq, state_tick)
+        self.in_flight.append((self._seq, laws))
         self._seq += 1
+
+    def deliver_laws(self, last_tick: int) -> None:
+        """Hand the boards every law whose apply tick is at or before last_tick."""
+        while self.in_flight and self.in_flight[0][1][0].apply_tick <= last_tick:
+            seq, laws = self.in_flight.popleft()
+            for law in laws:
+                self.bank.install_law(law.board_id, law.A_rows, law.b_nm, law.apply_tick, seq, law.state_tick)
 
     def run(self, progress=None) -> Trajectory:
         """Run cfg.duration_s; ``progress(done_ticks, total_ticks)`` is called now and then."""
@@ -136,6 +147,7 @@ class InProcessExecutor:
                 evaluations += 1
             if k + publish > n_total:
                 break
+            self.deliver_laws(k + publish)
             self.loop.run(k + 1, publish)
             k += publish
             if not (np.all(np.isfinite(self.plant.qpos))):

@@ -11,7 +11,7 @@ from .errors import ConfigError
 from .linearizer import MODES
 from .parameters import TICK_HZ, SafetyParams
 from .plant_model import PlantProfile
-from .robot import BoardMap
+from .robot import BoardMap, find_bolt_urdf
 
 CONTROLLERS = ("id",)
 KD_RULES = ("paper", "critical")
@@ -38,6 +38,7 @@ class RunConfig:
     frequency_hz: float = 1.0
     plane: str = "xz"
     settle_s: float = 0.5  # metrics ignore the start-up transient
+    urdf_path: str | None = None  # None: example-robot-data's bolt.urdf
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
@@ -52,7 +53,10 @@ class RunConfig:
             raise ConfigError(f"duration_s must be a finite number > 0, got {self.duration_s!r}")
         if not (0 <= self.settle_s < self.duration_s):
             raise ConfigError(f"settle_s must be in [0, duration_s={self.duration_s}), got {self.settle_s!r}")
+        if isinstance(self.latency_ticks, bool) or not isinstance(self.latency_ticks, int) or self.latency_ticks < 1:
+            raise ConfigError(f"host-link latency L must be an integer >= 1 tick, got {self.latency_ticks!r}")
         self.firmware_config()  # validates D, H, filter
+        find_bolt_urdf(self.urdf_path)  # a missing URDF fails here, not mid-run
 
     @property
     def n_ticks(self) -> int:
@@ -73,6 +77,12 @@ class RunConfig:
             safe_damping_nms_per_rad=s.safe_damping_nms_per_rad,
             joint_velocity_limit_rad_s=s.joint_velocity_limit_rad_s,
         )
+
+    @staticmethod
+    def parse_board_map(text: str) -> BoardMap:
+        """'FL_HAA,FR_HAA;FL_HFE,FL_KFE;FR_HFE,FR_KFE' -> BoardMap (board 0 first)."""
+        boards = tuple(tuple(name.strip() for name in part.split(",") if name.strip()) for part in text.split(";"))
+        return BoardMap(boards)
 
     def replace(self, **changes) -> "RunConfig":
         return dataclasses.replace(self, **changes)

@@ -12,6 +12,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kp", default="100,200,500,1000,2000,5000", help="comma-separated Kp values [1/s^2]")
     p.add_argument("--modes", default="zoh,interp", help="comma-separated: interp, zoh, diag")
     p.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
+    p.add_argument("--settle", type=float, default=None,
+                   help="seconds ignored by the metrics (default: min(0.5, duration / 4))")
     p.add_argument("--kd-rule", default="paper", help="paper: Kd = sqrt(2 Kp); critical: 2 sqrt(Kp)")
     p.add_argument("--profile", default="hardware", help="plant profile: hardware or nominal")
     p.add_argument("--latency-ticks", type=int, default=40, help="host-link latency L [ticks of 25 us]")
@@ -21,6 +23,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--radius", type=float, default=0.04, help="circle radius [m]")
     p.add_argument("--frequency", type=float, default=1.0, help="circle frequency [Hz]")
     p.add_argument("--plane", default="xz", help="circle plane: xz, yz or xy")
+    p.add_argument("--board-map", default=None,
+                   help="joints per board, e.g. 'FL_HAA,FR_HAA;FL_HFE,FL_KFE;FR_HFE,FR_KFE' (the default)")
+    p.add_argument("--urdf", default=None, help="Bolt URDF (default: example-robot-data's)")
     p.add_argument("--workers", type=int, default=None, help="parallel runs (default: up to 2 cores)")
     p.add_argument("--json", default=None, help="write machine-readable results here")
 

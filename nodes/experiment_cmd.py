@@ -42,6 +42,7 @@ def base_config(args) -> RunConfig:
         controller="id",
         kd_rule=args.kd_rule,
         duration_s=args.duration,
+        settle_s=min(0.5, args.duration / 4) if args.settle is None else args.settle,
         latency_ticks=args.latency_ticks,
         decimation=args.decimation,
         velocity_filter=args.velocity_filter,
@@ -50,10 +51,14 @@ def base_config(args) -> RunConfig:
         frequency_hz=args.frequency,
         plane=args.plane,
         profile=PlantProfile(args.profile),
+        urdf_path=args.urdf,
+        **({"board_map": RunConfig.parse_board_map(args.board_map)} if args.board_map else {}),
     )
 
 
 def run_with_progress(configs: list[RunConfig], workers: int | None, label: str):
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
         TextColumn("{task.fields[last]}"), console=console,

@@ -43,6 +43,7 @@ def test_torque_acts_one_tick_later():
     for b in range(3):
         ex.bank.request_arm(b)
     ex.control_step(0)
+    ex.deliver_laws(60)
     ex.loop.run(1, 60)  # the law (L = 40) is active from tick 40
     computed_prev = ex.loop.tau_hold_nm.copy()  # torque computed at tick 60
     ex.loop.run(61, 1)
@@ -57,6 +58,7 @@ def test_law_swaps_in_at_state_tick_plus_latency():
     for b in range(3):
         ex.bank.request_arm(b)
     ex.control_step(0)
+    ex.deliver_laws(40)
     ex.loop.run(1, 39)  # ticks 1..39
     assert all(ex.bank.status(b).laws_applied == 0 for b in range(3))
     ex.loop.run(40, 1)
@@ -78,3 +80,12 @@ def test_fused_loop_rejects_nothing_silently():
     ok = ex.bank.install_law(0, np.full((2, 12), np.nan), np.zeros(2), 10, 99)
     assert ok is False
     assert ex.bank.status(0).rejected == {"non_finite": 1}
+
+
+def test_latency_longer_than_controller_period_still_applies_every_law():
+    # L = 120 ticks > the 80-tick controller period: laws overlap in flight.
+    ex = InProcessExecutor(short(latency_ticks=120, duration_s=0.1, settle_s=0.0))
+    traj = ex.run()
+    assert not traj.aborted, traj.abort_reason
+    applied = ex.bank.status(0).laws_applied
+    assert applied == len([t for t in range(0, 4000, 80) if t + 120 <= 4000])

@@ -1,0 +1,52 @@
+"""The controller interface, and the finite-difference Jacobian used as its slow reference."""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..robot import N_JOINTS, N_STATE
+
+
+@runtime_checkable
+class TorqueController(Protocol):
+    """τ(x; t) with its Jacobian A = ∂τ/∂x; x = (q [rad], v [rad/s]) in JOINT_NAMES order."""
+
+    name: str
+    rate_hz: float
+
+    def evaluate(self, t_s: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return (τ (N_JOINTS,) [Nm], A (N_JOINTS, N_STATE)), both new arrays, A full incl. off-diagonal terms."""
+        ...
+
+
+def finite_difference_jacobian(
+    controller: TorqueController, t_s: float, x: np.ndarray, eps: float = 1e-6
+) -> np.ndarray:
+    """A = ∂τ/∂x by central differences of τ (2·N_STATE evaluations).
+
+    Uses ``controller.torque(t_s, x)`` when the controller has it (τ without A), else ``evaluate``.
+    """
+    if not (np.isfinite(eps) and eps > 0):
+        raise ConfigError(f"eps must be a finite number > 0, got {eps!r}")
+    x = np.array(x, dtype=float)
+    if x.shape != (N_STATE,):
+        raise ConfigError(f"x must have shape ({N_STATE},) = (q, v), got {x.shape}")
+    torque = getattr(controller, "torque", None)
+    if torque is None:
+
+        def torque(t: float, x_probe: np.ndarray) -> np.ndarray:
+            return controller.evaluate(t, x_probe)[0]
+
+    A = np.empty((N_JOINTS, N_STATE))
+    x_probe = x.copy()
+    for j in range(N_STATE):
+        x_probe[j] = x[j] + eps
+        tau_plus = torque(t_s, x_probe)
+        x_probe[j] = x[j] - eps
+        tau_minus = torque(t_s, x_probe)
+        x_probe[j] = x[j]
+        A[:, j] = (tau_plus - tau_minus) / (2.0 * eps)
+    return A

@@ -1,0 +1,119 @@
+"""The right foot's circular reference p*(t) and its first two time derivatives."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .errors import ConfigError
+from .robot import Q_HOME_RAD, RIGHT_FOOT_FRAME, pinocchio_model
+
+# Each plane's in-plane axes (e1, e2) in the base frame; the circle starts at
+# centre + radius * e1 and turns from e1 towards e2.
+PLANE_AXES: dict[str, tuple[int, int]] = {"xz": (0, 2), "yz": (1, 2), "xy": (0, 1)}
+
+
+@dataclasses.dataclass(frozen=True)
+class CircleReference:
+    """Circle p*(t) = c + r (cos ωt e1 + sin ωt e2), ω = 2π f, in the base (= world) frame."""
+
+    radius_m: float = 0.04
+    frequency_hz: float = 1.0
+    plane: str = "xz"
+    center_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if not _is_real(self.radius_m) or not (math.isfinite(self.radius_m) and self.radius_m > 0):
+            raise ConfigError(f"radius_m must be a finite number > 0 [m], got {self.radius_m!r}")
+        if not _is_real(self.frequency_hz) or not (math.isfinite(self.frequency_hz) and self.frequency_hz >= 0):
+            raise ConfigError(f"frequency_hz must be a finite number >= 0 [Hz], got {self.frequency_hz!r}")
+        if not isinstance(self.plane, str) or self.plane not in PLANE_AXES:
+            raise ConfigError(f"plane must be one of {', '.join(repr(p) for p in PLANE_AXES)}, got {self.plane!r}")
+        try:
+            center = np.asarray(self.center_m, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"center_m must be 3 finite numbers [m], got {self.center_m!r}") from exc
+        if center.shape != (3,) or not np.all(np.isfinite(center)):
+            raise ConfigError(f"center_m must be 3 finite numbers [m], got {self.center_m!r}")
+        # Stored as a tuple of floats so the value stays hashable and immutable.
+        object.__setattr__(self, "center_m", tuple(float(c) for c in center))
+        object.__setattr__(self, "radius_m", float(self.radius_m))
+        object.__setattr__(self, "frequency_hz", float(self.frequency_hz))
+        i1, i2 = PLANE_AXES[self.plane]
+        basis = np.zeros((2, 3))
+        basis[0, i1] = 1.0
+        basis[1, i2] = 1.0
+        basis.setflags(write=False)
+        object.__setattr__(self, "_basis", basis)
+
+    @classmethod
+    def through_home_foot(
+        cls,
+        radius_m: float = 0.04,
+        frequency_hz: float = 1.0,
+        plane: str = "xz",
+        model=None,
+    ) -> CircleReference:
+        """Circle whose start p*(0) is the right foot at Q_HOME_RAD (centre = foot_home − r·e1)."""
+        probe = cls(radius_m=radius_m, frequency_hz=frequency_hz, plane=plane)
+        foot_home_m = _frame_position_m(model if model is not None else pinocchio_model(), RIGHT_FOOT_FRAME, Q_HOME_RAD)
+        center_m = foot_home_m - probe.radius_m * probe.axis_e1
+        return cls(radius_m=radius_m, frequency_hz=frequency_hz, plane=plane, center_m=tuple(center_m))
+
+    @property
+    def omega_rad_s(self) -> float:
+        """Angular rate ω = 2π f [rad/s]."""
+        return 2.0 * math.pi * self.frequency_hz
+
+    @property
+    def axis_e1(self) -> np.ndarray:
+        """First in-plane unit axis (read-only): the direction of p*(0) − centre."""
+        return self._basis[0]
+
+    @property
+    def axis_e2(self) -> np.ndarray:
+        """Second in-plane unit axis (read-only): the direction of ṗ*(0)."""
+        return self._basis[1]
+
+    def sample(self, t_s: float) -> np.ndarray:
+        """(3, 3) rows p* [m], ṗ* [m/s], p̈* [m/s^2] at time t_s; a new array each call."""
+        i1, i2 = PLANE_AXES[self.plane]
+        w = self.omega_rad_s
+        r = self.radius_m
+        c = math.cos(w * t_s)
+        s = math.sin(w * t_s)
+        # Plain floats and one array build: half the cost of the vector form at 500 Hz.
+        rows = [list(self.center_m), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+        rows[0][i1] += r * c
+        rows[0][i2] += r * s
+        rows[1][i1] = -r * w * s
+        rows[1][i2] = r * w * c
+        rows[2][i1] = -r * w * w * c
+        rows[2][i2] = -r * w * w * s
+        return np.array(rows)
+
+    def position_m(self, t_s: float) -> np.ndarray:
+        """p*(t) [m]."""
+        return self.sample(t_s)[0]
+
+    def velocity_m_s(self, t_s: float) -> np.ndarray:
+        """ṗ*(t) [m/s]."""
+        return self.sample(t_s)[1]
+
+    def acceleration_m_s2(self, t_s: float) -> np.ndarray:
+        """p̈*(t) [m/s^2]."""
+        return self.sample(t_s)[2]
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def _frame_position_m(model, frame_name: str, q: np.ndarray) -> np.ndarray:
+    import pinocchio as pin
+
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
+    return np.array(data.oMf[model.getFrameId(frame_name)].translation)

@@ -1,0 +1,155 @@
+"""The one encode/decode pair: messages to deterministic msgpack bytes and strictly back."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any, TypeVar, overload
+
+import msgpack
+import numpy as np
+
+from .arrays import decode_array, encode_array, is_array_field
+from .checks import describe
+from .errors import (
+    REASON_MALFORMED,
+    REASON_UNKNOWN_KIND,
+    REASON_VERSION,
+    REASON_WRONG_KIND,
+    DecodeError,
+)
+from .header import SCHEMA_VERSION, Message
+from .messages import MESSAGE_TYPES, validate_n_joints
+
+KIND_FIELD = "kind"
+MAX_PAYLOAD_BYTES = 1 << 20  # a Bolt law is well under 1 KiB; refuse to parse anything huge
+KINDS: Mapping[str, type[Message]] = {cls.KIND: cls for cls in MESSAGE_TYPES}
+
+M = TypeVar("M", bound=Message)
+
+
+def wire_fields(cls: type[Message]) -> tuple[str, ...]:
+    """Field names of `cls` in wire order: header first, then payload (the "kind" key precedes them)."""
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
+def _to_wire(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return encode_array(value)
+    if isinstance(value, tuple):
+        return list(value)
+    if isinstance(value, Mapping):
+        return dict(value)  # already sorted by the constructor
+    return value
+
+
+def encode(msg: Message) -> bytes:
+    """Msgpack bytes for `msg`; the same message always gives the same bytes."""
+    if type(msg) not in MESSAGE_TYPES:
+        raise TypeError(f"encode: got {type(msg).__name__}, expected one of {[c.__name__ for c in MESSAGE_TYPES]}")
+    # Insertion order is the wire order: "kind", header, payload (dataclass field order).
+    wire: dict[str, Any] = {KIND_FIELD: msg.KIND}
+    for name in wire_fields(type(msg)):
+        wire[name] = _to_wire(getattr(msg, name))
+    return msgpack.packb(wire, use_bin_type=True)
+
+
+def _unpack(payload: Any) -> dict[Any, Any]:
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise DecodeError(f"payload: got {describe(payload)}, expected bytes")
+    size = memoryview(payload).nbytes
+    if size > MAX_PAYLOAD_BYTES:
+        raise DecodeError(f"payload: got {size} bytes, expected at most {MAX_PAYLOAD_BYTES}")
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
+    except Exception as exc:  # msgpack raises a zoo of types (ExtraData, FormatError, ValueError, ...)
+        raise DecodeError(
+            f"payload: {size} bytes are not valid msgpack ({type(exc).__name__}{': ' if str(exc) else ''}{exc}); "
+            "expected one complete msgpack map"
+        ) from exc
+    if not isinstance(obj, dict):
+        raise DecodeError(f"payload: got {describe(obj)}, expected a msgpack map with a {KIND_FIELD!r} field")
+    return obj
+
+
+def _kind_class(obj: dict[Any, Any], expected_kind: type[Message] | None) -> type[Message]:
+    if KIND_FIELD not in obj:
+        raise DecodeError(f"missing field {KIND_FIELD!r}, expected one of {sorted(KINDS)}", field=KIND_FIELD)
+    kind = obj[KIND_FIELD]
+    cls = KINDS.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise DecodeError(
+            f"field {KIND_FIELD!r}: unknown kind {describe(kind)}, expected one of {sorted(KINDS)}",
+            reason=REASON_UNKNOWN_KIND,
+            field=KIND_FIELD,
+        )
+    if expected_kind is not None and cls is not expected_kind:
+        raise DecodeError(
+            f"field {KIND_FIELD!r}: got {kind!r}, expected {expected_kind.KIND!r}",
+            reason=REASON_WRONG_KIND,
+            field=KIND_FIELD,
+        )
+    return cls
+
+
+def _check_version(obj: dict[Any, Any], kind: str) -> None:
+    # Checked before the field set: another version may legitimately have other fields.
+    version = obj.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version != SCHEMA_VERSION:
+        got = "missing" if "version" not in obj else describe(version)
+        raise DecodeError(
+            f"{kind}: field 'version': got {got}, expected {SCHEMA_VERSION} (SCHEMA_VERSION)",
+            reason=REASON_VERSION,
+            field="version",
+        )
+
+
+def _check_field_set(obj: dict[Any, Any], cls: type[Message]) -> None:
+    expected = wire_fields(cls)
+    keys = [k for k in obj if k != KIND_FIELD]
+    unknown = sorted(str(k) for k in keys if k not in expected)
+    missing = [name for name in expected if name not in obj]
+    if unknown or missing:
+        parts = [f"unknown field(s) {unknown}"] if unknown else []
+        parts += [f"missing field(s) {missing}"] if missing else []
+        raise DecodeError(
+            f"{cls.KIND}: {', '.join(parts)}; expected exactly {list(expected)}",
+            reason=REASON_MALFORMED,
+            field=(unknown or missing)[0],
+        )
+
+
+@overload
+def decode(payload: bytes, expected_kind: type[M], *, n_joints: int | None = None) -> M: ...
+@overload
+def decode(payload: bytes, expected_kind: None = None, *, n_joints: int | None = None) -> Message: ...
+def decode(payload: bytes, expected_kind: type[Message] | None = None, *, n_joints: int | None = None) -> Message:
+    """Strictly decode one message; every rejection raises DecodeError naming the field and the expectation.
+
+    expected_kind: the message class the receiver accepts (None: any kind).
+    n_joints: when given, shapes must fit a robot with this many joints
+        (A: (n, 2n), A_rows: (k, 2n), x: (2n,), joint_index < n).
+    """
+    if expected_kind is not None and expected_kind not in MESSAGE_TYPES:
+        raise TypeError(f"expected_kind: got {expected_kind!r}, expected one of {[c.__name__ for c in MESSAGE_TYPES]}")
+    if n_joints is not None:
+        validate_n_joints(n_joints)
+    obj = _unpack(payload)
+    cls = _kind_class(obj, expected_kind)
+    _check_version(obj, cls.KIND)
+    _check_field_set(obj, cls)
+    try:
+        kwargs: dict[str, Any] = {}
+        for f in dataclasses.fields(cls):
+            raw = obj[f.name]
+            kwargs[f.name] = decode_array(raw, f.name) if is_array_field(f) else raw
+        msg = cls(**kwargs)
+        if n_joints is not None:
+            msg.check_n_joints(n_joints)
+    except DecodeError as exc:
+        raise DecodeError(f"{cls.KIND}: {exc}", reason=exc.reason, field=exc.field) from exc
+    except (TypeError, ValueError, ArithmeticError) as exc:  # numpy surprises must not escape as tracebacks
+        raise DecodeError(
+            f"{cls.KIND}: rejected ({type(exc).__name__}: {exc}), expected a well-formed message"
+        ) from exc
+    return msg

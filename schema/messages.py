@@ -1,0 +1,253 @@
+"""The six wire messages: BoardState, Linearization, FeedbackLaw, ArmCommand, Health, Telemetry."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+
+import numpy as np
+
+from .arrays import FloatArray, array_field, frozen_array
+from .checks import (
+    check_bool,
+    check_counter_map,
+    check_float,
+    check_float_map,
+    check_int,
+    check_int_tuple,
+    check_optional_str,
+    check_str,
+)
+from .errors import REASON_INVALID, REASON_SHAPE, DecodeError
+from .header import SEQ_LIMIT, Message
+from .modes import BOARD_MODES, HEALTH_STATUSES, LAW_MODES, LAW_ZOH, MODE_SAFE, SAFE_NONE, SAFE_REASONS
+
+JOINTS_PER_BOARD = 2  # a uOmodri board drives two motors
+
+
+def _shape_error(field: str, got: tuple[int, ...], expected: str) -> DecodeError:
+    return DecodeError(f"field {field!r}: got shape {got}, expected {expected}", reason=REASON_SHAPE, field=field)
+
+
+def validate_n_joints(n_joints: int) -> int:
+    """The receiver's n_joints argument; a bad one is a programming error, so ValueError, not DecodeError."""
+    if isinstance(n_joints, bool) or not isinstance(n_joints, int) or n_joints < 1:
+        raise ValueError(f"n_joints: got {n_joints!r}, expected an int >= 1")
+    return n_joints
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
+class BoardState(Message):
+    """One board's own joints at `tick`, published every 40 ticks.
+
+    joint_index maps the board's two motors to indices in the robot joint
+    vector; tau_nm is the torque last commanded; law_seq is the seq of the
+    active FeedbackLaw, or -1 when none is active.
+    """
+
+    KIND = "board_state"
+
+    board_id: int
+    joint_index: tuple[int, int]
+    q_rad: FloatArray = array_field()  # [rad], shape (2,)
+    v_rad_s: FloatArray = array_field()  # [rad/s], shape (2,)
+    tau_nm: FloatArray = array_field()  # [N m], shape (2,)
+    mode: str
+    safe_reason: str
+    law_seq: int
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._set("board_id", check_int(self.board_id, "board_id"))
+        index = check_int_tuple(self.joint_index, "joint_index", length=JOINTS_PER_BOARD)
+        if len(set(index)) != len(index):
+            raise DecodeError(
+                f"field 'joint_index': got {index}, expected distinct joint indices",
+                reason=REASON_INVALID,
+                field="joint_index",
+            )
+        self._set("joint_index", index)
+        for name in ("q_rad", "v_rad_s", "tau_nm"):
+            arr = frozen_array(getattr(self, name), name, ndim=1)
+            if arr.shape != (JOINTS_PER_BOARD,):
+                raise _shape_error(name, arr.shape, f"({JOINTS_PER_BOARD},), one value per board joint")
+            self._set(name, arr)
+        mode = check_str(self.mode, "mode", choices=BOARD_MODES)
+        reason = check_str(self.safe_reason, "safe_reason", choices=SAFE_REASONS)
+        # A SAFE board always says why; any other mode carries no reason.
+        if (mode == MODE_SAFE) != (reason != SAFE_NONE):
+            raise DecodeError(
+                f"field 'safe_reason': got {reason!r} with mode {mode!r}, expected a non-empty reason "
+                f"exactly when mode is {MODE_SAFE!r}",
+                reason=REASON_INVALID,
+                field="safe_reason",
+            )
+        self._set("mode", mode)
+        self._set("safe_reason", reason)
+        self._set("law_seq", check_int(self.law_seq, "law_seq", lo=-1, hi=SEQ_LIMIT - 1))
+
+    def check_n_joints(self, n_joints: int) -> None:
+        n = validate_n_joints(n_joints)
+        if max(self.joint_index) >= n:
+            raise DecodeError(
+                f"field 'joint_index': got {self.joint_index}, expected indices below n_joints = {n}",
+                reason=REASON_SHAPE,
+                field="joint_index",
+            )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
+class Linearization(Message):
+    """Controller output at one state x_k: tau_k = tau(x_k) and A = dtau/dx at x_k.
+
+    x stacks (q, v) for all n joints, shape (2n,); A has shape (n, 2n) with
+    off-diagonal terms included.
+    """
+
+    KIND = "linearization"
+
+    state_tick: int
+    x: FloatArray = array_field()  # [rad, rad/s], shape (2n,)
+    tau_nm: FloatArray = array_field()  # [N m], shape (n,)
+    A: FloatArray = array_field()  # [N m/rad, N m s/rad], shape (n, 2n)
+    controller: str
+    compute_us: float  # [us] controller wall time for this evaluation
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._set("state_tick", check_int(self.state_tick, "state_tick"))
+        x = frozen_array(self.x, "x", ndim=1)
+        if x.shape[0] < 2 or x.shape[0] % 2:
+            raise _shape_error("x", x.shape, "(2n,) with n >= 1: positions then velocities")
+        n = x.shape[0] // 2
+        tau = frozen_array(self.tau_nm, "tau_nm", ndim=1)
+        if tau.shape != (n,):
+            raise _shape_error("tau_nm", tau.shape, f"({n},) = (n,) with n = len(x) / 2")
+        A = frozen_array(self.A, "A", ndim=2)
+        if A.shape != (n, 2 * n):
+            raise _shape_error("A", A.shape, f"({n}, {2 * n}) = (n, 2n) with n = len(tau_nm)")
+        self._set("x", x)
+        self._set("tau_nm", tau)
+        self._set("A", A)
+        self._set("controller", check_str(self.controller, "controller"))
+        self._set("compute_us", check_float(self.compute_us, "compute_us", lo=0.0))
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.tau_nm.shape[0])
+
+    def check_n_joints(self, n_joints: int) -> None:
+        n = validate_n_joints(n_joints)
+        if self.n_joints != n:
+            raise _shape_error("A", self.A.shape, f"({n}, {2 * n}) for n_joints = {n}")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
+class FeedbackLaw(Message):
+    """One board's rows of tau = A x + b, valid from apply_tick, computed from the state at state_tick.
+
+    A_rows has shape (k, 2n): the board's k joints against the full state;
+    b_nm = tau_k - A x_k for those rows.
+    """
+
+    KIND = "feedback_law"
+
+    board_id: int
+    A_rows: FloatArray = array_field()  # [N m/rad, N m s/rad], shape (k, 2n)
+    b_nm: FloatArray = array_field()  # [N m], shape (k,)
+    apply_tick: int
+    state_tick: int
+    mode: str
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._set("board_id", check_int(self.board_id, "board_id"))
+        A = frozen_array(self.A_rows, "A_rows", ndim=2)
+        k, cols = A.shape
+        if cols < 2 or cols % 2:
+            raise _shape_error("A_rows", A.shape, "(k, 2n) with n >= 1: an even column count")
+        if not 1 <= k <= cols // 2:
+            raise _shape_error("A_rows", A.shape, f"(k, {cols}) with 1 <= k <= n = {cols // 2}")
+        b = frozen_array(self.b_nm, "b_nm", ndim=1)
+        if b.shape != (k,):
+            raise _shape_error("b_nm", b.shape, f"({k},) = (k,) with k = A_rows.shape[0]")
+        self._set("A_rows", A)
+        self._set("b_nm", b)
+        state_tick = check_int(self.state_tick, "state_tick")
+        apply_tick = check_int(self.apply_tick, "apply_tick")
+        # A law cannot take effect before the state it was computed from.
+        if apply_tick < state_tick:
+            raise DecodeError(
+                f"field 'apply_tick': got {apply_tick}, expected >= state_tick = {state_tick}",
+                reason=REASON_INVALID,
+                field="apply_tick",
+            )
+        self._set("state_tick", state_tick)
+        self._set("apply_tick", apply_tick)
+        mode = check_str(self.mode, "mode", choices=LAW_MODES)
+        if mode == LAW_ZOH and np.any(A != 0.0):
+            raise DecodeError(
+                "field 'A_rows': got non-zero entries with mode 'zoh', expected A_rows == 0",
+                reason=REASON_INVALID,
+                field="A_rows",
+            )
+        self._set("mode", mode)
+
+    def check_n_joints(self, n_joints: int) -> None:
+        n = validate_n_joints(n_joints)
+        if self.A_rows.shape[1] != 2 * n or self.A_rows.shape[0] > n:
+            raise _shape_error("A_rows", self.A_rows.shape, f"(k, {2 * n}) with k <= {n} for n_joints = {n}")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
+class ArmCommand(Message):
+    """Arm (or re-arm after SAFE) a board with arm=True; disarm it with arm=False."""
+
+    KIND = "arm_command"
+
+    board_id: int
+    arm: bool
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._set("board_id", check_int(self.board_id, "board_id"))
+        self._set("arm", check_bool(self.arm, "arm"))
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
+class Health(Message):
+    """A node's status and counters (e.g. rejections per reason); mode and safe_reason for boards."""
+
+    KIND = "health"
+
+    node: str
+    status: str
+    counters: Mapping[str, int]  # read-only, sorted by key
+    mode: str | None = None
+    safe_reason: str | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._set("node", check_str(self.node, "node"))
+        self._set("status", check_str(self.status, "status", choices=HEALTH_STATUSES))
+        self._set("counters", check_counter_map(self.counters, "counters"))
+        self._set("mode", check_optional_str(self.mode, "mode"))
+        self._set("safe_reason", check_optional_str(self.safe_reason, "safe_reason", choices=SAFE_REASONS))
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
+class Telemetry(Message):
+    """Free-form named numbers from a node; names should carry units (e.g. "latency_us")."""
+
+    KIND = "telemetry"
+
+    node: str
+    values: Mapping[str, float]  # read-only, sorted by key
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._set("node", check_str(self.node, "node"))
+        self._set("values", check_float_map(self.values, "values"))
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (BoardState, Linearization, FeedbackLaw, ArmCommand, Health, Telemetry)

@@ -1,0 +1,39 @@
+"""Closed vocabularies carried in messages: board modes, SAFE reasons, law modes, health statuses."""
+
+from __future__ import annotations
+
+# Board mode (BoardState.mode). IDLE: never armed since boot; ARMED: applying a law; SAFE: latched.
+MODE_IDLE = "idle"
+MODE_ARMED = "armed"
+MODE_SAFE = "safe"
+BOARD_MODES: tuple[str, ...] = (MODE_IDLE, MODE_ARMED, MODE_SAFE)
+
+# Why a board latched SAFE (BoardState.safe_reason). Empty exactly when the mode is not SAFE.
+SAFE_NONE = ""
+SAFE_LAW_TIMEOUT = "law_timeout"  # no valid law within the watchdog timeout
+SAFE_STALE_PEER = "stale_peer"  # a peer's ring state went stale past the threshold
+SAFE_LIMIT = "limit"  # a position, velocity or current limit was violated
+SAFE_DISARMED = "disarmed"  # the linearizer sent ArmCommand(arm=False)
+SAFE_REASONS: tuple[str, ...] = (SAFE_NONE, SAFE_LAW_TIMEOUT, SAFE_STALE_PEER, SAFE_LIMIT, SAFE_DISARMED)
+
+# How the linearizer built a FeedbackLaw (FeedbackLaw.mode).
+LAW_INTERP = "interp"  # A = dtau/dx, the paper's method
+LAW_ZOH = "zoh"  # A = 0: torque held between controller evaluations (the paper's baseline)
+LAW_DIAG = "diag"  # per-joint blocks only: the stock joint-impedance baseline
+LAW_MODES: tuple[str, ...] = (LAW_INTERP, LAW_ZOH, LAW_DIAG)
+
+# Node health (Health.status).
+STATUS_STARTING = "starting"
+STATUS_OK = "ok"
+STATUS_DEGRADED = "degraded"  # running, but counting rejections, overruns or late laws
+STATUS_SAFE = "safe"  # a board holding the safe law
+STATUS_STOPPING = "stopping"
+STATUS_FAULT = "fault"
+HEALTH_STATUSES: tuple[str, ...] = (
+    STATUS_STARTING,
+    STATUS_OK,
+    STATUS_DEGRADED,
+    STATUS_SAFE,
+    STATUS_STOPPING,
+    STATUS_FAULT,
+)
