@@ -13,8 +13,9 @@ $(VENV): pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $(VENV)
 
+# A short version of the paper's sweep: prints a table, writes figures and JSON.
 demo: $(VENV)
-	$(BIN)/vhfi experiment id --kp 100,500,2000,5000 --modes zoh,interp --duration 2 --out out/demo --json out/demo/results.json
+	$(BIN)/vhfi experiment id --kp 100,500,1000,2000,5000 --modes zoh,interp --duration 2 --out out/demo --json out/demo/results.json
 
 test: $(VENV)
 	$(BIN)/python -m pytest -q

@@ -43,7 +43,7 @@ def _percentiles_us(samples_s: list[float]) -> dict[str, float]:
 
 def bench_fused(duration_s: float, kp: float) -> dict:
     cfg = RunConfig(kp=kp, mode="interp", duration_s=duration_s)
-    InProcessExecutor(cfg.replace(duration_s=0.01)).run()  # compile outside the timing
+    InProcessExecutor(cfg.replace(duration_s=0.01, settle_s=0.0)).run()  # compile outside the timing
     executor = InProcessExecutor(cfg)
     start = time.perf_counter()
     traj = executor.run()
@@ -120,6 +120,9 @@ def cmd_bench(args) -> int:
     fused = bench_fused(args.duration, kp=500.0)
     parts = bench_tick_parts(args.ticks)
     lin = bench_linearize(args.samples)
+    parts["other (encoders, segment loop, logging)"] = max(
+        0.0, fused["fused_tick_us"] - parts["mj_step"] - parts["firmware_3_boards_compiled"] - parts["controller_amortized"]
+    )
     result = {**fused, "tick_us": parts, **lin, "machine": machine()}
     table = Table(title="vhfi bench")
     table.add_column("figure")

@@ -75,16 +75,23 @@ def run_with_progress(configs: list[RunConfig], workers: int | None, label: str)
 
 def print_table(records: list[dict], title: str, extra_cols: tuple[str, ...] = ()) -> None:
     table = Table(title=title)
-    for col in ("Kp", "mode", *extra_cols, "pos err p50 [mm]", "p5–p95 [mm]", "vel err p5–p95 [m/s]", "vibration [rad/s]", "aborted"):
-        table.add_column(col, justify="right")
+    for col in ("Kp", "mode", *extra_cols, "pos p50 [mm]", "pos p5–p95 [mm]", "vel p5–p95 [m/s]", "vib [rad/s]", "aborted"):
+        table.add_column(col, justify="right", no_wrap=True)
     for rec in records:
         pe, ve = rec["pos_err_mm"], rec["vel_err"]
+        aborted = "no"
+        if rec["aborted"]:
+            reasons = rec["abort_reason"].split(": ")[-1]
+            aborted = f"at {rec['abort_time_s']:.2f} s ({reasons})"
         table.add_row(
-            f"{rec['kp']:g}", rec["mode"], *[str(rec.get(c, "")) for c in extra_cols],
+            f"{rec['kp']:g}", rec["mode"], *[f"{rec.get(c, ''):g}" if isinstance(rec.get(c), float) else str(rec.get(c, "")) for c in extra_cols],
             f"{pe['p50']:.2f}", f"{pe['p5']:.2f}–{pe['p95']:.2f}", f"{ve['p5']:.3f}–{ve['p95']:.3f}",
-            f"{rec['vibration']:.3f}", f"yes ({rec['abort_reason']})" if rec["aborted"] else "no",
+            f"{rec['vibration']:.3f}", aborted,
         )  # fmt: skip
-    Console().print(table)
+    out = Console()
+    if not out.is_terminal:
+        out = Console(width=140)  # a log file should not wrap the table
+    out.print(table)
 
 
 def cmd_experiment_id(args) -> int:
@@ -98,13 +105,29 @@ def cmd_experiment_id(args) -> int:
     fig2 = figures.position_error_vs_kp(results, out / "fig2_position_error_vs_kp.png")
     fig3 = figures.velocity_error_over_time(results, args.fig3_kp, out / f"fig3_velocity_error_kp{args.fig3_kp:g}.png")
     records = [r.record for r in results]
+    # Also show Fig. 3 at the lowest swept gain where zoh lost stability, wherever that lies.
+    onset = first_unstable_kp(records)
+    fig3_onset = None
+    if onset is not None and onset != args.fig3_kp:
+        fig3_onset = figures.velocity_error_over_time(results, onset, out / f"fig3_velocity_error_kp{onset:g}.png")
     print_table(records, f"ID experiment, {base.profile.name} profile, {args.duration:g} s per run")
     payload = {"experiment": "id", "profile": base.profile.name, "runs": records,
-               "figures": [str(p) for p in (fig2, fig3) if p is not None]}  # fmt: skip
+               "zoh_unstable_from_kp": onset,
+               "figures": [str(p) for p in (fig2, fig3, fig3_onset) if p is not None]}  # fmt: skip
     if args.json:
         _write_json(args.json, payload)
     console.print(f"figures in {out}/")
     return 0
+
+
+def first_unstable_kp(records: list[dict]) -> float | None:
+    """Lowest Kp where zoh aborted or vibrated more than 3x interp at the same Kp."""
+    interp = {r["kp"]: r for r in records if r["mode"] == "interp"}
+    for rec in sorted((r for r in records if r["mode"] == "zoh"), key=lambda r: r["kp"]):
+        ref = interp.get(rec["kp"])
+        if rec["aborted"] or (ref is not None and rec["vibration"] > 3 * ref["vibration"]):
+            return rec["kp"]
+    return None
 
 
 # The estimated parameters and the values the sensitivity sweep visits.
