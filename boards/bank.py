@@ -71,7 +71,9 @@ class BoardBank:
         self.local_ids = np.array(ids, dtype=np.int64)
         self.mem = memory if memory is not None else FirmwareMemory.allocate(cfg)
         self._args = self.mem.as_args()
-        self.rejected: dict[int, collections.Counter] = {b: collections.Counter() for b in ids}
+        # Every board of the ring, local or not: a bad law addressed to a
+        # remote board is still counted, never raised.
+        self.rejected: dict[int, collections.Counter] = {b: collections.Counter() for b in range(cfg.n_boards)}
 
     # -- boundary -----------------------------------------------------------
     def install_law(self, board_id: int, A_rows, b_nm, apply_tick: int, seq: int, state_tick: int = -1) -> bool:
@@ -97,8 +99,11 @@ class BoardBank:
 
     def _law_problem(self, board_id, A_rows, b_nm, apply_tick, seq):
         S = self.cfg.n_state
-        A_rows = np.asarray(A_rows)
-        b_nm = np.asarray(b_nm)
+        try:
+            A_rows = np.asarray(A_rows)
+            b_nm = np.asarray(b_nm)
+        except (ValueError, TypeError) as exc:
+            return "shape", f"A_rows/b are not rectangular arrays: {exc}"
         if A_rows.shape != (2, S) or b_nm.shape != (2,):
             return "shape", f"expected A_rows (2, {S}) and b (2,), got {A_rows.shape} and {b_nm.shape}"
         if A_rows.dtype.kind not in "fi" or b_nm.dtype.kind not in "fi":
@@ -156,14 +161,16 @@ class BoardBank:
 
     def published(self, board_id: int) -> tuple[int, np.ndarray, np.ndarray]:
         """(tick, q_rad (2,), v_rad_s (2,)) of the board's last 1 kHz publication."""
+        self._check_board(board_id)
         pub = self.mem.pub_x[board_id]
         return int(self.mem.status[board_id, F_PUB_TICK]), pub[:2].copy(), pub[2:].copy()
 
     def torque_nm(self, board_id: int) -> np.ndarray:
+        self._check_board(board_id)
         return self.mem.tau_cmd_nm[board_id].copy()
 
     def _check_board(self, board_id) -> None:
-        if not isinstance(board_id, (int, np.integer)) or not 0 <= board_id < self.cfg.n_boards:
+        if isinstance(board_id, bool) or not isinstance(board_id, (int, np.integer)) or not 0 <= board_id < self.cfg.n_boards:
             raise FirmwareConfigError(f"unknown board {board_id!r}; valid boards: 0..{self.cfg.n_boards - 1}")
 
 

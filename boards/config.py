@@ -80,6 +80,13 @@ class FirmwareConfig:
                 f"0..{self.n_joints - 1} exactly once"
             )
 
+        ring_delay = self.hop_ticks * (self.n_boards - 1)
+        if self.peer_stale_ticks <= ring_delay:
+            raise FirmwareConfigError(
+                f"peer_stale_ticks={self.peer_stale_ticks} must exceed the ring's own delay "
+                f"hop_ticks * (n_boards - 1) = {ring_delay}, or a healthy ring would latch stale_peer"
+            )
+
     @property
     def n_boards(self) -> int:
         return len(self.joint_index)

@@ -149,7 +149,7 @@ def board_tick(
         st[b, F_LAW_SEQ] = st[b, F_PEND_SEQ]
         st[b, F_LAW_STATE_TICK] = st[b, F_PEND_STATE_TICK]
         st[b, F_N_SWAPS] += 1
-        changed = True
+        # The new law is first evaluated on the decimation grid, like any other.
 
     if st[b, F_MODE] == ARMED:
         reason = REASON_NONE
@@ -170,7 +170,7 @@ def board_tick(
             st[b, F_N_LATCH] += 1
             changed = True
 
-    # 4. Torque, every D ticks (or at once when the mode just changed).
+    # 4. Torque, every D ticks, or at once when the mode just changed.
     if changed or k % ip[P_DECIMATION] == 0:
         if st[b, F_MODE] == ARMED and st[b, F_LAW_ACTIVE] == 1:
             t0 = law_b[b, 0]
