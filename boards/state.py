@@ -52,12 +52,19 @@ P_N_BOARDS, P_HOP, P_DECIMATION, P_PUBLISH, P_LAW_TIMEOUT, P_PEER_STALE, P_SAFE_
 P_DT, P_ALPHA, P_TAU_MAX, P_SAFE_KD, P_V_LIMIT = range(5)
 
 
+def ring_slots(hop_ticks: int) -> int:
+    """Slots per ring link."""
+    return hop_ticks + 2
+
+
 @dataclasses.dataclass
 class FirmwareMemory:
     """All boards' firmware state; row b belongs to board b.
 
-    ``link_*[b]`` is board b's outgoing ring link to its successor, with H + 1
-    slots so a frame written this tick never overwrites the one being read.
+    ``link_*[b]`` is board b's outgoing ring link to its successor, with
+    H + 2 slots: board b writes slot k mod (H+2) while its successor reads the
+    frame of tick k − H. In the fleet a successor may lag by one tick, so the
+    slot it reads must survive one more write than in lockstep order.
     """
 
     int_params: np.ndarray
@@ -73,9 +80,9 @@ class FirmwareMemory:
     law_b: np.ndarray  # (B, 2)
     pend_A: np.ndarray  # (B, 2, 2n) the other buffer
     pend_b: np.ndarray  # (B, 2)
-    link_x: np.ndarray  # (B, H+1, 2n)
-    link_tick: np.ndarray  # (B, H+1, B) stamps carried by the frame
-    link_sent: np.ndarray  # (B, H+1) tick each frame was sent, -1 if none
+    link_x: np.ndarray  # (B, H+2, 2n)
+    link_tick: np.ndarray  # (B, H+2, B) stamps carried by the frame
+    link_sent: np.ndarray  # (B, H+2) tick each frame was sent, -1 if none
     pub_x: np.ndarray  # (B, 4): q0, q1, v0, v1 at the last publish tick
 
     @classmethod
@@ -113,9 +120,9 @@ class FirmwareMemory:
             law_b=np.zeros((B, 2)),
             pend_A=np.zeros((B, 2, S)),
             pend_b=np.zeros((B, 2)),
-            link_x=np.zeros((B, H + 1, S)),
-            link_tick=np.full((B, H + 1, B), -1, dtype=np.int64),
-            link_sent=np.full((B, H + 1), -1, dtype=np.int64),
+            link_x=np.zeros((B, ring_slots(H), S)),
+            link_tick=np.full((B, ring_slots(H), B), -1, dtype=np.int64),
+            link_sent=np.full((B, ring_slots(H)), -1, dtype=np.int64),
             pub_x=np.zeros((B, 4)),
         )
 

@@ -64,9 +64,14 @@ from .state import (
 def board_tick(
     b, k, enc_rad,
     ip, fp, jidx, st, q_prev, v_est, known_x, known_tick, tau_cmd,
-    law_A, law_b, pend_A, pend_b, link_x, link_tick, link_sent, pub_x,
+    law_A, law_b, pend_A, pend_b, pub_x,
+    in_x, in_tick, in_sent, out_x, out_tick, out_sent,
 ):  # fmt: skip
-    """Advance board ``b`` through tick ``k``; enc_rad holds every joint's encoder angle."""
+    """Advance board ``b`` through tick ``k``; enc_rad holds every joint's encoder angle.
+
+    ``in_*`` is the link from the ring predecessor, ``out_*`` the link to the
+    successor; each has S = H + 2 slots (see FirmwareMemory).
+    """
     n_boards = ip[P_N_BOARDS]
     hop = ip[P_HOP]
     n = known_x.shape[1] // 2
@@ -94,25 +99,27 @@ def board_tick(
 
     # 2. Ring: merge the predecessor's frame sent at k - H, then send ours.
     if n_boards > 1:
-        pred = (b - 1 + n_boards) % n_boards
-        slot_r = (k - hop) % (hop + 1)
-        if link_sent[pred, slot_r] == k - hop:
+        n_slots = in_sent.shape[0]
+        slot_r = (k - hop) % n_slots
+        if in_sent[slot_r] == k - hop:
             for src in range(n_boards):
-                stamp = link_tick[pred, slot_r, src]
+                stamp = in_tick[slot_r, src]
                 if src != b and stamp > known_tick[b, src]:
                     s0 = jidx[src, 0]
                     s1 = jidx[src, 1]
-                    known_x[b, s0] = link_x[pred, slot_r, s0]
-                    known_x[b, s1] = link_x[pred, slot_r, s1]
-                    known_x[b, n + s0] = link_x[pred, slot_r, n + s0]
-                    known_x[b, n + s1] = link_x[pred, slot_r, n + s1]
+                    known_x[b, s0] = in_x[slot_r, s0]
+                    known_x[b, s1] = in_x[slot_r, s1]
+                    known_x[b, n + s0] = in_x[slot_r, n + s0]
+                    known_x[b, n + s1] = in_x[slot_r, n + s1]
                     known_tick[b, src] = stamp
-        slot_w = k % (hop + 1)
+        slot_w = k % n_slots
+        # Stamp last: a reader that sees out_sent == k sees the whole frame.
+        out_sent[slot_w] = -1
         for s in range(2 * n):
-            link_x[b, slot_w, s] = known_x[b, s]
+            out_x[slot_w, s] = known_x[b, s]
         for src in range(n_boards):
-            link_tick[b, slot_w, src] = known_tick[b, src]
-        link_sent[b, slot_w] = k
+            out_tick[slot_w, src] = known_tick[b, src]
+        out_sent[slot_w] = k
 
     if k % ip[P_PUBLISH] == 0:
         pub_x[b, 0] = qa
@@ -198,12 +205,18 @@ def boards_tick(
     ip, fp, jidx, st, q_prev, v_est, known_x, known_tick, tau_cmd,
     law_A, law_b, pend_A, pend_b, link_x, link_tick, link_sent, pub_x,
 ):  # fmt: skip
-    """Tick every board listed in ``local`` and write their torques into tau_out (per joint)."""
+    """Tick every board listed in ``local`` and write their torques into tau_out (per joint).
+
+    All links live in one (B, S, ...) array here; row b is board b's outgoing link.
+    """
+    n_boards = ip[P_N_BOARDS]
     for i in range(local.shape[0]):
         b = local[i]
+        pred = (b - 1 + n_boards) % n_boards
         board_tick(
             b, k, enc_rad, ip, fp, jidx, st, q_prev, v_est, known_x, known_tick, tau_cmd,
-            law_A, law_b, pend_A, pend_b, link_x, link_tick, link_sent, pub_x,
+            law_A, law_b, pend_A, pend_b, pub_x,
+            link_x[pred], link_tick[pred], link_sent[pred], link_x[b], link_tick[b], link_sent[b],
         )  # fmt: skip
         tau_out[jidx[b, 0]] = tau_cmd[b, 0]
         tau_out[jidx[b, 1]] = tau_cmd[b, 1]
