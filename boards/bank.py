@@ -18,6 +18,7 @@ from .state import (
     ARM_ARM,
     ARM_DISARM,
     F_ARM_REQ,
+    F_ARM_TICK,
     F_LAST_TICK,
     F_LAW_ACTIVE,
     F_LAW_SEQ,
@@ -118,14 +119,20 @@ class BoardBank:
             return "stale_seq", f"seq {seq!r} is not newer than {newest}"
         return None
 
-    def request_arm(self, board_id: int) -> None:
-        """Arm (or re-arm after SAFE) at the next tick; a fresh law must follow."""
+    def request_arm(self, board_id: int, at_tick: int = 0) -> None:
+        """Arm (or re-arm after SAFE) at the first tick >= at_tick; a fresh law must follow.
+
+        A tick lets both executors arm at the same tick whatever the transport did.
+        """
         self._check_board(board_id)
+        self.mem.status[board_id, F_ARM_TICK] = int(at_tick)
         self.mem.status[board_id, F_ARM_REQ] = ARM_ARM
 
-    def request_disarm(self, board_id: int) -> None:
+    def request_disarm(self, board_id: int, at_tick: int = 0) -> None:
         self._check_board(board_id)
+        self.mem.status[board_id, F_ARM_TICK] = int(at_tick)
         self.mem.status[board_id, F_ARM_REQ] = ARM_DISARM
+
 
     def count_rejection(self, board_id: int, reason: str) -> None:
         """Count input that was rejected before it reached the bank (e.g. undecodable)."""

@@ -43,8 +43,9 @@ ARM_NONE, ARM_ARM, ARM_DISARM = 0, 1, 2
     F_LAW_STATE_TICK,
     F_PEND_STATE_TICK,
     F_LAST_TICK,
-) = range(18)
-N_FIELDS = 18
+    F_ARM_TICK,
+) = range(19)
+N_FIELDS = 19
 
 # Integer parameters handed to the compiled tick.
 P_N_BOARDS, P_HOP, P_DECIMATION, P_PUBLISH, P_LAW_TIMEOUT, P_PEER_STALE, P_SAFE_ZERO = range(7)

@@ -21,6 +21,7 @@ from .state import (
     ARM_NONE,
     ARMED,
     F_ARM_REQ,
+    F_ARM_TICK,
     F_INIT,
     F_LAST_SWAP,
     F_LAST_TICK,
@@ -131,6 +132,8 @@ def board_tick(
     # 3. Arm requests, the double-buffered swap, the watchdog.
     changed = False
     req = st[b, F_ARM_REQ]
+    if k < st[b, F_ARM_TICK]:
+        req = ARM_NONE  # an arm request waits for its tick
     if req == ARM_ARM:
         # Re-arming never revives an old law: b was computed for an old state.
         st[b, F_MODE] = ARMED
@@ -143,7 +146,8 @@ def board_tick(
         st[b, F_REASON] = REASON_DISARMED
         st[b, F_LAW_ACTIVE] = 0
         changed = True
-    st[b, F_ARM_REQ] = ARM_NONE
+    if req != ARM_NONE:
+        st[b, F_ARM_REQ] = ARM_NONE
 
     if st[b, F_PEND_VALID] == 1 and k >= st[b, F_PEND_APPLY]:
         for r in range(2):

@@ -56,7 +56,8 @@ def make_controller(cfg: RunConfig) -> TorqueController:
 
         model = pinocchio_model(cfg.urdf_path)
         reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane, model=model)
-        return InverseDynamicsController(kp=cfg.kp, kd_rule=cfg.kd_rule, reference=reference, model=model)
+        return InverseDynamicsController(kp=cfg.kp, kd_rule=cfg.kd_rule, reference=reference, model=model,
+                                         rate_hz=cfg.controller_rate_hz)
     raise ConfigError(f"unknown controller {cfg.controller!r}")
 
 
@@ -80,6 +81,7 @@ class InProcessExecutor:
         # Laws on the host link: they reach the boards' pending buffer when
         # due, so a law in flight never overwrites one about to swap in.
         self.in_flight: collections.deque = collections.deque()
+        self.armed = False
 
     def assemble_published_state(self) -> int:
         """x from the boards' last publications; returns their common tick."""
@@ -107,7 +109,11 @@ class InProcessExecutor:
         while self.in_flight and self.in_flight[0][1][0].apply_tick <= last_tick:
             seq, laws = self.in_flight.popleft()
             for law in laws:
+                if not self.armed:
+                    # The linearizer arms each board for the tick its first law applies.
+                    self.bank.request_arm(law.board_id, at_tick=law.apply_tick)
                 self.bank.install_law(law.board_id, law.A_rows, law.b_nm, law.apply_tick, seq, law.state_tick)
+            self.armed = True
 
     def run(self, progress=None) -> Trajectory:
         """Run cfg.duration_s; ``progress(done_ticks, total_ticks)`` is called now and then."""
@@ -125,8 +131,6 @@ class InProcessExecutor:
         evaluations = 0
 
         self.loop.run(0, 1)  # tick 0: first publication
-        for b in range(fw.n_boards):
-            self.bank.request_arm(b)
         k, i = 0, 0
         while True:
             # Tick k has run, so the plant is at tick k + 1.

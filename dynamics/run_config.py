@@ -29,6 +29,7 @@ class RunConfig:
     profile: PlantProfile = PlantProfile()
     safety: SafetyParams = SafetyParams()
     board_map: BoardMap = BoardMap()
+    controller_rate_hz: float = 500.0  # the paper's ID rate
     latency_ticks: int = 40  # L: Pi <-> board link, 1 ms
     decimation: int = 1  # D: law evaluated at 40 kHz / D
     hop_ticks: int = 1  # H: ring hop
@@ -55,12 +56,28 @@ class RunConfig:
             raise ConfigError(f"settle_s must be in [0, duration_s={self.duration_s}), got {self.settle_s!r}")
         if isinstance(self.latency_ticks, bool) or not isinstance(self.latency_ticks, int) or self.latency_ticks < 1:
             raise ConfigError(f"host-link latency L must be an integer >= 1 tick, got {self.latency_ticks!r}")
-        self.firmware_config()  # validates D, H, filter
+        period = TICK_HZ / self.controller_rate_hz if self.controller_rate_hz > 0 else 0.0
+        publish = self.firmware_config().publish_every_ticks
+        if not (period >= publish and abs(period - round(period)) < 1e-9 and round(period) % publish == 0):
+            raise ConfigError(
+                f"controller_rate_hz={self.controller_rate_hz} must give a period that is a whole multiple of "
+                f"the {publish}-tick state publication (e.g. 1000, 500, 250, 200 Hz)"
+            )
         find_bolt_urdf(self.urdf_path)  # a missing URDF fails here, not mid-run
 
     @property
     def n_ticks(self) -> int:
         return int(round(self.duration_s * TICK_HZ))
+
+    @property
+    def controller_period_ticks(self) -> int:
+        return int(round(TICK_HZ / self.controller_rate_hz))
+
+    @property
+    def last_tick(self) -> int:
+        """The last tick a run executes: runs end on a publication tick."""
+        publish = self.firmware_config().publish_every_ticks
+        return (self.n_ticks // publish) * publish
 
     def firmware_config(self) -> FirmwareConfig:
         s = self.safety

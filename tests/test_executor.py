@@ -40,8 +40,6 @@ def test_compiled_loop_equals_python_reference_loop(mode):
 def test_torque_acts_one_tick_later():
     ex = InProcessExecutor(short())
     ex.loop.run(0, 1)
-    for b in range(3):
-        ex.bank.request_arm(b)
     ex.control_step(0)
     ex.deliver_laws(60)
     ex.loop.run(1, 60)  # the law (L = 40) is active from tick 40
@@ -55,8 +53,6 @@ def test_torque_acts_one_tick_later():
 def test_law_swaps_in_at_state_tick_plus_latency():
     ex = InProcessExecutor(short(latency_ticks=40))
     ex.loop.run(0, 1)
-    for b in range(3):
-        ex.bank.request_arm(b)
     ex.control_step(0)
     ex.deliver_laws(40)
     ex.loop.run(1, 39)  # ticks 1..39
@@ -71,7 +67,8 @@ def test_run_logs_at_1khz_and_arms_all_boards():
     assert np.allclose(np.diff(traj.t_s), 1e-3)
     assert not traj.aborted
     assert traj.controller_evaluations == pytest.approx(0.3 * 500, abs=1)
-    assert np.all(traj.board_mode[5:] == 1)  # armed
+    assert np.all(traj.board_mode[:1] == 0)  # idle until the first law applies at tick 40
+    assert np.all(traj.board_mode[1:] == 1)  # armed from then on
 
 
 def test_fused_loop_rejects_nothing_silently():

@@ -1,0 +1,141 @@
+"""Acquire/release int64 loads and stores, and polite waiting, for compiled loops.
+
+Two processes share plain memory; the counters that say "tick k is written"
+must be ordered with the data they guard. These intrinsics emit LLVM atomic
+loads (acquire) and stores (release) on one int64 array element.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+
+import numba
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+
+@intrinsic
+def load_acquire(typingctx, arr, idx):
+    """arr[idx] with acquire ordering (int64 arrays)."""
+    if not (isinstance(arr, types.Array) and arr.dtype == types.int64):
+        return None
+    sig = types.int64(arr, idx)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
+        return builder.load_atomic(ptr, "acquire", 8)
+
+    return sig, codegen
+
+
+@intrinsic
+def store_release(typingctx, arr, idx, value):
+    """arr[idx] = value, sequentially consistent (int64 arrays).
+
+    seq_cst rather than plain release: the futex hand-off below needs the
+    store of the counter and the load of the sleeper count to be ordered.
+    """
+    if not (isinstance(arr, types.Array) and arr.dtype == types.int64):
+        return None
+    sig = types.void(arr, idx, value)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
+        val = context.cast(builder, args[2], signature.args[2], types.int64)
+        builder.store_atomic(val, ptr, "seq_cst", 8)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def fetch_add(typingctx, arr, idx, value):
+    """Atomically arr[idx] += value; returns the old value (int64 arrays, seq_cst)."""
+    if not (isinstance(arr, types.Array) and arr.dtype == types.int64):
+        return None
+    sig = types.int64(arr, idx, value)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
+        val = context.cast(builder, args[2], signature.args[2], types.int64)
+        return builder.atomic_rmw("add", ptr, val, "seq_cst")
+
+    return sig, codegen
+
+
+_libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=False)
+sched_yield = _libc.sched_yield
+sched_yield.argtypes = []
+sched_yield.restype = ctypes.c_int
+
+import platform
+
+# futex(2) on the shared counters: a waiter sleeps in the kernel until the
+# writer's wake, so a 2-core machine is never eaten by spinning processes.
+SYS_FUTEX = {"x86_64": 202, "aarch64": 98}.get(platform.machine(), 202)
+FUTEX_WAIT, FUTEX_WAKE = 0, 1  # shared (not PRIVATE): the memory is mapped by several processes
+_syscall = _libc.syscall
+_syscall.argtypes = [ctypes.c_long] * 7
+_syscall.restype = ctypes.c_long
+
+SPIN_CHECKS = 64  # a µs of checks first
+YIELD_CHECKS = 64  # then tens of µs of yielding: most hand-offs end here
+FUTEX_TIMEOUT_NS = 1_000_000  # wake up once a millisecond regardless, to look at the stop flag
+
+
+WAIT_OK, WAIT_STOP, WAIT_TIMEOUT = 0, 1, 2
+
+
+@numba.njit(nogil=True)
+def publish(arr, sleepers, idx, value):
+    """arr[idx] = value, then wake its sleepers, if any (a syscall only when needed)."""
+    store_release(arr, idx, value)
+    if load_acquire(sleepers, idx) > 0:
+        _syscall(SYS_FUTEX, arr.ctypes.data + 8 * idx, FUTEX_WAKE, 0x7FFFFFFF, 0, 0, 0)
+
+
+@numba.njit(nogil=True)
+def wait_at_least(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timespec):
+    """Block until arr[idx] >= target. Returns WAIT_OK, WAIT_STOP or WAIT_TIMEOUT.
+
+    Three stages, so a 2-core machine running more processes than cores is
+    never eaten by spinning: SPIN_CHECKS plain checks, then YIELD_CHECKS
+    sched_yield calls (a hand-off between running processes takes a few µs),
+    then futex sleeps of at most 1 ms each on the counter's low 32 bits, at
+    most max_sleeps of them, so the caller can check whether its peer is still
+    alive. ``timespec`` is an int64[2] scratch array.
+    """
+    n = 0
+    sleeps = 0
+    addr = arr.ctypes.data + 8 * idx
+    while True:
+        value = load_acquire(arr, idx)
+        if value >= target:
+            return WAIT_OK
+        if load_acquire(stop, stop_idx) != 0:
+            return WAIT_STOP
+        n += 1
+        if n < SPIN_CHECKS:
+            continue
+        if n < SPIN_CHECKS + YIELD_CHECKS:
+            sched_yield()
+            continue
+        fetch_add(sleepers, idx, 1)
+        value = load_acquire(arr, idx)
+        if value < target:
+            timespec[0] = 0
+            timespec[1] = FUTEX_TIMEOUT_NS
+            # Returns at once if the counter moved since `value` was read: no lost wake-up.
+            _syscall(SYS_FUTEX, addr, FUTEX_WAIT, value & 0xFFFFFFFF, timespec.ctypes.data, 0, 0)
+        fetch_add(sleepers, idx, -1)
+        sleeps += 1
+        if sleeps >= max_sleeps:
+            return WAIT_TIMEOUT

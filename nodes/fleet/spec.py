@@ -1,0 +1,367 @@
+"""The declarative fleet file (TOML, in the manner of a dora dataflow), validated on load."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from vhfi.schema.errors import KeyExprError, VhfiError
+from vhfi.schema.keys import check_name
+
+KINDS: tuple[str, ...] = ("plant", "board", "controller", "linearizer", "monitor")
+RESTART_POLICIES: tuple[str, ...] = ("never", "on-failure", "always")
+CLOCKS: tuple[str, ...] = ("lockstep", "realtime")
+
+TOP_LEVEL_TABLES: tuple[str, ...] = ("fleet", "run", "node")
+FLEET_FIELDS: tuple[str, ...] = (
+    "name", "robot", "clock", "duration_s", "health_timeout_s", "stop_grace_s", "zenoh_listen",
+)
+NODE_FIELDS: tuple[str, ...] = (
+    "id", "kind", "host", "restart", "max_restarts", "stop_order", "depends_on", "args",
+)
+FLEET_REQUIRED: tuple[str, ...] = ("name", "robot")
+NODE_REQUIRED: tuple[str, ...] = ("id", "kind")
+
+DEFAULT_HOST = "local"
+# Nodes without a stop_order stop after every node that has a smaller, explicit one.
+DEFAULT_STOP_ORDER = 100
+
+_FLEET_NAME = re.compile(r"[a-z0-9-]+")
+_NODE_ID = re.compile(r"[a-z0-9_-]+")
+
+
+class FleetSpecError(VhfiError, ValueError):
+    """A fleet file is invalid; the message names the file, the node and the field."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the fleet: what to run, where, and how to supervise it."""
+
+    id: str
+    kind: str
+    host: str = DEFAULT_HOST
+    restart: str = "never"
+    max_restarts: int = 3
+    stop_order: int = DEFAULT_STOP_ORDER
+    depends_on: tuple[str, ...] = ()
+    args: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}), hash=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain, JSON-serialisable copy (args thawed)."""
+        return {f.name: _thaw(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+@dataclass(frozen=True)
+class FleetSpec:
+    """A whole fleet file; `nodes` keep the file's order."""
+
+    name: str
+    robot: str
+    nodes: tuple[NodeSpec, ...]
+    clock: str = "lockstep"
+    duration_s: float = 5.0  # [s] of simulated (lockstep) or wall (realtime) time
+    health_timeout_s: float = 10.0  # [s] from spawn to the ready file
+    stop_grace_s: float = 2.0  # [s] between SIGTERM and SIGKILL
+    zenoh_listen: str = "tcp/127.0.0.1:7447"
+    run: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}), hash=False)
+    source: str = "<fleet>"  # the file it came from, for error messages
+
+    def node(self, node_id: str) -> NodeSpec:
+        for n in self.nodes:
+            if n.id == node_id:
+                return n
+        raise FleetSpecError(f"{self.source}: no node {node_id!r}; nodes: {', '.join(self.node_ids())}")
+
+    def node_ids(self) -> tuple[str, ...]:
+        return tuple(n.id for n in self.nodes)
+
+    def nodes_for_host(self, label: str) -> tuple[NodeSpec, ...]:
+        """The nodes a launcher on host `label` runs, in file order."""
+        return tuple(n for n in self.nodes if n.host == label)
+
+    def hosts(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(n.host for n in self.nodes))
+
+    def start_order(self) -> tuple[NodeSpec, ...]:
+        """Topological by depends_on; among nodes whose dependencies are met, file order wins."""
+        placed: set[str] = set()
+        order: list[NodeSpec] = []
+        remaining = list(self.nodes)
+        while remaining:
+            nxt = next((n for n in remaining if placed.issuperset(n.depends_on)), None)
+            if nxt is None:  # only reachable by constructing a FleetSpec by hand
+                raise FleetSpecError(f"{self.source}: depends_on forms a cycle among "
+                                     f"{', '.join(n.id for n in remaining)}")
+            order.append(nxt)
+            placed.add(nxt.id)
+            remaining.remove(nxt)
+        return tuple(order)
+
+    def stop_sequence(self) -> tuple[NodeSpec, ...]:
+        """By stop_order (lower first), then reverse start order: dependents stop before what they need."""
+        rank = {n.id: i for i, n in enumerate(self.start_order())}
+        return tuple(sorted(self.nodes, key=lambda n: (n.stop_order, -rank[n.id])))
+
+    def with_overrides(self, *, clock: str | None = None, duration_s: float | None = None) -> FleetSpec:
+        """The CLI's --clock and --duration, validated as the file's own fields are."""
+        where = f"{self.source}: command line"
+        if clock is not None and clock not in CLOCKS:
+            raise FleetSpecError(f"{where}: clock {clock!r} is not valid; expected one of: {', '.join(CLOCKS)}")
+        if duration_s is not None and not (_is_number(duration_s) and duration_s > 0):
+            raise FleetSpecError(f"{where}: duration {duration_s!r} is not valid; expected a number > 0 [s]")
+        return dataclasses.replace(
+            self,
+            clock=self.clock if clock is None else clock,
+            duration_s=self.duration_s if duration_s is None else float(duration_s),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: _thaw(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "nodes"}
+        d["nodes"] = [n.to_dict() for n in self.nodes]
+        return d
+
+
+def load_fleet(path: str | Path) -> FleetSpec:
+    """Read and validate a fleet file; every problem raises FleetSpecError naming file, node and field."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise FleetSpecError(f"{p}: cannot read the fleet file: {exc.strerror or exc}") from exc
+    return loads_fleet(text, source=str(p))
+
+
+def loads_fleet(text: str, source: str = "<string>") -> FleetSpec:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise FleetSpecError(f"{source}: not valid TOML: {exc}") from exc
+    return parse_fleet(data, source)
+
+
+def parse_fleet(data: Mapping[str, Any], source: str = "<fleet>") -> FleetSpec:
+    """Validate an already-parsed TOML document."""
+    _check_known(data, TOP_LEVEL_TABLES, f"{source}: top level", "table")
+    fleet = data.get("fleet")
+    if not isinstance(fleet, dict):
+        raise FleetSpecError(f"{source}: missing the [fleet] table (fields: {', '.join(FLEET_FIELDS)})")
+    run = data.get("run", {})
+    if not isinstance(run, dict):
+        raise FleetSpecError(f"{source}: [run] must be a table of run parameters, got {_tname(run)}")
+    raw_nodes = data.get("node")
+    if not isinstance(raw_nodes, list) or not raw_nodes or not all(isinstance(n, dict) for n in raw_nodes):
+        raise FleetSpecError(f"{source}: expected one or more [[node]] tables")
+
+    fields = _parse_fleet_table(fleet, f"{source}: [fleet]")
+    nodes = tuple(_parse_node(raw, i, source) for i, raw in enumerate(raw_nodes))
+    _check_fleet_shape(nodes, source)
+    return FleetSpec(nodes=nodes, run=_freeze(run), source=source, **fields)
+
+
+def _parse_fleet_table(t: dict[str, Any], where: str) -> dict[str, Any]:
+    _check_known(t, FLEET_FIELDS, where, "field")
+    _check_required(t, FLEET_REQUIRED, where)
+    out: dict[str, Any] = {}
+    out["name"] = _pattern(t, "name", _FLEET_NAME, "[a-z0-9-]+", where)
+    robot = _string(t, "robot", where)
+    try:
+        out["robot"] = check_name(robot, "robot")
+    except KeyExprError as exc:
+        raise FleetSpecError(f"{where}: field 'robot': {exc}") from exc
+    if "clock" in t:
+        out["clock"] = _choice(t, "clock", CLOCKS, where)
+    for name in ("duration_s", "health_timeout_s", "stop_grace_s"):
+        if name in t:
+            out[name] = _positive(t, name, where)
+    if "zenoh_listen" in t:
+        ep = _string(t, "zenoh_listen", where)
+        if "/" not in ep:
+            raise FleetSpecError(f"{where}: field 'zenoh_listen': got {ep!r}, expected a Zenoh endpoint "
+                                 f"such as 'tcp/127.0.0.1:7447'")
+        out["zenoh_listen"] = ep
+    return out
+
+
+def _parse_node(t: dict[str, Any], index: int, source: str) -> NodeSpec:
+    raw_id = t.get("id")
+    where = f"{source}: node {raw_id!r}" if isinstance(raw_id, str) else f"{source}: [[node]] #{index + 1}"
+    _check_known(t, NODE_FIELDS, where, "field")
+    _check_required(t, NODE_REQUIRED, where)
+    node_id = _pattern(t, "id", _NODE_ID, "[a-z0-9_-]+", where)
+    out: dict[str, Any] = {"id": node_id, "kind": _choice(t, "kind", KINDS, where)}
+    if "host" in t:
+        host = _string(t, "host", where)
+        if not host.strip():
+            raise FleetSpecError(f"{where}: field 'host': expected a non-empty host label")
+        out["host"] = host
+    if "restart" in t:
+        out["restart"] = _choice(t, "restart", RESTART_POLICIES, where)
+    if "max_restarts" in t:
+        out["max_restarts"] = _integer(t, "max_restarts", where, minimum=0)
+    if "stop_order" in t:
+        out["stop_order"] = _integer(t, "stop_order", where)
+    if "depends_on" in t:
+        deps = t["depends_on"]
+        if not isinstance(deps, list) or not all(isinstance(d, str) for d in deps):
+            raise FleetSpecError(f"{where}: field 'depends_on': expected a list of node ids, got {deps!r}")
+        if len(set(deps)) != len(deps):
+            raise FleetSpecError(f"{where}: field 'depends_on': lists a node twice: {deps!r}")
+        out["depends_on"] = tuple(deps)
+    if "args" in t:
+        if not isinstance(t["args"], dict):
+            raise FleetSpecError(f"{where}: field 'args': expected a table, got {_tname(t['args'])}")
+        out["args"] = _freeze(t["args"])
+    if out["kind"] == "board":
+        args = out.get("args", {})
+        bid = args.get("board_id")
+        if isinstance(bid, bool) or not isinstance(bid, int) or bid < 0:
+            got = "it is missing" if "board_id" not in args else f"got {bid!r}"
+            raise FleetSpecError(f"{where}: field 'args.board_id': a board node needs an int >= 0; {got}")
+    return NodeSpec(**out)
+
+
+def _check_fleet_shape(nodes: tuple[NodeSpec, ...], source: str) -> None:
+    ids = [n.id for n in nodes]
+    seen: set[str] = set()
+    for n in nodes:
+        if n.id in seen:
+            raise FleetSpecError(f"{source}: node {n.id!r}: field 'id': duplicate node id (ids must be unique)")
+        seen.add(n.id)
+    for n in nodes:
+        for d in n.depends_on:
+            if d == n.id:
+                raise FleetSpecError(f"{source}: node {n.id!r}: field 'depends_on': a node cannot depend on itself")
+            if d not in seen:
+                raise FleetSpecError(f"{source}: node {n.id!r}: field 'depends_on': unknown node {d!r}; "
+                                     f"valid ids: {', '.join(ids)}")
+    cycle = _find_cycle(nodes)
+    if cycle:
+        raise FleetSpecError(f"{source}: node {cycle[0]!r}: field 'depends_on': dependency cycle "
+                             f"{' -> '.join(cycle)}")
+    plants = [n.id for n in nodes if n.kind == "plant"]
+    if len(plants) != 1:
+        raise FleetSpecError(f"{source}: field 'kind': a fleet needs exactly one plant node, "
+                             f"found {len(plants)}{': ' + ', '.join(plants) if plants else ''}")
+    boards = [n for n in nodes if n.kind == "board"]
+    if not boards:
+        raise FleetSpecError(f"{source}: field 'kind': a fleet needs at least one board node, found none")
+    by_bid: dict[int, str] = {}
+    for b in boards:
+        bid = b.args["board_id"]
+        if bid in by_bid:
+            raise FleetSpecError(f"{source}: node {b.id!r}: field 'args.board_id': board_id {bid} is already "
+                                 f"used by node {by_bid[bid]!r}")
+        by_bid[bid] = b.id
+    expected = list(range(len(boards)))
+    if sorted(by_bid) != expected:
+        raise FleetSpecError(f"{source}: field 'args.board_id': board ids must be contiguous from 0; "
+                             f"got {sorted(by_bid)}, expected {expected}")
+
+
+def _find_cycle(nodes: tuple[NodeSpec, ...]) -> list[str]:
+    """One dependency cycle as [a, b, ..., a], or [] (depth-first, three colours)."""
+    deps = {n.id: n.depends_on for n in nodes}
+    colour: dict[str, int] = {}  # 1 on the stack, 2 done
+    stack: list[str] = []
+
+    def visit(u: str) -> list[str]:
+        colour[u] = 1
+        stack.append(u)
+        for v in deps[u]:
+            if colour.get(v) == 1:
+                return stack[stack.index(v):] + [v]
+            if v not in colour:
+                found = visit(v)
+                if found:
+                    return found
+        stack.pop()
+        colour[u] = 2
+        return []
+
+    for n in nodes:
+        if n.id not in colour:
+            found = visit(n.id)
+            if found:
+                return found
+    return []
+
+
+def _check_known(t: Mapping[str, Any], valid: tuple[str, ...], where: str, what: str) -> None:
+    for key in t:
+        if key not in valid:
+            raise FleetSpecError(f"{where}: unknown {what} {key!r}; valid {what}s: {', '.join(valid)}")
+
+
+def _check_required(t: Mapping[str, Any], required: tuple[str, ...], where: str) -> None:
+    for key in required:
+        if key not in t:
+            raise FleetSpecError(f"{where}: missing required field {key!r}")
+
+
+def _tname(v: object) -> str:
+    return {dict: "a table", list: "an array", str: "a string", bool: "a boolean",
+            int: "an integer", float: "a float"}.get(type(v), type(v).__name__)
+
+
+def _string(t: Mapping[str, Any], key: str, where: str) -> str:
+    v = t[key]
+    if not isinstance(v, str):
+        raise FleetSpecError(f"{where}: field {key!r}: expected a string, got {_tname(v)} {v!r}")
+    return v
+
+
+def _pattern(t: Mapping[str, Any], key: str, rx: re.Pattern[str], rule: str, where: str) -> str:
+    v = _string(t, key, where)
+    if not rx.fullmatch(v):
+        raise FleetSpecError(f"{where}: field {key!r}: got {v!r}, expected characters from {rule}")
+    return v
+
+
+def _choice(t: Mapping[str, Any], key: str, choices: tuple[str, ...], where: str) -> str:
+    v = t[key]
+    if v not in choices or not isinstance(v, str):
+        raise FleetSpecError(f"{where}: field {key!r}: got {v!r}, expected one of: {', '.join(choices)}")
+    return v
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _positive(t: Mapping[str, Any], key: str, where: str) -> float:
+    v = t[key]
+    if not _is_number(v) or not v > 0 or v == float("inf"):
+        raise FleetSpecError(f"{where}: field {key!r}: expected a finite number > 0 [s], got {v!r}")
+    return float(v)
+
+
+def _integer(t: Mapping[str, Any], key: str, where: str, minimum: int | None = None) -> int:
+    v = t[key]
+    if isinstance(v, bool) or not isinstance(v, int) or (minimum is not None and v < minimum):
+        bound = f" >= {minimum}" if minimum is not None else ""
+        raise FleetSpecError(f"{where}: field {key!r}: expected an integer{bound}, got {v!r}")
+    return v
+
+
+def _freeze(v: Any) -> Any:
+    """Read-only view of a TOML value, so a spec cannot be mutated through its args."""
+    if isinstance(v, dict):
+        return MappingProxyType({k: _freeze(x) for k, x in v.items()})
+    if isinstance(v, list):
+        return tuple(_freeze(x) for x in v)
+    return v
+
+
+def _thaw(v: Any) -> Any:
+    if isinstance(v, Mapping):
+        return {k: _thaw(x) for k, x in v.items()}
+    if isinstance(v, tuple):
+        return [_thaw(x) for x in v]
+    return v

@@ -1,0 +1,82 @@
+"""The linearizer process: the only one allowed to command boards (FeedbackLaw, arm/disarm)."""
+
+from __future__ import annotations
+
+import logging
+import queue
+
+from vhfi.dynamics.linearizer import LinearizationRejected, Linearizer
+from vhfi.dynamics.robot import N_JOINTS
+from vhfi.schema import (
+    ArmCommand,
+    FeedbackLaw,
+    Inbox,
+    Linearization,
+    board_arm_key,
+    board_law_key,
+    encode,
+    linearization_key,
+    liveliness_key,
+)
+
+from .qos import COMMAND
+from .runtime import COMMAND_PATH_NICE, NodeContext, set_thread_nice
+
+log = logging.getLogger("vhfi.linearizer")
+
+
+def main(ctx: NodeContext) -> int:
+    cfg = ctx.run
+    fw = cfg.firmware_config()
+    lin = Linearizer(fw.joint_index, cfg.mode, cfg.latency_ticks)
+    inbox = Inbox(Linearization, n_joints=N_JOINTS, name="linearizer/linearization")
+    arrivals: queue.SimpleQueue = queue.SimpleQueue()
+    ctx.install_signal_handlers()
+
+    def on_linearization(sample) -> None:
+        msg = inbox.accept(sample.payload.to_bytes())
+        if msg is not None:
+            arrivals.put(msg)
+
+    seq, laws_sent, armed = 0, 0, False
+    set_thread_nice(COMMAND_PATH_NICE)
+    with ctx.open_session() as session:
+        law_pubs = [session.declare_publisher(board_law_key(ctx.robot, b), **COMMAND) for b in range(fw.n_boards)]
+        arm_pubs = [session.declare_publisher(board_arm_key(ctx.robot, b), **COMMAND) for b in range(fw.n_boards)]
+        sub = session.declare_subscriber(linearization_key(ctx.robot), on_linearization)
+        token = session.liveliness().declare_token(liveliness_key(ctx.robot, "linearizer", 0))
+
+        def arm_all(arm: bool, tick: int) -> None:
+            nonlocal seq
+            for b, pub in enumerate(arm_pubs):
+                pub.put(encode(ArmCommand(sender="linearizer", seq=seq, tick=tick, board_id=b, arm=arm)))
+                seq += 1
+
+        ctx.mark_ready()
+        while not ctx.stop_event.is_set():
+            try:
+                msg = arrivals.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                laws = lin.build(msg.x, msg.tau_nm, msg.A, msg.state_tick)
+            except LinearizationRejected as exc:
+                log.warning("%s", exc)
+                continue
+            if not armed:
+                # Armed for the tick the first law applies; boards in lockstep wait for both.
+                arm_all(True, laws[0].apply_tick)
+                armed = True
+            for law, pub in zip(laws, law_pubs):
+                pub.put(encode(FeedbackLaw(sender="linearizer", seq=seq, tick=law.state_tick, board_id=law.board_id,
+                                           A_rows=law.A_rows, b_nm=law.b_nm, apply_tick=law.apply_tick,
+                                           state_tick=law.state_tick, mode=law.mode)))  # fmt: skip
+                seq += 1
+                laws_sent += 1
+        # Stopping: boards go to their safe law before anything else stops.
+        if armed:
+            arm_all(False, 0)
+        ctx.write_result({"laws_sent": laws_sent, "rejected_linearizations": lin.rejected, "rejected": inbox.rejected})
+        sub.undeclare()
+        token.undeclare()
+    return 0

@@ -1,0 +1,35 @@
+"""Entry point of every fleet node process: `python -m vhfi.nodes.node_main --run-dir D --node ID`."""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+
+from vhfi.schema.errors import VhfiError
+
+from .runtime import NodeContext, setup_logging
+
+MODULES = {
+    "plant": "vhfi.nodes.plant_node",
+    "board": "vhfi.nodes.board_node",
+    "controller": "vhfi.nodes.controller_node",
+    "linearizer": "vhfi.nodes.linearizer_node",
+}
+
+
+def main(argv=None) -> int:
+    ctx = NodeContext.from_argv(argv)
+    setup_logging(ctx.node_id)
+    if ctx.kind not in MODULES:
+        logging.error("unknown node kind %r; valid kinds: %s", ctx.kind, ", ".join(MODULES))
+        return 2
+    try:
+        return importlib.import_module(MODULES[ctx.kind]).main(ctx)
+    except VhfiError as exc:
+        logging.error("%s", exc)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""The plant process: MuJoCo Bolt at 40 kHz, owner of the shared encoder/torque memory."""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import time
+
+import numpy as np
+
+from vhfi.dynamics.parameters import TICK_S
+from vhfi.dynamics.plant import Plant
+from vhfi.dynamics.robot import N_JOINTS
+from vhfi.schema import Telemetry, encode, liveliness_key, telemetry_key
+
+from .dataplane.atomics import WAIT_STOP, WAIT_TIMEOUT
+from .dataplane.layout import DONE0, PLANT_PID, PLANT_TICK, STOP, dead_index, pid_index, plant_fields, plant_path
+from .dataplane.loops import plant_loop
+from .dataplane.shm import ShmRegion
+from .qos import HOUSEKEEPING
+from .runtime import NodeContext
+
+log = logging.getLogger("vhfi.plant")
+
+
+def pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(") ")[-1][0] != "Z"
+    except OSError:
+        return False
+
+
+def main(ctx: NodeContext) -> int:
+    cfg = ctx.run
+    fw = cfg.firmware_config()
+    n_boards = fw.n_boards
+    plant = Plant(cfg.profile, cfg.urdf_path)
+    region = ShmRegion(plant_path(ctx.run_id), plant_fields(N_JOINTS, n_boards), owner=True)
+    ctr, enc, tau = region["ctr"], region["enc"], region["tau"]
+    ctr[:] = 0
+    ctr[PLANT_TICK] = -1
+    ctr[DONE0 : DONE0 + n_boards] = -1
+    ctr[PLANT_PID] = os.getpid()
+    live = np.ones(n_boards, dtype=np.int64)
+    ctx.install_signal_handlers(on_stop=lambda: ctr.__setitem__(STOP, 1))
+    run = plant_loop()
+    m_addr, d_addr = plant.addresses
+    args = (m_addr, d_addr, plant.qpos, plant.ctrl, plant.encoder_first, plant.encoder_res_rad, plant.quantize, ctr, region["sleepers"], enc, tau)
+    run(0, 0, *args, live)  # compile before declaring ready
+
+    publish = fw.publish_every_ticks
+    n_total = cfg.n_ticks
+    n_chunks = n_total // publish + 1
+    q_log = np.zeros((n_chunks, N_JOINTS))
+    v_log = np.zeros((n_chunks, N_JOINTS))
+    overruns, died = 0, []
+
+    with ctx.open_session() as session:
+        token = session.liveliness().declare_token(liveliness_key(ctx.robot, "plant", 0))
+        telemetry = session.declare_publisher(telemetry_key(ctx.robot, "plant", 0), **HOUSEKEEPING)
+        ctx.mark_ready()
+        if not ctx.wait_go():
+            ctr[STOP] = 1
+            region.close()
+            return 1
+        wall0 = time.perf_counter()
+        cpu0 = time.process_time()
+        k, i, seq = 0, 0, 0
+        chunk = (0, 1)
+        stopped = False
+        while True:
+            k0, n = chunk
+            while n > 0:
+                done, status, who = run(k0, n, *args, live)
+                k0, n = k0 + done, n - done
+                if status == WAIT_STOP:
+                    stopped = True
+                    break
+                if status == WAIT_TIMEOUT:
+                    # A board is silent: if its process is gone, go on without it.
+                    pid = int(ctr[pid_index(n_boards, who)])
+                    if not pid_alive(pid):
+                        live[who] = 0
+                        ctr[dead_index(n_boards, who)] = 1
+                        joints = fw.joint_index[who]
+                        tau[:, list(joints)] = 0.0  # a dead driver drives nothing
+                        died.append({"board": who, "tick": k0})
+                        log.error("board %d (pid %d) is gone at tick %d; stepping on without it", who, pid, k0)
+            if stopped:
+                break
+            k = chunk[0] + chunk[1] - 1
+            q_log[i] = plant.q_link_rad
+            v_log[i] = plant.v_link_rad_s
+            i += 1
+            if ctx.clock == "realtime":
+                lag_s = (time.perf_counter() - wall0) - (k + 1) * TICK_S
+                if lag_s < 0:
+                    time.sleep(-lag_s)
+                elif lag_s > publish * TICK_S:
+                    overruns += 1
+            if k % 4000 == 0:
+                wall = time.perf_counter() - wall0
+                telemetry.put(encode(Telemetry(sender="plant", seq=seq, tick=k, node="plant",
+                                               values={"rtf": (k + 1) * TICK_S / max(wall, 1e-9)})))  # fmt: skip
+                seq += 1
+            if k + publish > n_total:
+                break
+            chunk = (k + 1, publish)
+        wall = time.perf_counter() - wall0
+        ctr[STOP] = 1  # releases every board's wait
+        sim_s = (k + 1) * TICK_S
+        h = hashlib.sha256()
+        h.update(np.ascontiguousarray(q_log[:i]).tobytes())
+        h.update(np.ascontiguousarray(v_log[:i]).tobytes())
+        ctx.write_result({
+            "ticks": int(k + 1),
+            "sim_s": sim_s,
+            "wall_s": wall,
+            "rtf": sim_s / wall if wall > 0 else None,
+            "loop_cpu_s": time.process_time() - cpu0,
+            "trajectory_sha256": h.hexdigest(),
+            "log_samples": int(i),
+            "overruns": overruns,
+            "time_dilation": wall / sim_s if sim_s > 0 else None,
+            "boards_died": died,
+            "stopped_early": stopped,
+            "q_final_rad": plant.q_link_rad.tolist(),
+        })  # fmt: skip
+        np.savez(ctx.run_dir / "results" / "trajectory.npz", q_rad=q_log[:i], v_rad_s=v_log[:i])
+        token.undeclare()
+    region.close()
+    return 0

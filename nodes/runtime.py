@@ -1,0 +1,146 @@
+"""What every fleet node shares: its context from run.json, Zenoh session, readiness, stop."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import os
+import pathlib
+import signal
+import threading
+import time
+
+import zenoh
+
+from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.plant_model import PlantProfile
+from vhfi.dynamics.run_config import RunConfig
+
+from .zenoh_config import make_config
+
+log = logging.getLogger("vhfi.node")
+
+# RunConfig fields a fleet file's [run] table may set.
+RUN_KEYS = (
+    "controller", "kp", "kd_rule", "mode", "latency_ticks", "decimation", "hop_ticks", "velocity_filter",
+    "velocity_cutoff_hz", "radius_m", "frequency_hz", "plane", "settle_s", "urdf_path", "controller_rate_hz",
+)  # fmt: skip
+
+
+def run_config_from_table(table: dict, duration_s: float) -> RunConfig:
+    """The [run] table of a fleet file as a RunConfig; unknown keys are errors."""
+    unknown = sorted(set(table) - set(RUN_KEYS) - {"profile"})
+    if unknown:
+        raise ConfigError(f"[run] has unknown keys {unknown}; valid keys: {', '.join(RUN_KEYS + ('profile',))}")
+    kwargs = {k: table[k] for k in RUN_KEYS if k in table}
+    if "profile" in table:
+        kwargs["profile"] = PlantProfile(table["profile"])
+    kwargs.setdefault("settle_s", min(0.5, duration_s / 4))
+    return RunConfig(duration_s=duration_s, **kwargs)
+
+
+@dataclasses.dataclass
+class NodeContext:
+    run_dir: pathlib.Path
+    node_id: str
+    kind: str
+    args: dict
+    robot: str
+    run_id: str
+    clock: str
+    duration_s: float
+    run: RunConfig
+    zenoh_connect: list[str]
+    stop_event: threading.Event = dataclasses.field(default_factory=threading.Event)
+
+    @classmethod
+    def from_argv(cls, argv=None) -> "NodeContext":
+        parser = argparse.ArgumentParser(description="one vhfi fleet node")
+        parser.add_argument("--run-dir", required=True)
+        parser.add_argument("--node", required=True)
+        args = parser.parse_args(argv)
+        run_dir = pathlib.Path(args.run_dir)
+        meta = json.loads((run_dir / "run.json").read_text())
+        if args.node not in meta["nodes"]:
+            raise ConfigError(f"node {args.node!r} is not in {run_dir / 'run.json'}; nodes: {sorted(meta['nodes'])}")
+        node = meta["nodes"][args.node]
+        return cls(
+            run_dir=run_dir,
+            node_id=args.node,
+            kind=node["kind"],
+            args=dict(node.get("args", {})),
+            robot=meta["robot"],
+            run_id=meta["run_id"],
+            clock=meta["clock"],
+            duration_s=float(meta["duration_s"]),
+            run=run_config_from_table(meta["run"], float(meta["duration_s"])),
+            zenoh_connect=list(meta["zenoh_connect"]),
+        )
+
+    def open_session(self, nice: int | None = None) -> zenoh.Session:
+        """Open the node's session; its I/O threads inherit ``nice`` (then the caller's is restored)."""
+        if nice is None:
+            return zenoh.open(make_config("peer", connect=self.zenoh_connect))
+        before = os.getpriority(os.PRIO_PROCESS, 0)
+        set_thread_nice(nice)
+        try:
+            return zenoh.open(make_config("peer", connect=self.zenoh_connect))
+        finally:
+            set_thread_nice(before)
+
+    def install_signal_handlers(self, on_stop=None) -> None:
+        def handler(signum, frame):
+            log.info("%s: signal %s, stopping", self.node_id, signal.Signals(signum).name)
+            self.stop_event.set()
+            if on_stop is not None:
+                on_stop()
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+    def mark_ready(self) -> None:
+        ready = self.run_dir / "ready"
+        ready.mkdir(parents=True, exist_ok=True)
+        (ready / self.node_id).write_text(str(os.getpid()))
+
+    def wait_go(self, timeout_s: float = 60.0) -> bool:
+        """Block until the launcher says every node is ready (run_dir/go)."""
+        deadline = time.monotonic() + timeout_s
+        while not (self.run_dir / "go").exists():
+            if self.stop_event.is_set() or time.monotonic() > deadline:
+                return False
+            time.sleep(0.005)
+        return True
+
+    def write_result(self, payload: dict) -> None:
+        results = self.run_dir / "results"
+        results.mkdir(parents=True, exist_ok=True)
+        payload = {"node": self.node_id, "kind": self.kind, "cpu_s": time.process_time(), **payload}
+        tmp = results / f"{self.node_id}.json.tmp"
+        tmp.write_text(json.dumps(payload, indent=2))
+        os.replace(tmp, results / f"{self.node_id}.json")
+
+
+COMMAND_PATH_NICE = -10
+
+
+def set_thread_nice(nice: int) -> bool:
+    """Set the calling thread's nice value (Linux: nice is per thread; new threads inherit it).
+
+    The command path (controller, linearizer, and the Zenoh threads that carry
+    laws into a board) runs in short bursts and must not wait behind the four
+    40 kHz loops that keep both cores busy: it runs at COMMAND_PATH_NICE, and
+    the 40 kHz loops at the default. Needs CAP_SYS_NICE; without it nothing
+    changes and the fleet is only slower.
+    """
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+        return True
+    except (PermissionError, OSError):
+        return False
+
+
+def setup_logging(node_id: str) -> None:
+    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {node_id} %(levelname)s %(name)s: %(message)s")

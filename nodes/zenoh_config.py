@@ -1,0 +1,20 @@
+"""Zenoh session configs, built in one place: every node and tool takes the same flags."""
+
+from __future__ import annotations
+
+import json
+
+import zenoh
+
+
+def make_config(mode: str = "peer", connect: list[str] | None = None, listen: list[str] | None = None,
+                config_file: str | None = None) -> zenoh.Config:  # fmt: skip
+    """Explicit endpoints and no multicast scouting: lab networks often block multicast."""
+    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return conf
