@@ -37,7 +37,7 @@ from .dataplane.loops import board_loop
 from .dataplane.shm import ShmRegion
 from .plant_node import pid_alive
 from .qos import HOUSEKEEPING, state_qos
-from .runtime import COMMAND_PATH_NICE, NodeContext, set_thread_nice
+from .runtime import NodeContext
 
 log = logging.getLogger("vhfi.board")
 
@@ -65,15 +65,17 @@ class BoardNode:
         self.ctr[pid_index(B, self.b)] = os.getpid()
         self.inbox_law = Inbox(FeedbackLaw, board_id=self.b, n_joints=N_JOINTS, name=f"board{self.b}/law")
         self.inbox_arm = Inbox(ArmCommand, board_id=self.b, name=f"board{self.b}/arm")
-        self.inbox = queue.SimpleQueue()  # (message, wall ns at arrival), filled by Zenoh's thread
+        self.inbox = queue.SimpleQueue()  # (inbox, payload bytes), filled by Zenoh's thread
         self.laws_by_apply: dict[int, FeedbackLaw] = {}
         self.arms_received = 0
+        self.law_transit_us: list[float] = []
         self.sample_wall_ns: dict[int, int] = {}
         self.latency_us: list[float] = []
         self.swaps_seen = 0
         self.law_waits_given_up = 0
         self.seq = 0
         self.loop_s = 0.0  # wall time inside the compiled loop (the rest is Python and Zenoh)
+        self.law_wait_s = 0.0  # lockstep: wall time waiting for due laws
         mem = self.bank.mem
         self.args = (
             self.ctr, self.plant["sleepers"], self.plant["enc"], self.plant["tau"], self.fw.hop_ticks,
@@ -83,33 +85,39 @@ class BoardNode:
         )  # fmt: skip
 
     # -- Zenoh side (runs on Zenoh's thread) ---------------------------------
+    # Callbacks only queue the bytes: decoding holds the GIL, and the main
+    # thread must not wait behind it.
     def on_law(self, sample) -> None:
-        msg = self.inbox_law.accept(sample.payload.to_bytes())
-        if msg is not None:
-            self.inbox.put((msg, time.time_ns()))
+        self.inbox.put((self.inbox_law, sample.payload.to_bytes()))
 
     def on_arm(self, sample) -> None:
-        msg = self.inbox_arm.accept(sample.payload.to_bytes())
-        if msg is not None:
-            self.inbox.put((msg, time.time_ns()))
+        self.inbox.put((self.inbox_arm, sample.payload.to_bytes()))
 
     # -- main loop ------------------------------------------------------------
     def drain(self, next_tick: int) -> None:
-        """Take what arrived: arms at once; laws by apply tick (lockstep) or at next_tick (realtime)."""
+        """Handle everything that has arrived."""
         while True:
             try:
-                msg, _ = self.inbox.get_nowait()
+                item = self.inbox.get_nowait()
             except queue.Empty:
                 return
-            if isinstance(msg, ArmCommand):
-                # Lockstep: the command's tick, so both executors arm at the same tick.
-                at_tick = msg.tick if self.ctx.clock == "lockstep" else next_tick
-                (self.bank.request_arm if msg.arm else self.bank.request_disarm)(self.b, at_tick=at_tick)
-                self.arms_received += 1
-            elif self.ctx.clock == "lockstep":
-                self.laws_by_apply[msg.apply_tick] = msg
-            else:
-                self.install(msg, apply_tick=next_tick)
+            self.handle(*item, next_tick=next_tick)
+
+    def handle(self, inbox, payload: bytes, next_tick: int) -> None:
+        """Arms at their tick; laws by apply tick (lockstep) or at next_tick (realtime)."""
+        msg = inbox.accept(payload)  # rejected input is counted there and never applied
+        if msg is None:
+            return
+        if isinstance(msg, ArmCommand):
+            # Lockstep: the command's tick, so both executors arm at the same tick.
+            at_tick = msg.tick if self.ctx.clock == "lockstep" else next_tick
+            (self.bank.request_arm if msg.arm else self.bank.request_disarm)(self.b, at_tick=at_tick)
+            self.arms_received += 1
+        elif self.ctx.clock == "lockstep":
+            self.law_transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
+            self.laws_by_apply[msg.apply_tick] = msg
+        else:
+            self.install(msg, apply_tick=next_tick)
 
     def install(self, law: FeedbackLaw, apply_tick: int) -> None:
         if not self.bank.install_law(self.b, law.A_rows, law.b_nm, apply_tick, law.seq, law.state_tick):
@@ -124,11 +132,10 @@ class BoardNode:
                 log.warning("board %d: law due at tick %d never came; running on (watchdog decides)", self.b, apply_tick)
                 return
             try:
-                msg, t = self.inbox.get(timeout=0.05)
+                item = self.inbox.get(timeout=0.05)
             except queue.Empty:
                 continue
-            self.inbox.put((msg, t))
-            self.drain(apply_tick)
+            self.handle(*item, next_tick=apply_tick)
         self.install(self.laws_by_apply.pop(apply_tick), apply_tick)
         for stale in [a for a in self.laws_by_apply if a < apply_tick]:
             del self.laws_by_apply[stale]
@@ -164,7 +171,7 @@ class BoardNode:
         publish = self.fw.publish_every_ticks
         period, latency = cfg.controller_period_ticks, cfg.latency_ticks
         k_last = cfg.last_tick
-        with ctx.open_session(nice=COMMAND_PATH_NICE) as session:
+        with ctx.open_session() as session:
             token = session.liveliness().declare_token(liveliness_key(ctx.robot, "board", b))
             pub_state = session.declare_publisher(board_state_key(ctx.robot, b), **state_qos(ctx.clock))
             pub_health = session.declare_publisher(board_health_key(ctx.robot, b), **HOUSEKEEPING)
@@ -182,7 +189,9 @@ class BoardNode:
             next_due = latency  # the first law comes from the state of tick 0
             while k <= k_last:
                 if ctx.clock == "lockstep" and next_due == k:
+                    t_wait = time.perf_counter()
                     self.wait_for_law(k)
+                    self.law_wait_s += time.perf_counter() - t_wait
                     next_due += period
                 self.drain(k)
                 end = min(-(-k // publish) * publish, k_last)
@@ -239,6 +248,8 @@ class BoardNode:
         return {
             "board_id": self.b,
             "loop_s": self.loop_s,
+            "law_wait_s": self.law_wait_s,
+            "law_transit_us_p50": float(np.median(self.law_transit_us)) if self.law_transit_us else None,
             "run_s": getattr(self, "run_s", None),
             "exit_reason": exit_reason,
             "mode": status.mode,

@@ -44,6 +44,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(sens)
     sens.set_defaults(kp="500,2000", duration=2.0)
 
+    fleet = sub.add_parser("fleet", help="run the system as one OS process per part")
+    fleet_sub = fleet.add_subparsers(dest="fleet_command", required=True)
+    up = fleet_sub.add_parser("up", help="start a fleet file's nodes, run, stop in order")
+    up.add_argument("fleet_file", help="e.g. deploy/bolt-id.toml")
+    up.add_argument("--clock", choices=("lockstep", "realtime"), default=None, help="override the fleet file's clock")
+    up.add_argument("--duration", type=float, default=None, help="simulated seconds (override)")
+    up.add_argument("--run-dir", default=None, help="logs, status and results (default out/fleet/<name>)")
+    up.add_argument("--host", default=None, help="start only this host label's nodes")
+    up.add_argument("--json", default=None)
+    status = fleet_sub.add_parser("status", help="show a fleet's nodes: state, pid, restarts, log")
+    status.add_argument("run_dir", nargs="?", default=None, help="default: the newest under out/fleet/")
+    status.add_argument("--json", default=None)
+
     bench = sub.add_parser("bench", help="speed figures (in-process executor, linearization)")
     bench.add_argument("--duration", type=float, default=4.0, help="simulated seconds for fused_rtf")
     bench.add_argument("--ticks", type=int, default=200_000, help="ticks per tick-part measurement")
@@ -61,6 +74,10 @@ def main(argv: list[str] | None = None) -> int:
             if args.experiment == "id":
                 return experiment_cmd.cmd_experiment_id(args)
             return experiment_cmd.cmd_experiment_sensitivity(args)
+        if args.command == "fleet":
+            from .fleet.cli_cmd import cmd_fleet
+
+            return cmd_fleet(args)
         if args.command == "bench":
             from .bench import cmd_bench
 

@@ -14,7 +14,7 @@ from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import BoardState, Inbox, Linearization, encode, linearization_key, liveliness_key, topic_pattern
 
 from .qos import COMMAND
-from .runtime import COMMAND_PATH_NICE, NodeContext, set_thread_nice
+from .runtime import NodeContext, set_thread_command_path
 
 log = logging.getLogger("vhfi.controller")
 
@@ -30,25 +30,34 @@ def main(ctx: NodeContext) -> int:
     ctx.install_signal_handlers()
 
     def on_state(sample) -> None:
-        msg = inbox.accept(sample.payload.to_bytes())
-        if msg is not None:
-            arrivals.put(msg)
+        arrivals.put(sample.payload.to_bytes())  # decoded on the main thread: the GIL stays free
 
     by_tick: dict[int, dict[int, BoardState]] = {}
     x = np.zeros(2 * N_JOINTS)
-    seq, evaluated, compute_us = 0, 0, []
+    seq, evaluated, compute_us, transit_us = 0, 0, [], []
+    cpu = {"wait": 0.0, "decode": 0.0, "evaluate": 0.0}
     last_tick = -1
-    set_thread_nice(COMMAND_PATH_NICE)
+    set_thread_command_path(True)  # the whole process is command path
     with ctx.open_session() as session:
         pub = session.declare_publisher(linearization_key(ctx.robot), **COMMAND)
         sub = session.declare_subscriber(topic_pattern(ctx.robot, "board", "state"), on_state)
         token = session.liveliness().declare_token(liveliness_key(ctx.robot, "controller", 0))
         ctx.mark_ready()
+        ctx.wait_go()
         while not ctx.stop_event.is_set():
+            c0 = time.thread_time()
             try:
-                msg = arrivals.get(timeout=0.1)
+                payload = arrivals.get(timeout=0.1)
             except queue.Empty:
+                cpu["wait"] += time.thread_time() - c0
                 continue
+            c1 = time.thread_time()
+            cpu["wait"] += c1 - c0
+            msg = inbox.accept(payload)
+            cpu["decode"] += time.thread_time() - c1
+            if msg is None:
+                continue
+            transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
             if msg.tick % period or msg.tick <= last_tick:
                 continue
             states = by_tick.setdefault(msg.tick, {})
@@ -63,8 +72,10 @@ def main(ctx: NodeContext) -> int:
                 x[list(s.joint_index)] = s.q_rad
                 x[[N_JOINTS + j for j in s.joint_index]] = s.v_rad_s
             t0 = time.perf_counter()
+            c2 = time.thread_time()
             tau, A = controller.evaluate(k * TICK_S, x)
             dt_us = (time.perf_counter() - t0) * 1e6
+            cpu["evaluate"] += time.thread_time() - c2
             compute_us.append(dt_us)
             pub.put(encode(Linearization(sender="controller", seq=seq, tick=k, state_tick=k, x=x, tau_nm=tau, A=A,
                                          controller=cfg.controller, compute_us=dt_us)))  # fmt: skip
@@ -72,6 +83,8 @@ def main(ctx: NodeContext) -> int:
             evaluated += 1
             last_tick = k
         ctx.write_result({"evaluations": evaluated, "compute_us_p50": float(np.median(compute_us)) if compute_us else None,
+                          "main_thread_cpu_s": cpu,
+                          "state_transit_us_p50": float(np.median(transit_us)) if transit_us else None,
                           "rejected": inbox.rejected})  # fmt: skip
         sub.undeclare()
         token.undeclare()

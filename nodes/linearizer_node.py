@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import logging
 import queue
+import time
+
+import numpy as np
 
 from vhfi.dynamics.linearizer import LinearizationRejected, Linearizer
 from vhfi.dynamics.robot import N_JOINTS
@@ -20,7 +23,7 @@ from vhfi.schema import (
 )
 
 from .qos import COMMAND
-from .runtime import COMMAND_PATH_NICE, NodeContext, set_thread_nice
+from .runtime import NodeContext, set_thread_command_path
 
 log = logging.getLogger("vhfi.linearizer")
 
@@ -34,12 +37,11 @@ def main(ctx: NodeContext) -> int:
     ctx.install_signal_handlers()
 
     def on_linearization(sample) -> None:
-        msg = inbox.accept(sample.payload.to_bytes())
-        if msg is not None:
-            arrivals.put(msg)
+        arrivals.put(sample.payload.to_bytes())  # decoded on the main thread: the GIL stays free
 
     seq, laws_sent, armed = 0, 0, False
-    set_thread_nice(COMMAND_PATH_NICE)
+    transit_us: list[float] = []
+    set_thread_command_path(True)  # the whole process is command path
     with ctx.open_session() as session:
         law_pubs = [session.declare_publisher(board_law_key(ctx.robot, b), **COMMAND) for b in range(fw.n_boards)]
         arm_pubs = [session.declare_publisher(board_arm_key(ctx.robot, b), **COMMAND) for b in range(fw.n_boards)]
@@ -53,11 +55,15 @@ def main(ctx: NodeContext) -> int:
                 seq += 1
 
         ctx.mark_ready()
+        ctx.wait_go()
         while not ctx.stop_event.is_set():
             try:
-                msg = arrivals.get(timeout=0.1)
+                msg = inbox.accept(arrivals.get(timeout=0.1))
             except queue.Empty:
                 continue
+            if msg is None:
+                continue
+            transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
             try:
                 laws = lin.build(msg.x, msg.tau_nm, msg.A, msg.state_tick)
             except LinearizationRejected as exc:
@@ -76,7 +82,8 @@ def main(ctx: NodeContext) -> int:
         # Stopping: boards go to their safe law before anything else stops.
         if armed:
             arm_all(False, 0)
-        ctx.write_result({"laws_sent": laws_sent, "rejected_linearizations": lin.rejected, "rejected": inbox.rejected})
+        ctx.write_result({"linearization_transit_us_p50": float(np.median(transit_us)) if transit_us else None,
+                          "laws_sent": laws_sent, "rejected_linearizations": lin.rejected, "rejected": inbox.rejected})
         sub.undeclare()
         token.undeclare()
     return 0

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import importlib
 import logging
+import os
 import sys
 
 from vhfi.schema.errors import VhfiError
 
-from .runtime import NodeContext, setup_logging
+from .runtime import NodeContext, pin_by_kind, setup_logging
 
 MODULES = {
     "plant": "vhfi.nodes.plant_node",
@@ -21,6 +22,11 @@ MODULES = {
 def main(argv=None) -> int:
     ctx = NodeContext.from_argv(argv)
     setup_logging(ctx.node_id)
+    # Zenoh's threads and ours share the GIL; the default 5 ms switch interval
+    # would add milliseconds to every hand-over on the command path.
+    sys.setswitchinterval(5e-4)
+    if os.environ.get("VHFI_PIN", "1") == "1":
+        pin_by_kind(ctx.kind)
     if ctx.kind not in MODULES:
         logging.error("unknown node kind %r; valid kinds: %s", ctx.kind, ", ".join(MODULES))
         return 2

@@ -79,16 +79,15 @@ class NodeContext:
             zenoh_connect=list(meta["zenoh_connect"]),
         )
 
-    def open_session(self, nice: int | None = None) -> zenoh.Session:
-        """Open the node's session; its I/O threads inherit ``nice`` (then the caller's is restored)."""
-        if nice is None:
-            return zenoh.open(make_config("peer", connect=self.zenoh_connect))
-        before = os.getpriority(os.PRIO_PROCESS, 0)
-        set_thread_nice(nice)
+    def open_session(self) -> zenoh.Session:
+        """Open the node's session; its I/O threads run on the command path's priority."""
+        policy = os.sched_getscheduler(0)
+        set_thread_command_path(True)
         try:
             return zenoh.open(make_config("peer", connect=self.zenoh_connect))
         finally:
-            set_thread_nice(before)
+            if policy == os.SCHED_OTHER:
+                set_thread_command_path(False)
 
     def install_signal_handlers(self, on_stop=None) -> None:
         def handler(signum, frame):
@@ -112,18 +111,49 @@ class NodeContext:
             if self.stop_event.is_set() or time.monotonic() > deadline:
                 return False
             time.sleep(0.005)
+        self.cpu_at_go_s = time.process_time()
         return True
 
     def write_result(self, payload: dict) -> None:
         results = self.run_dir / "results"
         results.mkdir(parents=True, exist_ok=True)
-        payload = {"node": self.node_id, "kind": self.kind, "cpu_s": time.process_time(), **payload}
+        cpu = time.process_time()
+        payload = {"node": self.node_id, "kind": self.kind, "cpu_s": cpu,
+                   "run_cpu_s": cpu - getattr(self, "cpu_at_go_s", 0.0), **payload}  # fmt: skip
         tmp = results / f"{self.node_id}.json.tmp"
         tmp.write_text(json.dumps(payload, indent=2))
         os.replace(tmp, results / f"{self.node_id}.json")
 
 
 COMMAND_PATH_NICE = -10
+
+
+COMMAND_PATH_RT_PRIORITY = 10
+
+
+def set_thread_command_path(enable: bool = True) -> str:
+    """Put the calling thread (and the threads it starts later) on the command path's priority.
+
+    The command path (controller, linearizer, and the Zenoh threads that carry
+    states and laws) runs in short bursts and must not wait behind the four
+    40 kHz loops that keep both cores busy. SCHED_FIFO when permitted (root or
+    CAP_SYS_NICE; the kernel's RT throttling still bounds it), else a lower
+    nice value, else nothing. Returns what was applied.
+    """
+    if os.environ.get("VHFI_PRIORITY", "1") != "1":
+        return "default"
+    if not enable:
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except (PermissionError, OSError):
+            pass
+        set_thread_nice(0)
+        return "default"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(COMMAND_PATH_RT_PRIORITY))
+        return "fifo"
+    except (PermissionError, OSError, AttributeError):
+        return "nice" if set_thread_nice(COMMAND_PATH_NICE) else "default"
 
 
 def set_thread_nice(nice: int) -> bool:
@@ -140,6 +170,22 @@ def set_thread_nice(nice: int) -> bool:
         return True
     except (PermissionError, OSError):
         return False
+
+
+def pin_by_kind(kind: str) -> set[int] | None:
+    """Place the node on cores: the plant alone on one, the boards together on another.
+
+    Four 40 kHz loops hand the tick around 40 000 times a second. Boards that
+    share one core hand it over with a cheap sched_yield; spread over both,
+    each hand-off is a cross-core wake-up. The short command-path bursts go
+    with the plant, which yields while it waits for the boards.
+    """
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return None
+    target = {cpus[-1]} if kind == "board" else {cpus[0]}
+    os.sched_setaffinity(0, target)
+    return target
 
 
 def setup_logging(node_id: str) -> None:

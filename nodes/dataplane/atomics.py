@@ -87,7 +87,7 @@ _syscall.argtypes = [ctypes.c_long] * 7
 _syscall.restype = ctypes.c_long
 
 SPIN_CHECKS = 64  # a µs of checks first
-YIELD_CHECKS = 64  # then tens of µs of yielding: most hand-offs end here
+YIELD_CHECKS = 1000  # then tens of µs of yielding: most hand-offs end here
 FUTEX_TIMEOUT_NS = 1_000_000  # wake up once a millisecond regardless, to look at the stop flag
 
 

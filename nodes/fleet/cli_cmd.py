@@ -1,0 +1,56 @@
+"""`vhfi fleet up` and `vhfi fleet status`."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+from rich.console import Console
+from rich.table import Table
+
+from .launcher import fleet_up
+from .status import format_status, read_status
+
+
+def cmd_fleet(args) -> int:
+    if args.fleet_command == "status":
+        return _status(args)
+    summary = fleet_up(args.fleet_file, clock=args.clock, duration_s=args.duration, run_dir=args.run_dir, host=args.host)
+    table = Table(title=f"fleet {summary['fleet']} ({summary['clock']})")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    table.add_row("completed", str(summary["completed"]))
+    table.add_row("rtf", f"{summary['rtf']:.3f}" if summary["rtf"] else "-")
+    table.add_row("trajectory_sha256", (summary["trajectory_sha256"] or "-")[:16] + "…")
+    if summary["latency_us"]:
+        lat = summary["latency_us"]
+        table.add_row("latency p50/p99/p99.9 [µs]", f"{lat['p50']:.0f} / {lat['p99']:.0f} / {lat['p999']:.0f}")
+    table.add_row("overruns", str(summary["overruns"]))
+    for name, board in summary["boards"].items():
+        table.add_row(name, f"{board['mode']} {board['safe_reason'] or ''} laws={board['laws_applied']}")
+    for name, cpu in summary["cpu_s"].items():
+        table.add_row(f"cpu {name} [s]", f"{cpu:.2f}" if cpu is not None else "-")
+    Console().print(table)
+    for line in summary["events"]:
+        if "exit code 0" not in line:
+            Console(stderr=True).print(line)
+    if args.json:
+        path = pathlib.Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(summary, indent=2))
+    return 0 if summary["completed"] else 1
+
+
+def _status(args) -> int:
+    run_dir = args.run_dir
+    if run_dir is None:
+        candidates = sorted(pathlib.Path("out/fleet").glob("*/status.json"), key=lambda p: p.stat().st_mtime)
+        if not candidates:
+            Console(stderr=True).print("no fleet has run here yet (out/fleet/*/status.json); pass a run directory")
+            return 2
+        run_dir = candidates[-1].parent
+    status = read_status(run_dir)
+    print(format_status(status))
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(status, indent=2))
+    return 0

@@ -1,0 +1,145 @@
+"""`vhfi fleet up`: start a fleet file's nodes, run them, stop them in order, report."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import shutil
+import sys
+import time
+
+import numpy as np
+import zenoh
+from rich.console import Console
+
+from vhfi.schema.errors import VhfiError
+
+from ..dataplane.layout import run_root
+from ..runtime import set_thread_command_path
+from ..zenoh_config import make_config
+from .spec import FleetSpec, load_fleet
+from .supervisor import Supervisor
+
+console = Console(stderr=True)
+
+# Same numerics everywhere, and no BLAS thread pools spinning on 2 cores.
+NODE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+
+
+class FleetRunError(VhfiError):
+    """The fleet could not run to the end; the message says which node and why."""
+
+
+def node_command(run_dir: pathlib.Path):
+    def command_for(node) -> list[str]:
+        return [sys.executable, "-m", "vhfi.nodes.node_main", "--run-dir", str(run_dir), "--node", node.id]
+
+    return command_for
+
+
+def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str) -> None:
+    meta = {
+        "fleet": spec.name,
+        "robot": spec.robot,
+        "run_id": run_id,
+        "clock": spec.clock,
+        "duration_s": spec.duration_s,
+        "zenoh_connect": [spec.zenoh_listen],
+        "run": dict(spec.run),
+        "nodes": {n.id: {"kind": n.kind, "host": n.host, "args": dict(n.args)} for n in spec.nodes},
+    }
+    (run_dir / "run.json").write_text(json.dumps(meta, indent=2))
+
+
+def fleet_up(path: str, clock: str | None = None, duration_s: float | None = None, run_dir: str | None = None,
+             host: str | None = None, quiet: bool = False) -> dict:  # fmt: skip
+    """Run one fleet to the end of its duration and return the summary (the --json payload)."""
+    spec = load_fleet(path).with_overrides(clock=clock, duration_s=duration_s)
+    rd = pathlib.Path(run_dir or f"out/fleet/{spec.name}").resolve()
+    if rd.exists():
+        shutil.rmtree(rd)
+    rd.mkdir(parents=True)
+    run_id = f"{spec.name}-{os.getpid()}"
+    write_run_file(spec, rd, run_id)
+    env = {**os.environ, **NODE_ENV}
+    events_log: list[str] = []
+    started = time.monotonic()
+    try:
+        # The router relays command-path traffic: it must not queue behind the 40 kHz loops.
+        set_thread_command_path(True)
+        router = zenoh.open(make_config("router", listen=[spec.zenoh_listen]))
+        set_thread_command_path(False)
+    except zenoh.ZError as exc:
+        raise FleetRunError(f"cannot listen on {spec.zenoh_listen} (fleet file's zenoh_listen): {exc}") from None
+    try:
+        with Supervisor(spec, node_command(rd), rd, env=env, host=host) as sup:
+            restore = sup.install_signal_handlers()
+            try:
+                sup.start()
+                if not sup.wait_ready(spec.health_timeout_s):
+                    _drain(sup, events_log, quiet)
+                    raise FleetRunError(f"fleet {spec.name}: nodes not ready within {spec.health_timeout_s} s: "
+                                        f"{ {k: v for k, v in sup.states().items() if v != 'ready'} }")  # fmt: skip
+                (rd / "go").write_text(str(time.time()))
+                t_go = time.monotonic()
+                if not quiet:
+                    console.print(f"fleet {spec.name}: {len(spec.nodes)} nodes ready, running {spec.duration_s:g} s "
+                                  f"({spec.clock})")  # fmt: skip
+                while not (rd / "results" / "plant.json").exists():
+                    _drain(sup, events_log, quiet)
+                    if sup.stop_requested:
+                        break
+                    if sup.states().get("plant") in ("failed", "exited") and not (rd / "results" / "plant.json").exists():
+                        break
+                    time.sleep(0.05)
+                run_wall_s = time.monotonic() - t_go
+                _drain(sup, events_log, quiet)
+                sup.stop("run finished")
+                _drain(sup, events_log, quiet)
+            finally:
+                restore()
+    finally:
+        router.close()
+        shutil.rmtree(run_root(run_id), ignore_errors=True)
+    summary = summarize(rd, spec, events_log, run_wall_s if "run_wall_s" in locals() else None)
+    summary["launcher_wall_s"] = time.monotonic() - started
+    (rd / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _drain(sup: Supervisor, events_log: list[str], quiet: bool) -> None:
+    for event in sup.poll():
+        events_log.append(event.message)
+        if not quiet and event.state in ("failed", "exited", "restarting"):
+            console.print(f"[yellow]{event.message}")
+
+
+def summarize(rd: pathlib.Path, spec: FleetSpec, events: list[str], run_wall_s: float | None) -> dict:
+    results = {}
+    for f in sorted((rd / "results").glob("*.json")):
+        results[f.stem] = json.loads(f.read_text())
+    plant = results.get("plant", {})
+    boards = {k: v for k, v in results.items() if v.get("kind") == "board"}
+    lat = np.concatenate([np.asarray(b.get("latency_us", [])) for b in boards.values()]) if boards else np.zeros(0)
+    latency = None
+    if spec.clock == "realtime" and lat.size:
+        p50, p99, p999 = np.percentile(lat, [50, 99, 99.9])
+        latency = {"p50": float(p50), "p99": float(p99), "p999": float(p999), "samples": int(lat.size)}
+    return {
+        "fleet": spec.name,
+        "clock": spec.clock,
+        "duration_s": spec.duration_s,
+        "completed": bool(plant) and not plant.get("stopped_early", True),
+        "rtf": plant.get("rtf"),
+        "trajectory_sha256": plant.get("trajectory_sha256"),
+        "latency_us": latency,
+        "overruns": plant.get("overruns"),
+        "time_dilation": plant.get("time_dilation"),
+        "cpu_s": {k: v.get("cpu_s") for k, v in results.items()},
+        "boards": {k: {f: v.get(f) for f in ("mode", "safe_reason", "safe_tick", "laws_applied", "exit_reason", "health")}
+                   for k, v in boards.items()},  # fmt: skip
+        "events": events,
+        "run_wall_s": run_wall_s,
+        "run_dir": str(rd),
+    }
