@@ -37,7 +37,7 @@ from .dataplane.loops import board_loop
 from .dataplane.shm import ShmRegion
 from .plant_node import pid_alive
 from .qos import HOUSEKEEPING, state_qos
-from .runtime import NodeContext
+from .runtime import NodeContext, first_seq
 
 log = logging.getLogger("vhfi.board")
 
@@ -73,7 +73,7 @@ class BoardNode:
         self.latency_us: list[float] = []
         self.swaps_seen = 0
         self.law_waits_given_up = 0
-        self.seq = 0
+        self.seq = first_seq()
         self.loop_s = 0.0  # wall time inside the compiled loop (the rest is Python and Zenoh)
         self.law_wait_s = 0.0  # lockstep: wall time waiting for due laws
         mem = self.bank.mem

@@ -14,7 +14,7 @@ from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import BoardState, Inbox, Linearization, encode, linearization_key, liveliness_key, topic_pattern
 
 from .qos import COMMAND
-from .runtime import NodeContext, set_thread_command_path
+from .runtime import NodeContext, first_seq, set_thread_command_path
 
 log = logging.getLogger("vhfi.controller")
 
@@ -34,7 +34,7 @@ def main(ctx: NodeContext) -> int:
 
     by_tick: dict[int, dict[int, BoardState]] = {}
     x = np.zeros(2 * N_JOINTS)
-    seq, evaluated, compute_us, transit_us = 0, 0, [], []
+    seq, evaluated, compute_us, transit_us = first_seq(), 0, [], []
     cpu = {"wait": 0.0, "decode": 0.0, "evaluate": 0.0}
     last_tick = -1
     set_thread_command_path(True)  # the whole process is command path

@@ -12,6 +12,7 @@ from vhfi.dynamics.linearizer import LinearizationRejected, Linearizer
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import (
     ArmCommand,
+    Health,
     FeedbackLaw,
     Inbox,
     Linearization,
@@ -20,12 +21,32 @@ from vhfi.schema import (
     encode,
     linearization_key,
     liveliness_key,
+    topic_pattern,
 )
 
 from .qos import COMMAND
-from .runtime import NodeContext, set_thread_command_path
+from .runtime import NodeContext, first_seq, set_thread_command_path
 
 log = logging.getLogger("vhfi.linearizer")
+
+
+REARM_REASONS = ("law_timeout",)
+REARM_HOLDOFF_S = 0.1
+
+
+def _take_states(states: queue.SimpleQueue, inbox: Inbox, safe_reason: dict[int, str]) -> None:
+    while True:
+        try:
+            msg = inbox.accept(states.get_nowait())
+        except queue.Empty:
+            return
+        if msg is None:
+            continue
+        board_id = int(msg.node.removeprefix("board"))
+        if msg.mode == "safe":
+            safe_reason[board_id] = msg.safe_reason or ""
+        else:
+            safe_reason.pop(board_id, None)
 
 
 def main(ctx: NodeContext) -> int:
@@ -39,13 +60,25 @@ def main(ctx: NodeContext) -> int:
     def on_linearization(sample) -> None:
         arrivals.put(sample.payload.to_bytes())  # decoded on the main thread: the GIL stays free
 
-    seq, laws_sent, armed = 0, 0, False
+    # Board health (10 Hz) tells the linearizer which boards sit in SAFE, and why.
+    state_inbox = Inbox(Health, name="linearizer/health")
+    board_safe_reason: dict[int, str] = {}
+    rearmed_at_s: dict[int, float] = {}
+
+    def on_state(sample) -> None:
+        states.put(sample.payload.to_bytes())
+
+    states: queue.SimpleQueue = queue.SimpleQueue()
+
+    seq, laws_sent, armed = first_seq(), 0, False
     transit_us: list[float] = []
+    rearms = 0
     set_thread_command_path(True)  # the whole process is command path
     with ctx.open_session() as session:
         law_pubs = [session.declare_publisher(board_law_key(ctx.robot, b), **COMMAND) for b in range(fw.n_boards)]
         arm_pubs = [session.declare_publisher(board_arm_key(ctx.robot, b), **COMMAND) for b in range(fw.n_boards)]
         sub = session.declare_subscriber(linearization_key(ctx.robot), on_linearization)
+        sub_state = session.declare_subscriber(topic_pattern(ctx.robot, "board", "health"), on_state)
         token = session.liveliness().declare_token(liveliness_key(ctx.robot, "linearizer", 0))
 
         def arm_all(arm: bool, tick: int) -> None:
@@ -73,6 +106,19 @@ def main(ctx: NodeContext) -> int:
                 # Armed for the tick the first law applies; boards in lockstep wait for both.
                 arm_all(True, laws[0].apply_tick)
                 armed = True
+            _take_states(states, state_inbox, board_safe_reason)
+            now = time.monotonic()
+            for b, reason in list(board_safe_reason.items()):
+                # Only a lapse of laws is ours to repair: a stale peer or a limit
+                # violation is a hardware matter for the operator.
+                if reason in REARM_REASONS and now - rearmed_at_s.get(b, -1e9) > REARM_HOLDOFF_S:
+                    arm_pubs[b].put(encode(ArmCommand(sender="linearizer", seq=seq, tick=laws[0].apply_tick,
+                                                      board_id=b, arm=True)))  # fmt: skip
+                    seq += 1
+                    rearms += 1
+                    rearmed_at_s[b] = now
+                    log.warning("re-arming board %d after %s", b, reason)
+                    del board_safe_reason[b]
             for law, pub in zip(laws, law_pubs):
                 pub.put(encode(FeedbackLaw(sender="linearizer", seq=seq, tick=law.state_tick, board_id=law.board_id,
                                            A_rows=law.A_rows, b_nm=law.b_nm, apply_tick=law.apply_tick,
@@ -82,8 +128,9 @@ def main(ctx: NodeContext) -> int:
         # Stopping: boards go to their safe law before anything else stops.
         if armed:
             arm_all(False, 0)
-        ctx.write_result({"linearization_transit_us_p50": float(np.median(transit_us)) if transit_us else None,
+        ctx.write_result({"rearms": rearms, "linearization_transit_us_p50": float(np.median(transit_us)) if transit_us else None,
                           "laws_sent": laws_sent, "rejected_linearizations": lin.rejected, "rejected": inbox.rejected})
         sub.undeclare()
+        sub_state.undeclare()
         token.undeclare()
     return 0

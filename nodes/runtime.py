@@ -29,6 +29,11 @@ RUN_KEYS = (
 )  # fmt: skip
 
 
+def first_seq() -> int:
+    """Where a publisher's seq starts: wall-clock µs, so a restarted node is never 'stale'."""
+    return time.time_ns() // 1000
+
+
 def run_config_from_table(table: dict, duration_s: float) -> RunConfig:
     """The [run] table of a fleet file as a RunConfig; unknown keys are errors."""
     unknown = sorted(set(table) - set(RUN_KEYS) - {"profile"})

@@ -91,6 +91,8 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
                     if sup.stop_requested:
                         break
                     if sup.states().get("plant") in ("failed", "exited") and not (rd / "results" / "plant.json").exists():
+                        # The boards notice a dead plant on their own; give them the time to.
+                        _await_boards_exit(sup, spec, events_log, quiet, BOARD_EXIT_GRACE_S)
                         break
                     time.sleep(0.05)
                 run_wall_s = time.monotonic() - t_go
@@ -106,6 +108,19 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
     summary["launcher_wall_s"] = time.monotonic() - started
     (rd / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+BOARD_EXIT_GRACE_S = 5.0
+
+
+def _await_boards_exit(sup: Supervisor, spec: FleetSpec, events_log: list[str], quiet: bool, grace_s: float) -> None:
+    boards = [n.id for n in spec.nodes if n.kind == "board"]
+    deadline = time.monotonic() + grace_s
+    while time.monotonic() < deadline:
+        _drain(sup, events_log, quiet)
+        if all(sup.states().get(b) in ("exited", "failed", "stopped") for b in boards):
+            return
+        time.sleep(0.05)
 
 
 def _drain(sup: Supervisor, events_log: list[str], quiet: bool) -> None:
