@@ -2,7 +2,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test bench clean
+.PHONY: demo sweep test bench clean
 
 # The venv is rebuilt when pyproject.toml changes.
 $(VENV): pyproject.toml
@@ -13,9 +13,14 @@ $(VENV): pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $(VENV)
 
-# A short version of the paper's sweep: prints a table, writes figures and JSON.
+# The fleet: plant, three board processes on a shared-memory ring, controller and
+# linearizer over Zenoh, in lockstep; prints its summary and writes JSON.
 demo: $(VENV)
-	$(BIN)/vhfi experiment id --kp 100,500,1000,2000,5000 --modes zoh,interp --duration 2 --out out/demo --json out/demo/results.json
+	$(BIN)/vhfi fleet up deploy/bolt-id.toml --json out/demo/fleet.json
+
+# A short version of the paper's sweep, in-process: a table, figures and JSON.
+sweep: $(VENV)
+	$(BIN)/vhfi experiment id --kp 100,500,1000,2000,5000 --modes zoh,interp --duration 2 --out out/sweep --json out/sweep/results.json
 
 test: $(VENV)
 	$(BIN)/python -m pytest -q

@@ -110,6 +110,27 @@ def bench_linearize(n: int, seed: int = 0) -> dict:
             "fd_over_analytic": f["p50"] / a["p50"]}  # fmt: skip
 
 
+def bench_fleet(duration_s: float) -> dict:
+    """The fleet from deploy/bolt-id.toml, lockstep then realtime, in temporary run folders."""
+    import tempfile
+
+    from .fleet.launcher import fleet_up
+
+    fleet_file = pathlib.Path(__file__).resolve().parents[1] / "deploy" / "bolt-id.toml"
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        lock = fleet_up(str(fleet_file), clock="lockstep", duration_s=duration_s, run_dir=f"{tmp}/lockstep", quiet=True)
+        real = fleet_up(str(fleet_file), clock="realtime", duration_s=duration_s, run_dir=f"{tmp}/realtime", quiet=True)
+    out["fleet_rtf_lockstep"] = lock["rtf"]
+    out["fleet_lockstep_completed"] = lock["completed"]
+    out["fleet_rtf_realtime"] = real["rtf"]
+    out["fleet_realtime_latency_us"] = real["latency_us"]
+    out["fleet_realtime_overruns"] = real["overruns"]
+    out["fleet_realtime_time_dilation"] = real["time_dilation"]
+    out["fleet_realtime_boards"] = {k: (v["mode"], v["safe_reason"]) for k, v in real["boards"].items()}
+    return out
+
+
 def machine() -> dict:
     return {"host": platform.node(), "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
             "python": platform.python_version(), "mujoco": mujoco.__version__, "numba": numba.__version__}  # fmt: skip
@@ -124,6 +145,12 @@ def cmd_bench(args) -> int:
         0.0, fused["fused_tick_us"] - parts["mj_step"] - parts["firmware_3_boards_compiled"] - parts["controller_amortized"]
     )
     result = {**fused, "tick_us": parts, **lin, "machine": machine()}
+    if not args.skip_fleet:
+        from .zenoh_ping import round_trip_us
+
+        console.print("fleet runs and the Zenoh round trip (about two minutes)...")
+        result.update(bench_fleet(args.fleet_duration))
+        result["zenoh_round_trip_us"] = round_trip_us()
     table = Table(title="vhfi bench")
     table.add_column("figure")
     table.add_column("value", justify="right")
@@ -134,6 +161,15 @@ def cmd_bench(args) -> int:
     table.add_row("id_linearize_us_p50", f"{lin['id_linearize_us_p50']:.1f}")
     table.add_row("fd_linearize_us_p50", f"{lin['fd_linearize_us_p50']:.1f}")
     table.add_row("fd / analytic", f"{lin['fd_over_analytic']:.1f}x")
+    if "fleet_rtf_lockstep" in result:
+        table.add_row("fleet_rtf_lockstep", f"{result['fleet_rtf_lockstep']:.3f}")
+        table.add_row("fleet_rtf_realtime", f"{result['fleet_rtf_realtime']:.3f}")
+        lat = result["fleet_realtime_latency_us"] or {}
+        if lat:
+            table.add_row("realtime latency p50/p99/p99.9 [µs]", f"{lat['p50']:.0f} / {lat['p99']:.0f} / {lat['p999']:.0f}")
+        table.add_row("realtime overruns", str(result["fleet_realtime_overruns"]))
+        rt = result["zenoh_round_trip_us"]
+        table.add_row("zenoh round trip p50/p99 [µs]", f"{rt['p50']:.0f} / {rt['p99']:.0f}")
     Console().print(table)
     if args.json:
         path = pathlib.Path(args.json)

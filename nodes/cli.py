@@ -61,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--duration", type=float, default=4.0, help="simulated seconds for fused_rtf")
     bench.add_argument("--ticks", type=int, default=200_000, help="ticks per tick-part measurement")
     bench.add_argument("--samples", type=int, default=2000, help="linearizations timed")
+    bench.add_argument("--skip-fleet", action="store_true", help="in-process figures only")
+    bench.add_argument("--fleet-duration", type=float, default=2.0, help="simulated seconds per fleet run")
     bench.add_argument("--json", default=None)
     return parser
 
