@@ -6,6 +6,8 @@ import logging
 import queue
 import time
 
+import msgpack
+
 import numpy as np
 
 from vhfi.dynamics.executor import make_controller
@@ -17,6 +19,17 @@ from .qos import COMMAND
 from .runtime import NodeContext, first_seq, set_thread_command_path
 
 log = logging.getLogger("vhfi.controller")
+
+
+def _due(payload: bytes, period: int, last_tick: int) -> bool:
+    """Cheap look at the tick; anything odd goes on to the strict decoder, which rejects it."""
+    try:
+        tick = msgpack.unpackb(payload, raw=False).get("tick")
+    except Exception:  # noqa: BLE001 - malformed input is the strict decoder's to count
+        return True
+    if not isinstance(tick, int):
+        return True
+    return tick % period == 0 and tick > last_tick
 
 
 def main(ctx: NodeContext) -> int:
@@ -53,6 +66,8 @@ def main(ctx: NodeContext) -> int:
                 continue
             c1 = time.thread_time()
             cpu["wait"] += c1 - c0
+            if not _due(payload, period, last_tick):
+                continue  # a 1 kHz sample between our 500 Hz evaluations: not worth a strict decode
             msg = inbox.accept(payload)
             cpu["decode"] += time.thread_time() - c1
             if msg is None:
