@@ -104,7 +104,7 @@ def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
     import zenoh
 
     from vhfi.nodes.zenoh_config import make_config
-    from vhfi.schema import FeedbackLaw, Health, board_health_key, board_law_key, decode, encode
+    from vhfi.schema import ArmCommand, FeedbackLaw, Health, board_arm_key, board_health_key, board_law_key, decode, encode
 
     run = fleet(clock="realtime", duration=3.0, name="bad-input")
     run.wait_started()
@@ -130,9 +130,13 @@ def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
     with zenoh.open(make_config("peer", connect=[endpoint])) as session:
         sub = session.declare_subscriber(board_health_key("bolt", 0), lambda s: health.append(s.payload.to_bytes()))
         pub = session.declare_publisher(board_law_key("bolt", 0))
+        pub_arm = session.declare_publisher(board_arm_key("bolt", 0))
         time.sleep(0.5)
         for payload in bad_payloads.values():
             pub.put(payload)
+        # A disarm addressed to another board, and garbage, on the arm key.
+        pub_arm.put(encode(ArmCommand(sender="intruder", seq=10**15, tick=0, board_id=2, arm=False)))
+        pub_arm.put(b"\xc1")
         time.sleep(3.0)
         sub.undeclare()
     summary = run.wait()
@@ -140,7 +144,9 @@ def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
     counters = run.result("board0")["health"]
     for reason in ("malformed", "wrong_board", "shape", "non_finite", "version", "stale_seq"):
         assert counters[f"law_{reason}"] >= 1, (reason, counters)
-    # Nothing the intruder sent was applied: b = 2 Nm on both motors would have saturated them.
+    assert counters["arm_wrong_board"] >= 1 and counters["arm_malformed"] >= 1, counters
+    # Nothing the intruder sent was applied: b = 2 Nm on both motors would have saturated them,
+    # and the disarm would have left the board idle.
     assert run.result("board0")["mode"] == "armed"
     assert counters["saturated"] == 0, counters
     # And the counters are visible in the board's Health messages.
