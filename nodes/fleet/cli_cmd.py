@@ -31,9 +31,12 @@ def cmd_fleet(args) -> int:
     for name, cpu in summary["cpu_s"].items():
         table.add_row(f"cpu {name} [s]", f"{cpu:.2f}" if cpu is not None else "-")
     Console().print(table)
+    # Starts and clean exits are in the logs; say here only what went wrong.
     for line in summary["events"]:
-        if "exit code 0" not in line:
-            Console(stderr=True).print(line)
+        if any(word in line for word in ("killed", "failed", "restart", "not ready")) or (
+            "exit code" in line and "exit code 0" not in line
+        ):
+            Console(stderr=True).print(f"[yellow]{line}")
     if args.json:
         path = pathlib.Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)
