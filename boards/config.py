@@ -25,6 +25,8 @@ class FirmwareConfig:
 
     ``joint_index[b]`` lists the robot joints (indices into the 6-joint vector)
     that board ``b`` drives; the full state x = (q, v) has 2 * n_joints entries.
+    The defaults mirror dynamics/parameters.py, which gives each value's
+    source; RunConfig.firmware_config() passes them explicitly.
     """
 
     joint_index: tuple[tuple[int, int], ...]

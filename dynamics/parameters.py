@@ -16,6 +16,13 @@ from .errors import ConfigError
 TICK_HZ = 40_000  # uOmodri control loop rate, the paper's "up to 40 kHz"
 TICK_S = 1.0 / TICK_HZ
 
+# estimate: the firmware's velocity low-pass (first order on the encoder
+# difference); the uOmodri's own filter is not published. Swept in the
+# sensitivity experiment.
+VELOCITY_CUTOFF_HZ = 1000.0
+HOST_LINK_LATENCY_TICKS = 40  # estimate: 1 ms Pi <-> board link (DESIGN.md default)
+RING_HOP_TICKS = 1  # DESIGN.md default: one tick per board-to-board hop
+
 
 @dataclasses.dataclass(frozen=True)
 class ActuatorParams:

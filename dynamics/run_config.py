@@ -9,7 +9,7 @@ from vhfi.boards.config import FirmwareConfig
 
 from .errors import ConfigError
 from .linearizer import MODES
-from .parameters import TICK_HZ, SafetyParams
+from .parameters import HOST_LINK_LATENCY_TICKS, RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ, SafetyParams
 from .plant_model import PlantProfile
 from .robot import BoardMap, find_bolt_urdf
 
@@ -30,11 +30,11 @@ class RunConfig:
     safety: SafetyParams = SafetyParams()
     board_map: BoardMap = BoardMap()
     controller_rate_hz: float = 500.0  # the paper's ID rate
-    latency_ticks: int = 40  # L: Pi <-> board link, 1 ms
+    latency_ticks: int = HOST_LINK_LATENCY_TICKS  # L
     decimation: int = 1  # D: law evaluated at 40 kHz / D
-    hop_ticks: int = 1  # H: ring hop
+    hop_ticks: int = RING_HOP_TICKS  # H
     velocity_filter: str = "lpf"
-    velocity_cutoff_hz: float = 1000.0  # estimate
+    velocity_cutoff_hz: float = VELOCITY_CUTOFF_HZ
     radius_m: float = 0.04
     frequency_hz: float = 1.0
     plane: str = "xz"
