@@ -134,10 +134,6 @@ class BoardBank:
         self.mem.status[board_id, F_ARM_REQ] = ARM_DISARM
 
 
-    def count_rejection(self, board_id: int, reason: str) -> None:
-        """Count input that was rejected before it reached the bank (e.g. undecodable)."""
-        self.rejected[board_id][reason] += 1
-
     # -- tick ---------------------------------------------------------------
     def tick(self, k: int, enc_rad: np.ndarray, tau_out_nm: np.ndarray) -> None:
         """Slow path: one Python call per tick. Fused executors call boards_tick directly."""

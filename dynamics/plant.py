@@ -14,7 +14,6 @@ import mujoco
 import numba
 import numpy as np
 
-from .errors import PhysicsError
 from .plant_model import PlantProfile, build_model, home_qpos, motor_side_joint_slice
 from .robot import N_JOINTS, Q_HOME_RAD
 
@@ -53,10 +52,6 @@ class Plant:
         self.data.qpos[:] = home_qpos(self.profile, q_rad)
         mujoco.mj_forward(self.model, self.data)
 
-    @property
-    def tick(self) -> int:
-        return int(round(self.data.time / self.model.opt.timestep))
-
     def sense(self, enc_out_rad: np.ndarray) -> None:
         sense_encoders(self.qpos, self.encoder_first, self.encoder_res_rad, self.quantize, enc_out_rad)
 
@@ -64,10 +59,6 @@ class Plant:
         """Apply motor torques for one tick and advance."""
         self.ctrl[:] = tau_nm
         mujoco.mj_step(self.model, self.data)
-
-    def check_finite(self) -> None:
-        if not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))):
-            raise PhysicsError(f"plant state became non-finite at t={self.data.time:.6f} s")
 
     @property
     def addresses(self) -> tuple[int, int]:

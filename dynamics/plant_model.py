@@ -72,7 +72,6 @@ def build_model(profile: PlantProfile, urdf_path=None, timestep_s: float = TICK_
     if any(j is None for j in joints):
         raise ModelError(f"URDF {urdf} lacks one of the joints {JOINT_NAMES}")
 
-    a = profile.actuator
     if profile.has_rotors:
         _add_rotors_and_belts(spec, joints, profile)
     else:
@@ -84,8 +83,6 @@ def build_model(profile: PlantProfile, urdf_path=None, timestep_s: float = TICK_
             )
     model = spec.compile()
     _check_layout(model, profile)
-    if a.torque_limit_nm <= 0:  # pragma: no cover - guarded by ActuatorParams
-        raise ConfigError("torque limit must be positive")
     return model
 
 

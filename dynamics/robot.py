@@ -70,11 +70,6 @@ class BoardMap:
         """(n_boards, 2) joint indices, for the batched firmware."""
         return np.array([self.joint_indices(b) for b in range(self.n_boards)], dtype=np.int64)
 
-    def board_of_joint(self, joint_name: str) -> int:
-        for board_id, joints in enumerate(self.boards):
-            if joint_name in joints:
-                return board_id
-        raise ConfigError(f"unknown joint {joint_name!r}; valid joints: {', '.join(JOINT_NAMES)}")
 
 
 def find_bolt_urdf(urdf_path: str | pathlib.Path | None = None) -> pathlib.Path:

@@ -61,7 +61,7 @@ def bench_tick_parts(n_ticks: int) -> dict:
     mj_step_us = (time.perf_counter() - start) / n_ticks * 1e6
 
     bank = BoardBank(cfg.firmware_config())
-    enc = np.tile(Q_HOME_RAD, 1)
+    enc = Q_HOME_RAD.copy()
     tau = np.zeros(N_JOINTS)
     _firmware_only(10, enc, tau, bank.local_ids, *bank.tick_args)
     start = time.perf_counter()

@@ -32,7 +32,7 @@ from vhfi.schema import (
 )
 
 from .dataplane.atomics import WAIT_OK, WAIT_STOP
-from .dataplane.layout import PLANT_PID, link_fields, link_path, pid_index, plant_fields, plant_path
+from .dataplane.layout import PLANT_PID, STOP, link_fields, link_path, pid_index, plant_fields, plant_path
 from .dataplane.loops import board_loop
 from .dataplane.shm import ShmRegion
 from .plant_node import pid_alive
@@ -127,7 +127,7 @@ class BoardNode:
         deadline = time.monotonic() + LAW_WAIT_S
         # The first law comes with its arm command, on another key: wait for both.
         while apply_tick not in self.laws_by_apply or self.arms_received == 0:
-            if self.ctx.stop_event.is_set() or self.ctr[1] != 0 or time.monotonic() > deadline:
+            if self.ctx.stop_event.is_set() or self.ctr[STOP] != 0 or time.monotonic() > deadline:
                 self.law_waits_given_up += 1
                 log.warning("board %d: law due at tick %d never came; running on (watchdog decides)", self.b, apply_tick)
                 return

@@ -29,27 +29,7 @@ id = "plant"
 kind = "plant"
 stop_order = 40
 
-[[node]]
-id = "board0"
-kind = "board"
-depends_on = ["plant"]
-stop_order = 30
-args = {{ board_id = 0 }}
-
-[[node]]
-id = "board1"
-kind = "board"
-depends_on = ["plant"]
-stop_order = 30
-args = {{ board_id = 1 }}
-
-[[node]]
-id = "board2"
-kind = "board"
-depends_on = ["plant"]
-stop_order = 30
-args = {{ board_id = 2 }}
-
+{boards}
 [[node]]
 id = "controller"
 kind = "controller"
@@ -60,6 +40,15 @@ stop_order = 20
 id = "linearizer"
 kind = "linearizer"
 stop_order = 10
+"""
+
+BOARD_TEMPLATE = """
+[[node]]
+id = "board{b}"
+kind = "board"
+depends_on = ["plant"]
+stop_order = 30
+args = {{ board_id = {b} }}
 """
 
 _PORT = [7700 + (os.getpid() % 50) * 10]
@@ -73,8 +62,9 @@ def next_port() -> int:
 def write_fleet(tmp_path: pathlib.Path, clock="lockstep", duration=0.5, kp=1000.0, mode="interp",
                 controller_restart="never", name="test-fleet") -> pathlib.Path:  # fmt: skip
     path = tmp_path / f"{name}.toml"
+    boards = "".join(BOARD_TEMPLATE.format(b=b) for b in range(3))
     path.write_text(FLEET_TEMPLATE.format(name=name, clock=clock, duration=duration, port=next_port(), kp=kp,
-                                          mode=mode, controller_restart=controller_restart))  # fmt: skip
+                                          mode=mode, controller_restart=controller_restart, boards=boards))  # fmt: skip
     return path
 
 

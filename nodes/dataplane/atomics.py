@@ -2,7 +2,8 @@
 
 Two processes share plain memory; the counters that say "tick k is written"
 must be ordered with the data they guard. These intrinsics emit LLVM atomic
-loads (acquire) and stores (release) on one int64 array element.
+loads (acquire), stores and adds (sequentially consistent) on one int64
+array element.
 """
 
 from __future__ import annotations
@@ -16,59 +17,58 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 
+def _int64_array(arr) -> bool:
+    return isinstance(arr, types.Array) and arr.dtype == types.int64
+
+
+def _element_pointer(context, builder, signature, args):
+    """Pointer to arr[idx] for an intrinsic whose first two arguments are (arr, idx)."""
+    aryty = signature.args[0]
+    ary = context.make_array(aryty)(context, builder, args[0])
+    return cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
+
+
 @intrinsic
 def load_acquire(typingctx, arr, idx):
     """arr[idx] with acquire ordering (int64 arrays)."""
-    if not (isinstance(arr, types.Array) and arr.dtype == types.int64):
+    if not _int64_array(arr):
         return None
-    sig = types.int64(arr, idx)
 
     def codegen(context, builder, signature, args):
-        aryty = signature.args[0]
-        ary = context.make_array(aryty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
-        return builder.load_atomic(ptr, "acquire", 8)
+        return builder.load_atomic(_element_pointer(context, builder, signature, args), "acquire", 8)
 
-    return sig, codegen
+    return types.int64(arr, idx), codegen
 
 
 @intrinsic
-def store_release(typingctx, arr, idx, value):
+def store_seq_cst(typingctx, arr, idx, value):
     """arr[idx] = value, sequentially consistent (int64 arrays).
 
-    seq_cst rather than plain release: the futex hand-off below needs the
-    store of the counter and the load of the sleeper count to be ordered.
+    Not merely release: the futex hand-off below needs the store of the
+    counter and the load of the sleeper count to be ordered.
     """
-    if not (isinstance(arr, types.Array) and arr.dtype == types.int64):
+    if not _int64_array(arr):
         return None
-    sig = types.void(arr, idx, value)
 
     def codegen(context, builder, signature, args):
-        aryty = signature.args[0]
-        ary = context.make_array(aryty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
         val = context.cast(builder, args[2], signature.args[2], types.int64)
-        builder.store_atomic(val, ptr, "seq_cst", 8)
+        builder.store_atomic(val, _element_pointer(context, builder, signature, args), "seq_cst", 8)
         return context.get_dummy_value()
 
-    return sig, codegen
+    return types.void(arr, idx, value), codegen
 
 
 @intrinsic
 def fetch_add(typingctx, arr, idx, value):
     """Atomically arr[idx] += value; returns the old value (int64 arrays, seq_cst)."""
-    if not (isinstance(arr, types.Array) and arr.dtype == types.int64):
+    if not _int64_array(arr):
         return None
-    sig = types.int64(arr, idx, value)
 
     def codegen(context, builder, signature, args):
-        aryty = signature.args[0]
-        ary = context.make_array(aryty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
         val = context.cast(builder, args[2], signature.args[2], types.int64)
-        return builder.atomic_rmw("add", ptr, val, "seq_cst")
+        return builder.atomic_rmw("add", _element_pointer(context, builder, signature, args), val, "seq_cst")
 
-    return sig, codegen
+    return types.int64(arr, idx, value), codegen
 
 
 _libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=False)
@@ -97,7 +97,7 @@ WAIT_OK, WAIT_STOP, WAIT_TIMEOUT = 0, 1, 2
 @numba.njit(nogil=True)
 def publish(arr, sleepers, idx, value):
     """arr[idx] = value, then wake its sleepers, if any (a syscall only when needed)."""
-    store_release(arr, idx, value)
+    store_seq_cst(arr, idx, value)
     if load_acquire(sleepers, idx) > 0:
         _syscall(SYS_FUTEX, arr.ctypes.data + 8 * idx, FUTEX_WAKE, 0x7FFFFFFF, 0, 0, 0)
 
