@@ -9,6 +9,7 @@ import sys
 
 from vhfi.schema.errors import VhfiError
 
+from .cpu_latency import hold_cpu_latency, requested_latency_us
 from .runtime import NodeContext, pin_by_kind, setup_logging
 
 MODULES = {
@@ -27,6 +28,11 @@ def main(argv=None) -> int:
     sys.setswitchinterval(5e-4)
     if os.environ.get("VHFI_PIN", "1") == "1":
         pin_by_kind(ctx.kind)
+    try:
+        latency_fd = hold_cpu_latency(requested_latency_us())  # noqa: F841 - held open until exit
+    except ValueError as exc:
+        logging.error("%s", exc)
+        return 2
     if ctx.kind not in MODULES:
         logging.error("unknown node kind %r; valid kinds: %s", ctx.kind, ", ".join(MODULES))
         return 2

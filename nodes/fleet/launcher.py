@@ -15,6 +15,7 @@ from rich.console import Console
 
 from vhfi.schema.errors import VhfiError
 
+from ..cpu_latency import requested_latency_us
 from ..dataplane.layout import run_root
 from ..runtime import set_thread_command_path
 from ..zenoh_config import make_config
@@ -56,6 +57,10 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
              host: str | None = None, quiet: bool = False) -> dict:  # fmt: skip
     """Run one fleet to the end of its duration and return the summary (the --json payload)."""
     spec = load_fleet(path).with_overrides(clock=clock, duration_s=duration_s)
+    try:
+        requested_latency_us()  # every node reads it; a bad value fails here, before anything starts
+    except ValueError as exc:
+        raise FleetRunError(str(exc)) from None
     rd = pathlib.Path(run_dir or f"out/fleet/{spec.name}").resolve()
     if rd.exists():
         shutil.rmtree(rd)
