@@ -83,11 +83,7 @@ class BoardBank:
         Returns False (and counts the reason) when the law is malformed; the
         active law is never touched by a rejected one.
         """
-        self._check_board(board_id)
-        reason = self._law_problem(board_id, A_rows, b_nm, apply_tick, seq)
-        if reason is not None:
-            self.rejected[board_id][reason[0]] += 1
-            log.warning("board %d rejected a law: %s", board_id, reason[1])
+        if not self.check_law(board_id, A_rows, b_nm, apply_tick, seq):
             return False
         st = self.mem.status[board_id]
         self.mem.pend_A[board_id] = A_rows
@@ -96,6 +92,19 @@ class BoardBank:
         st[F_PEND_SEQ] = int(seq)
         st[F_PEND_STATE_TICK] = int(state_tick)
         st[F_PEND_VALID] = 1
+        return True
+
+    def check_law(self, board_id: int, A_rows, b_nm, apply_tick: int, seq: int) -> bool:
+        """The boundary's checks without staging (for a caller that queues laws itself).
+
+        False counts the reason: the law must then never be applied.
+        """
+        self._check_board(board_id)
+        reason = self._law_problem(board_id, A_rows, b_nm, apply_tick, seq)
+        if reason is not None:
+            self.rejected[board_id][reason[0]] += 1
+            log.warning("board %d rejected a law: %s", board_id, reason[1])
+            return False
         return True
 
     def _law_problem(self, board_id, A_rows, b_nm, apply_tick, seq):

@@ -1,5 +1,13 @@
 """One uOmodri board as a process: the shared firmware tick on shared memory, laws over Zenoh.
 
+Two threads, as on the board itself, where the control interrupt never waits
+for the SPI link:
+- the firmware thread runs the compiled 40 kHz loop for the whole run, without
+  the GIL (`dataplane/loops.py: board_run`);
+- the communication thread (this module's Python, with Zenoh's callbacks)
+  validates laws and arm commands into the mailbox, and publishes the 1 kHz
+  samples the firmware thread leaves there (`dataplane/mailbox.py`).
+
 Lockstep: before its tick a, the board waits for the law due at a (the
 schedule is known: every controller period, L ticks after the state it came
 from). Realtime: a law takes effect at the first tick after it arrives.
@@ -9,13 +17,13 @@ from __future__ import annotations
 
 import logging
 import os
-import queue
+import threading
 import time
 
 import numpy as np
 
 from vhfi.boards.bank import BoardBank
-from vhfi.boards.state import F_LAW_STATE_TICK, F_N_SWAPS, MODE_NAMES, REASON_NAMES, F_MODE, F_REASON
+from vhfi.boards.state import ARM_ARM, ARM_DISARM, MODE_NAMES, REASON_NAMES
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import (
     ArmCommand,
@@ -31,19 +39,28 @@ from vhfi.schema import (
     liveliness_key,
 )
 
-from .dataplane.atomics import WAIT_OK, WAIT_STOP
-from .dataplane.layout import PLANT_PID, STOP, link_fields, link_path, pid_index, plant_fields, plant_path
-from .dataplane.loops import board_loop
+from .dataplane.atomics import WAIT_OK, WAIT_STOP, publish
+from .dataplane.layout import PLANT_PID, link_fields, link_path, pid_index, plant_fields, plant_path
+from .dataplane.loops import RUN_HALTED, board_run
+from .dataplane.mailbox import (
+    HOT_EXITED,
+    LAW_WAITS_GIVEN_UP,
+    LAWS_SUPERSEDED,
+    SAMPLES_DROPPED,
+    SAMPLES_OUT,
+    SAMPLES_TAKEN,
+    Mailbox,
+)
 from .dataplane.shm import ShmRegion
 from .plant_node import pid_alive
 from .qos import HOUSEKEEPING, state_qos
-from .runtime import NodeContext, first_seq
+from .runtime import NodeContext, first_seq, release_thread_pin, set_thread_command_path
 
 log = logging.getLogger("vhfi.board")
 
-REALTIME_CHUNK_TICKS = 8  # 200 µs: how often a realtime board looks at its inbox
-LAW_WAIT_S = 10.0  # lockstep: give up on a due law after this long (its sender is gone)
 HEALTH_EVERY_TICKS = 4000  # 10 Hz
+SAMPLE_WAIT_MS = 20  # the communication thread looks at its stop flag at least this often
+MAILBOX_FULL_WAIT_S = 0.001
 
 
 class BoardNode:
@@ -52,6 +69,7 @@ class BoardNode:
         self.b = int(ctx.args["board_id"])
         self.cfg = ctx.run
         self.fw = self.cfg.firmware_config()
+        self.realtime = ctx.clock == "realtime"
         B = self.fw.n_boards
         self.bank = BoardBank(self.fw, local_ids=[self.b])
         self.out = ShmRegion(link_path(ctx.run_id, self.b), link_fields(N_JOINTS, B, self.fw.hop_ticks), owner=True)
@@ -63,96 +81,97 @@ class BoardNode:
         self.inl = ShmRegion.attach(link_path(ctx.run_id, pred), link_fields(N_JOINTS, B, self.fw.hop_ticks), stop=stop)
         self.ctr = self.plant["ctr"]
         self.ctr[pid_index(B, self.b)] = os.getpid()
+        self.mb = Mailbox(self.fw.n_state)
         self.inbox_law = Inbox(FeedbackLaw, board_id=self.b, n_joints=N_JOINTS, name=f"board{self.b}/law")
         self.inbox_arm = Inbox(ArmCommand, board_id=self.b, name=f"board{self.b}/arm")
-        self.inbox = queue.SimpleQueue()  # (inbox, payload bytes), filled by Zenoh's thread
-        self.laws_by_apply: dict[int, FeedbackLaw] = {}
-        self.arms_received = 0
+        self._law_lock = threading.Lock()
+        self._arm_lock = threading.Lock()
+        self.mailbox_full = 0
         self.law_transit_us: list[float] = []
-        self.sample_wall_ns: dict[int, int] = {}
+        self.sample_ns: dict[int, int] = {}
         self.latency_us: list[float] = []
-        self.swaps_seen = 0
-        self.law_waits_given_up = 0
         self.seq = first_seq()
-        self.loop_s = 0.0  # wall time inside the compiled loop (the rest is Python and Zenoh)
-        self.law_wait_s = 0.0  # lockstep: wall time waiting for due laws
+        self.exit_reason = "never started"
+        # The firmware thread's resumable loop state: next tick, next due law, waiting, give-up mark, swaps seen.
+        self.hot = np.array([0, self.cfg.latency_ticks, 1, -2, 0], dtype=np.int64)
         mem = self.bank.mem
         self.args = (
             self.ctr, self.plant["sleepers"], self.plant["enc"], self.plant["tau"], self.fw.hop_ticks,
             mem.int_params, mem.float_params, mem.joint_index, mem.status, mem.q_prev_rad, mem.v_est_rad_s,
             mem.known_x, mem.known_tick, mem.tau_cmd_nm, mem.law_A, mem.law_b, mem.pend_A, mem.pend_b, mem.pub_x,
             self.inl["x"], self.inl["tick"], self.inl["sent"], self.out["x"], self.out["tick"], self.out["sent"],
+            *self.mb.arrays,
         )  # fmt: skip
 
-    # -- Zenoh side (runs on Zenoh's thread) ---------------------------------
-    # Callbacks only queue the bytes: decoding holds the GIL, and the main
-    # thread must not wait behind it.
+    # -- Zenoh's threads: validate into the mailbox ------------------------------
     def on_law(self, sample) -> None:
-        self.inbox.put((self.inbox_law, sample.payload.to_bytes()))
+        with self._law_lock:
+            msg = self.inbox_law.accept(sample.payload.to_bytes())  # rejected input is counted and never applied
+            if msg is None or not self.bank.check_law(self.b, msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq):
+                return
+            self.law_transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
+            while not self.mb.post_law(msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq, msg.state_tick):
+                if self.realtime or self.ctx.stop_event.is_set():
+                    self.mailbox_full += 1  # a stuck firmware thread; the law watchdog will act
+                    return
+                time.sleep(MAILBOX_FULL_WAIT_S)  # lockstep: every law must reach the firmware
 
     def on_arm(self, sample) -> None:
-        self.inbox.put((self.inbox_arm, sample.payload.to_bytes()))
-
-    # -- main loop ------------------------------------------------------------
-    def drain(self, next_tick: int) -> None:
-        """Handle everything that has arrived."""
-        while True:
-            try:
-                item = self.inbox.get_nowait()
-            except queue.Empty:
+        with self._arm_lock:
+            msg = self.inbox_arm.accept(sample.payload.to_bytes())
+            if msg is None:
                 return
-            self.handle(*item, next_tick=next_tick)
-
-    def handle(self, inbox, payload: bytes, next_tick: int) -> None:
-        """Arms at their tick; laws by apply tick (lockstep) or at next_tick (realtime)."""
-        msg = inbox.accept(payload)  # rejected input is counted there and never applied
-        if msg is None:
-            return
-        if isinstance(msg, ArmCommand):
             # Lockstep: the command's tick, so both executors arm at the same tick.
-            at_tick = msg.tick if self.ctx.clock == "lockstep" else next_tick
-            (self.bank.request_arm if msg.arm else self.bank.request_disarm)(self.b, at_tick=at_tick)
-            self.arms_received += 1
-        elif self.ctx.clock == "lockstep":
-            self.law_transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
-            self.laws_by_apply[msg.apply_tick] = msg
-        else:
-            self.install(msg, apply_tick=next_tick)
+            at_tick = -1 if self.realtime else msg.tick
+            if not self.mb.post_arm(ARM_ARM if msg.arm else ARM_DISARM, at_tick):
+                self.mailbox_full += 1
 
-    def install(self, law: FeedbackLaw, apply_tick: int) -> None:
-        if not self.bank.install_law(self.b, law.A_rows, law.b_nm, apply_tick, law.seq, law.state_tick):
-            log.warning("board %d: law seq %d rejected by the firmware boundary", self.b, law.seq)
-
-    def wait_for_law(self, apply_tick: int) -> None:
-        deadline = time.monotonic() + LAW_WAIT_S
-        # The first law comes with its arm command, on another key: wait for both.
-        while apply_tick not in self.laws_by_apply or self.arms_received == 0:
-            if self.ctx.stop_event.is_set() or self.ctr[STOP] != 0 or time.monotonic() > deadline:
-                self.law_waits_given_up += 1
-                log.warning("board %d: law due at tick %d never came; running on (watchdog decides)", self.b, apply_tick)
+    # -- firmware thread -----------------------------------------------------------
+    def firmware_thread(self, k_last: int) -> None:
+        period = self.cfg.controller_period_ticks
+        try:
+            while True:
+                status = board_run(self.b, k_last, self.realtime, period, self.hot, *self.args)
+                if status == WAIT_OK:
+                    self.exit_reason = "finished"
+                elif status == WAIT_STOP:
+                    self.exit_reason = "plant stopped"
+                elif status == RUN_HALTED:
+                    self.exit_reason = "stopped by signal"
+                elif not pid_alive(int(self.ctr[PLANT_PID])):
+                    self.exit_reason = "plant gone"
+                    log.error("board %d: the plant process is gone; exiting", self.b)
+                else:
+                    continue  # the plant is slow, not gone
                 return
-            try:
-                item = self.inbox.get(timeout=0.05)
-            except queue.Empty:
-                continue
-            self.handle(*item, next_tick=apply_tick)
-        self.install(self.laws_by_apply.pop(apply_tick), apply_tick)
-        for stale in [a for a in self.laws_by_apply if a < apply_tick]:
-            del self.laws_by_apply[stale]
+        except Exception as exc:  # noqa: BLE001 - reported in the result, and the comm thread must stop
+            self.exit_reason = f"firmware thread failed: {exc!r}"
+            log.exception("board %d: firmware thread failed", self.b)
+        finally:
+            publish(self.mb.ctr, self.mb.sleepers, HOT_EXITED, 1)
 
-    def publish_state(self, session_pub, k: int) -> None:
-        tick, q, v = self.bank.published(self.b)
-        st = self.bank.mem.status[self.b]
-        mode = MODE_NAMES[st[F_MODE]]
-        msg = BoardState(
+    # -- communication thread ----------------------------------------------------
+    def publish_sample(self, pub_state, pub_health, sample) -> None:
+        tick, mode_i, reason_i, law_seq, wall_ns, q, v, tau = sample
+        self.sample_ns[tick] = wall_ns
+        mode = MODE_NAMES[mode_i]
+        pub_state.put(encode(BoardState(
             sender=f"board{self.b}", seq=self.seq, tick=tick, board_id=self.b,
-            joint_index=tuple(int(j) for j in self.fw.joint_index[self.b]), q_rad=q, v_rad_s=v,
-            tau_nm=self.bank.torque_nm(self.b), mode=mode,
-            safe_reason=REASON_NAMES[st[F_REASON]] if mode == "safe" else "",
-            law_seq=int(self.bank.status(self.b).law_seq),
-        )  # fmt: skip
+            joint_index=tuple(int(j) for j in self.fw.joint_index[self.b]), q_rad=q, v_rad_s=v, tau_nm=tau,
+            mode=mode, safe_reason=REASON_NAMES[reason_i] if mode == "safe" else "", law_seq=law_seq,
+        )))  # fmt: skip
         self.seq += 1
-        session_pub.put(encode(msg))
+        if tick % HEALTH_EVERY_TICKS == 0:
+            pub_health.put(encode(self.health()))
+
+    def note_swaps(self) -> None:
+        """Latency from a state sample to the law built from it being active here (one clock, one process)."""
+        for state_tick, swap_ns in self.mb.take_swaps():
+            sampled = self.sample_ns.pop(state_tick, None)
+            if sampled is not None:
+                self.latency_us.append((swap_ns - sampled) / 1e3)
+            for old in [t for t in self.sample_ns if t < state_tick]:
+                del self.sample_ns[old]
 
     def health(self) -> Health:
         status = self.bank.status(self.b)
@@ -160,16 +179,18 @@ class BoardNode:
         counters.update({f"arm_{k}": v for k, v in self.inbox_arm.rejected.items()})
         counters.update({f"firmware_{k}": v for k, v in status.rejected.items()})
         counters.update({"laws_applied": status.laws_applied, "safe_latches": status.safe_latches,
-                         "saturated": status.saturated_ticks, "law_waits_given_up": self.law_waits_given_up})  # fmt: skip
+                         "saturated": status.saturated_ticks,
+                         "law_waits_given_up": int(self.mb.ctr[LAW_WAITS_GIVEN_UP]),
+                         "samples_dropped": int(self.mb.ctr[SAMPLES_DROPPED]),
+                         "laws_superseded": int(self.mb.ctr[LAWS_SUPERSEDED]), "mailbox_full": self.mailbox_full})  # fmt: skip
         return Health(sender=f"board{self.b}", seq=self.seq, tick=max(status.last_tick, 0), node=f"board{self.b}",
                       status="safe" if status.mode == "safe" else "ok", counters=counters, mode=status.mode,
                       safe_reason=status.safe_reason or None)  # fmt: skip
 
     def run(self) -> int:
         ctx, cfg, b = self.ctx, self.cfg, self.b
-        board_loop(b, 0, 0, *self.args)  # compile before declaring ready
-        publish = self.fw.publish_every_ticks
-        period, latency = cfg.controller_period_ticks, cfg.latency_ticks
+        probe = self.hot.copy()
+        board_run(b, -1, self.realtime, cfg.controller_period_ticks, probe, *self.args)  # compile before ready
         k_last = cfg.last_tick
         with ctx.open_session() as session:
             token = session.liveliness().declare_token(liveliness_key(ctx.robot, "board", b))
@@ -180,50 +201,17 @@ class BoardNode:
                 session.declare_subscriber(board_arm_key(ctx.robot, b), self.on_arm),
             ]
             ctx.mark_ready()
-            exit_reason = "finished"
             t_start = time.perf_counter()
-            if not ctx.wait_go():
-                exit_reason = "never started"
-                k_last = -1
-            k = 0
-            next_due = latency  # the first law comes from the state of tick 0
-            while k <= k_last:
-                if ctx.clock == "lockstep" and next_due == k:
-                    t_wait = time.perf_counter()
-                    self.wait_for_law(k)
-                    self.law_wait_s += time.perf_counter() - t_wait
-                    next_due += period
-                self.drain(k)
-                end = min(-(-k // publish) * publish, k_last)
-                if ctx.clock == "lockstep" and next_due > k:
-                    end = min(end, next_due - 1)
-                if ctx.clock == "realtime":
-                    end = min(end, k + REALTIME_CHUNK_TICKS - 1)
-                t_loop = time.perf_counter()
-                done, status = board_loop(b, k, end - k + 1, *self.args)
-                self.loop_s += time.perf_counter() - t_loop
-                k += done
-                if status == WAIT_STOP:
-                    exit_reason = "plant stopped"
-                    break
-                if ctx.stop_event.is_set():
-                    exit_reason = "stopped by signal"
-                    break
-                if status != WAIT_OK:
-                    if not pid_alive(int(self.ctr[PLANT_PID])):
-                        exit_reason = "plant gone"
-                        log.error("board %d: the plant process is gone; exiting", b)
-                        break
-                    continue
-                last = k - 1
-                if last % publish == 0:
-                    self.sample_wall_ns[last] = time.time_ns()
-                    self.publish_state(pub_state, last)
-                    if last % HEALTH_EVERY_TICKS == 0:
-                        pub_health.put(encode(self.health()))
-                self.note_swaps()
+            if ctx.wait_go():
+                firmware = threading.Thread(target=self.firmware_thread, args=(k_last,), name=f"board{b}-firmware")
+                firmware.start()
+                # This thread is on the command path now: states feed the controller;
+                set_thread_command_path(True)
+                # and off the boards' core, so that it can run whenever a core is free.
+                release_thread_pin()
+                self.communicate(pub_state, pub_health, firmware)
             self.run_s = time.perf_counter() - t_start
-            ctx.write_result(self.result(exit_reason))
+            ctx.write_result(self.result())
             for sub in subs:
                 sub.undeclare()
             token.undeclare()
@@ -231,27 +219,26 @@ class BoardNode:
             region.close()
         return 0
 
-    def note_swaps(self) -> None:
-        """Latency from a state sample to the law built from it being active here."""
-        st = self.bank.mem.status[self.b]
-        if st[F_N_SWAPS] != self.swaps_seen:
-            self.swaps_seen = int(st[F_N_SWAPS])
-            sampled = self.sample_wall_ns.pop(int(st[F_LAW_STATE_TICK]), None)
-            if sampled is not None:
-                self.latency_us.append((time.time_ns() - sampled) / 1e3)
-            for old in [t for t in self.sample_wall_ns if t < st[F_LAW_STATE_TICK]]:
-                del self.sample_wall_ns[old]
+    def communicate(self, pub_state, pub_health, firmware: threading.Thread) -> None:
+        while True:
+            self.mb.wait_samples(SAMPLE_WAIT_MS)
+            while (sample := self.mb.take_sample()) is not None:
+                self.publish_sample(pub_state, pub_health, sample)
+            self.note_swaps()
+            if self.ctx.stop_event.is_set():
+                self.mb.halt()
+            if self.mb.ctr[HOT_EXITED] and self.mb.ctr[SAMPLES_OUT] == self.mb.ctr[SAMPLES_TAKEN]:
+                firmware.join()
+                return
 
-    def result(self, exit_reason: str) -> dict:
+    def result(self) -> dict:
         status = self.bank.status(self.b)
         lat = np.asarray(self.latency_us)
         return {
             "board_id": self.b,
-            "loop_s": self.loop_s,
-            "law_wait_s": self.law_wait_s,
             "law_transit_us_p50": float(np.median(self.law_transit_us)) if self.law_transit_us else None,
             "run_s": getattr(self, "run_s", None),
-            "exit_reason": exit_reason,
+            "exit_reason": self.exit_reason,
             "mode": status.mode,
             "safe_reason": status.safe_reason,
             "safe_tick": status.safe_tick,

@@ -185,12 +185,23 @@ def pin_by_kind(kind: str) -> set[int] | None:
     each hand-off is a cross-core wake-up. The short command-path bursts go
     with the plant, which yields while it waits for the boards.
     """
+    global _cpus_before_pin
     cpus = sorted(os.sched_getaffinity(0))
     if len(cpus) < 2:
         return None
+    _cpus_before_pin = set(cpus)
     target = {cpus[-1]} if kind == "board" else {cpus[0]}
     os.sched_setaffinity(0, target)
     return target
+
+
+_cpus_before_pin: set[int] | None = None
+
+
+def release_thread_pin() -> None:
+    """Let the calling thread run on every core the process had before pin_by_kind (Linux: per thread)."""
+    if _cpus_before_pin is not None:
+        os.sched_setaffinity(0, _cpus_before_pin)
 
 
 def setup_logging(node_id: str) -> None:

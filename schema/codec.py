@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping
 from typing import Any, TypeVar, overload
 
@@ -28,9 +29,16 @@ KINDS: Mapping[str, type[Message]] = {cls.KIND: cls for cls in MESSAGE_TYPES}
 M = TypeVar("M", bound=Message)
 
 
+@functools.cache
 def wire_fields(cls: type[Message]) -> tuple[str, ...]:
     """Field names of `cls` in wire order: header first, then payload (the "kind" key precedes them)."""
     return tuple(f.name for f in dataclasses.fields(cls))
+
+
+@functools.cache
+def _decoders(cls: type[Message]) -> tuple[tuple[str, bool], ...]:
+    """(name, is an array field) in wire order; cached, since every message on the hot path asks."""
+    return tuple((f.name, is_array_field(f)) for f in dataclasses.fields(cls))
 
 
 def _to_wire(value: Any) -> Any:
@@ -106,6 +114,8 @@ def _check_version(obj: dict[Any, Any], kind: str) -> None:
 
 def _check_field_set(obj: dict[Any, Any], cls: type[Message]) -> None:
     expected = wire_fields(cls)
+    if len(obj) == len(expected) + 1 and all(name in obj for name in expected):
+        return  # the common case: exactly the expected keys (plus "kind", checked before)
     keys = [k for k in obj if k != KIND_FIELD]
     unknown = sorted(str(k) for k in keys if k not in expected)
     missing = [name for name in expected if name not in obj]
@@ -140,9 +150,9 @@ def decode(payload: bytes, expected_kind: type[Message] | None = None, *, n_join
     _check_field_set(obj, cls)
     try:
         kwargs: dict[str, Any] = {}
-        for f in dataclasses.fields(cls):
-            raw = obj[f.name]
-            kwargs[f.name] = decode_array(raw, f.name) if is_array_field(f) else raw
+        for name, is_array in _decoders(cls):
+            raw = obj[name]
+            kwargs[name] = decode_array(raw, name) if is_array else raw
         msg = cls(**kwargs)
         if n_joints is not None:
             msg.check_n_joints(n_joints)

@@ -78,6 +78,19 @@ def test_killed_controller_trips_law_timeout_and_restart_recovers(fleet):
     assert all(run.result(f"board{b}")["mode"] == "armed" for b in range(3)), summary["boards"]
 
 
+def test_lockstep_boards_give_up_on_a_dead_linearizer_once_and_latch_law_timeout(fleet):
+    run = fleet(clock="lockstep", duration=1.0, name="lin-gone")
+    run.wait_started()
+    time.sleep(1.5)  # armed and tracking
+    run.kill("linearizer")
+    summary = run.wait(timeout_s=120)
+    assert summary["completed"], "one 10 s wait for the missing law, then virtual time runs on"
+    for b in range(3):
+        res = run.result(f"board{b}")
+        assert res["health"]["law_waits_given_up"] == 1, res["health"]
+        assert res["mode"] == "safe" and res["safe_reason"] == "law_timeout", res
+
+
 def test_killed_plant_lets_boards_exit_cleanly(fleet):
     run = fleet(clock="realtime", duration=30.0, name="plant-fault")
     run.wait_started()

@@ -71,6 +71,18 @@ def fetch_add(typingctx, arr, idx, value):
     return types.int64(arr, idx, value), codegen
 
 
+@numba.njit(nogil=True)
+def atomic_load(arr, idx):
+    """load_acquire, callable from Python (intrinsics are not)."""
+    return load_acquire(arr, idx)
+
+
+@numba.njit(nogil=True)
+def atomic_store(arr, idx, value):
+    """store_seq_cst, callable from Python."""
+    store_seq_cst(arr, idx, value)
+
+
 _libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=False)
 sched_yield = _libc.sched_yield
 sched_yield.argtypes = []
@@ -113,6 +125,20 @@ def wait_at_least(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timesp
     most max_sleeps of them, so the caller can check whether its peer is still
     alive. ``timespec`` is an int64[2] scratch array.
     """
+    return _wait(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timespec, YIELD_CHECKS)
+
+
+@numba.njit(nogil=True)
+def sleep_until_at_least(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timespec):
+    """wait_at_least without the yielding stage: for waits that are usually long
+    (a thread between two samples), where yielding would only take CPU from the
+    40 kHz loops."""
+    return _wait(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timespec, 0)
+
+
+@numba.njit(nogil=True)
+def _wait(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timespec, yield_checks):
+    """The stages shared by both waits; yield_checks may be 0."""
     n = 0
     sleeps = 0
     addr = arr.ctypes.data + 8 * idx
@@ -125,7 +151,7 @@ def wait_at_least(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timesp
         n += 1
         if n < SPIN_CHECKS:
             continue
-        if n < SPIN_CHECKS + YIELD_CHECKS:
+        if n < SPIN_CHECKS + yield_checks:
             sched_yield()
             continue
         fetch_add(sleepers, idx, 1)

@@ -1,0 +1,254 @@
+"""Between a board's two threads: the 40 kHz firmware thread and its communication thread.
+
+On a uOmodri the control interrupt never waits for the network. A board
+process mirrors that: its firmware thread runs compiled code, without the GIL,
+for the whole run, and its communication thread (Python, Zenoh) hands it laws
+and arm commands and takes its 1 kHz state samples. They meet here: plain
+arrays, each slot written by one side only, and counters written with atomic
+stores after the slot they announce.
+
+    counters   int64  see the names below; "in" counters are the comm thread's,
+                      "out" and "taken" counters the firmware thread's (except
+                      SAMPLES_TAKEN, which the comm thread advances)
+    law_meta   int64  (LAW_SLOTS, 3)   apply_tick, seq, state_tick
+    law_A      f8     (LAW_SLOTS, 2, 2n) the board's rows of A
+    law_b      f8     (LAW_SLOTS, 2)
+    arm        int64  (LAW_SLOTS, 2)   request (ARM_ARM | ARM_DISARM), at_tick (-1: the next tick)
+    sample_i   int64  (SAMPLE_SLOTS, 5) tick, mode, reason, law_seq, monotonic ns
+    sample_f   f8     (SAMPLE_SLOTS, 6) q_rad (2), v_rad_s (2), tau_nm (2)
+    swap       int64  (SWAP_SLOTS, 2)  state tick of the law swapped in, monotonic ns
+"""
+
+from __future__ import annotations
+
+import ctypes
+import threading
+
+import numba
+import numpy as np
+
+from vhfi.boards.state import (
+    F_ARM_REQ,
+    F_ARM_TICK,
+    F_LAW_SEQ,
+    F_MODE,
+    F_PEND_APPLY,
+    F_PEND_SEQ,
+    F_PEND_STATE_TICK,
+    F_PEND_VALID,
+    F_PUB_TICK,
+    F_REASON,
+)
+
+from .atomics import (
+    WAIT_OK,
+    _libc,
+    atomic_load,
+    atomic_store,
+    load_acquire,
+    publish,
+    sleep_until_at_least,
+    store_seq_cst,
+)
+
+(
+    LAWS_IN, LAWS_TAKEN, ARMS_IN, ARMS_TAKEN, SAMPLES_OUT, SAMPLES_TAKEN, SWAPS_OUT, SWAPS_TAKEN,
+    READY_APPLY, HALT, HOT_EXITED, LAW_WAITS_GIVEN_UP, SAMPLES_DROPPED, LAWS_SUPERSEDED,
+) = range(14)  # fmt: skip
+N_COUNTERS = 16
+
+LAW_SLOTS = 16  # laws in flight: more than any latency/period ratio we run
+SAMPLE_SLOTS = 64  # 64 ms of 1 kHz samples
+SWAP_SLOTS = 64
+
+CLOCK_MONOTONIC = 1
+_clock_gettime = _libc.clock_gettime
+_clock_gettime.argtypes = [ctypes.c_int, ctypes.c_void_p]
+_clock_gettime.restype = ctypes.c_int
+
+
+@numba.njit(nogil=True)
+def monotonic_ns(timespec) -> int:
+    """CLOCK_MONOTONIC in ns, callable from compiled code; ``timespec`` is an int64[2] scratch array."""
+    _clock_gettime(CLOCK_MONOTONIC, timespec.ctypes.data)
+    return timespec[0] * 1_000_000_000 + timespec[1]
+
+
+class Mailbox:
+    """One board's mailbox. The comm-thread side is the methods; the firmware side is compiled (below)."""
+
+    def __init__(self, n_state: int):
+        self.ctr = np.zeros(N_COUNTERS, dtype=np.int64)
+        self.ctr[READY_APPLY] = -1
+        self.sleepers = np.zeros(N_COUNTERS, dtype=np.int64)
+        self.law_meta = np.zeros((LAW_SLOTS, 3), dtype=np.int64)
+        self.law_A = np.zeros((LAW_SLOTS, 2, n_state))
+        self.law_b = np.zeros((LAW_SLOTS, 2))
+        self.arm = np.zeros((LAW_SLOTS, 2), dtype=np.int64)
+        self.sample_i = np.zeros((SAMPLE_SLOTS, 5), dtype=np.int64)
+        self.sample_f = np.zeros((SAMPLE_SLOTS, 6))
+        self.swap = np.zeros((SWAP_SLOTS, 2), dtype=np.int64)
+        self._timespec = np.zeros(2, dtype=np.int64)
+        self._lock = threading.Lock()  # Zenoh may call back on more than one thread
+        self._newest_apply = -1
+        self._armed_once = False
+
+    @property
+    def arrays(self) -> tuple:
+        """What the compiled firmware loop takes, in its order."""
+        return (self.ctr, self.sleepers, self.law_meta, self.law_A, self.law_b, self.arm,
+                self.sample_i, self.sample_f, self.swap)  # fmt: skip
+
+    # -- comm thread -------------------------------------------------------
+    def laws_free(self) -> int:
+        return LAW_SLOTS - int(self.ctr[LAWS_IN] - atomic_load(self.ctr, LAWS_TAKEN))
+
+    def post_law(self, A_rows, b_nm, apply_tick: int, seq: int, state_tick: int) -> bool:
+        """Queue a validated law; False when every slot is in flight (nothing is written then)."""
+        with self._lock:
+            n = int(self.ctr[LAWS_IN])
+            if n - atomic_load(self.ctr, LAWS_TAKEN) >= LAW_SLOTS:
+                return False
+            i = n % LAW_SLOTS
+            self.law_A[i] = A_rows
+            self.law_b[i] = b_nm
+            self.law_meta[i] = (apply_tick, seq, state_tick)
+            publish(self.ctr, self.sleepers, LAWS_IN, n + 1)
+            self._newest_apply = max(self._newest_apply, int(apply_tick))
+            self._announce()
+            return True
+
+    def post_arm(self, request: int, at_tick: int) -> bool:
+        with self._lock:
+            n = int(self.ctr[ARMS_IN])
+            if n - atomic_load(self.ctr, ARMS_TAKEN) >= LAW_SLOTS:
+                return False
+            self.arm[n % LAW_SLOTS] = (request, at_tick)
+            publish(self.ctr, self.sleepers, ARMS_IN, n + 1)
+            self._armed_once = True
+            self._announce()
+            return True
+
+    def _announce(self) -> None:
+        # Lockstep: the law due at tick a may run once it and an arm command are here.
+        if self._armed_once and self._newest_apply > self.ctr[READY_APPLY]:
+            publish(self.ctr, self.sleepers, READY_APPLY, self._newest_apply)
+
+    def halt(self) -> None:
+        """Ask the firmware thread to return at its next tick (or wait)."""
+        publish(self.ctr, self.sleepers, HALT, 1)
+
+    def wait_samples(self, timeout_ms: int) -> int:
+        """Sleep (GIL released) until a sample is ready or about timeout_ms passed; how many are ready."""
+        taken = int(self.ctr[SAMPLES_TAKEN])
+        sleep_until_at_least(self.ctr, self.sleepers, SAMPLES_OUT, taken + 1, self.ctr, HOT_EXITED, timeout_ms,
+                             self._timespec)  # fmt: skip
+        return int(atomic_load(self.ctr, SAMPLES_OUT)) - taken
+
+    def take_sample(self) -> tuple | None:
+        """(tick, mode, reason, law_seq, wall_ns, q_rad, v_rad_s, tau_nm) of the oldest untaken sample."""
+        taken = int(self.ctr[SAMPLES_TAKEN])
+        if atomic_load(self.ctr, SAMPLES_OUT) <= taken:
+            return None
+        i = taken % SAMPLE_SLOTS
+        tick, mode, reason, law_seq, wall_ns = (int(v) for v in self.sample_i[i])
+        f = self.sample_f[i].copy()
+        atomic_store(self.ctr, SAMPLES_TAKEN, taken + 1)
+        if self.sleepers[SAMPLES_TAKEN] > 0:  # a lockstep firmware thread waits for room
+            publish(self.ctr, self.sleepers, SAMPLES_TAKEN, taken + 1)
+        return tick, mode, reason, law_seq, wall_ns, f[0:2], f[2:4], f[4:6]
+
+    def take_swaps(self) -> list[tuple[int, int]]:
+        """[(state_tick, wall_ns)] of the law swaps since the last call."""
+        out = []
+        taken = int(self.ctr[SWAPS_TAKEN])
+        end = int(atomic_load(self.ctr, SWAPS_OUT))
+        for n in range(taken, end):
+            st, ns = self.swap[n % SWAP_SLOTS]
+            out.append((int(st), int(ns)))
+        atomic_store(self.ctr, SWAPS_TAKEN, end)
+        return out
+
+    def now_ns(self) -> int:
+        return int(monotonic_ns(self._timespec))
+
+
+# -- firmware thread (compiled) --------------------------------------------
+@numba.njit(nogil=True)
+def take_arms(b, k, ctr, arm, st):
+    """Arm requests as the bank's request_arm/request_disarm would write them; -1 means this tick."""
+    n_in = load_acquire(ctr, ARMS_IN)
+    n = ctr[ARMS_TAKEN]
+    while n < n_in:
+        i = n % LAW_SLOTS
+        at = arm[i, 1]
+        st[b, F_ARM_TICK] = k if at < 0 else at
+        st[b, F_ARM_REQ] = arm[i, 0]
+        n += 1
+    store_seq_cst(ctr, ARMS_TAKEN, n)
+
+
+@numba.njit(nogil=True)
+def take_laws(b, k, realtime, ctr, law_meta, law_A, law_b, st, pend_A, pend_b):
+    """Move queued laws into the firmware's pending buffer.
+
+    Lockstep: the oldest one, once the pending buffer is free; it swaps in at
+    its own apply tick. Realtime: every arrived one, the newest winning, to
+    swap in at this very tick.
+    """
+    n_in = load_acquire(ctr, LAWS_IN)
+    n = ctr[LAWS_TAKEN]
+    while n < n_in:
+        if not realtime and st[b, F_PEND_VALID] == 1:
+            break
+        if realtime and st[b, F_PEND_VALID] == 1:
+            ctr[LAWS_SUPERSEDED] += 1
+        i = n % LAW_SLOTS
+        for r in range(2):
+            pend_b[b, r] = law_b[i, r]
+            for s in range(law_A.shape[2]):
+                pend_A[b, r, s] = law_A[i, r, s]
+        st[b, F_PEND_APPLY] = k if realtime else law_meta[i, 0]
+        st[b, F_PEND_SEQ] = law_meta[i, 1]
+        st[b, F_PEND_STATE_TICK] = law_meta[i, 2]
+        st[b, F_PEND_VALID] = 1
+        n += 1
+    store_seq_cst(ctr, LAWS_TAKEN, n)
+
+
+@numba.njit(nogil=True)
+def put_sample(b, realtime, ctr, sleepers, sample_i, sample_f, st, pub_x, tau_cmd, timespec, max_sleeps):
+    """The 1 kHz sample for the comm thread. Lockstep waits for room (every sample
+    must reach the controller); realtime never waits and counts a dropped sample."""
+    n = ctr[SAMPLES_OUT]
+    if n - load_acquire(ctr, SAMPLES_TAKEN) >= SAMPLE_SLOTS:
+        if realtime:
+            ctr[SAMPLES_DROPPED] += 1
+            return WAIT_OK
+        status = sleep_until_at_least(ctr, sleepers, SAMPLES_TAKEN, n - SAMPLE_SLOTS + 1, ctr, HALT, max_sleeps,
+                                      timespec)  # fmt: skip
+        if status != WAIT_OK:
+            return status
+    i = n % SAMPLE_SLOTS
+    sample_i[i, 0] = st[b, F_PUB_TICK]
+    sample_i[i, 1] = st[b, F_MODE]
+    sample_i[i, 2] = st[b, F_REASON]
+    sample_i[i, 3] = st[b, F_LAW_SEQ]
+    sample_i[i, 4] = monotonic_ns(timespec)
+    for j in range(4):
+        sample_f[i, j] = pub_x[b, j]
+    sample_f[i, 4] = tau_cmd[b, 0]
+    sample_f[i, 5] = tau_cmd[b, 1]
+    publish(ctr, sleepers, SAMPLES_OUT, n + 1)
+    return WAIT_OK
+
+
+@numba.njit(nogil=True)
+def log_swap(ctr, swap, state_tick, timespec):
+    """Note a law swap for the latency figures; dropped (never waited for) when the log is full."""
+    n = ctr[SWAPS_OUT]
+    if n - load_acquire(ctr, SWAPS_TAKEN) < SWAP_SLOTS:
+        i = n % SWAP_SLOTS
+        swap[i, 0] = state_tick
+        swap[i, 1] = monotonic_ns(timespec)
+        store_seq_cst(ctr, SWAPS_OUT, n + 1)
