@@ -26,6 +26,7 @@ class RunResult:
     pos_err_m: np.ndarray
     vel_err_m_s: np.ndarray
     foot_speed_m_s: np.ndarray
+    trajectory: Trajectory  # the 1 kHz log, for the per-run figures (run_plots)
 
 
 def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float) -> RunResult:
@@ -66,6 +67,7 @@ def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float) -> RunResult:
         pos_err_m=track.pos_err_m,
         vel_err_m_s=track.vel_err_m_s,
         foot_speed_m_s=np.linalg.norm(track.pdot_m_s, axis=1),
+        trajectory=traj,
     )
 
 

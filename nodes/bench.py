@@ -121,6 +121,10 @@ def bench_fleet(duration_s: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         lock = fleet_up(str(fleet_file), clock="lockstep", duration_s=duration_s, run_dir=f"{tmp}/lockstep", quiet=True)
         real = fleet_up(str(fleet_file), clock="realtime", duration_s=duration_s, run_dir=f"{tmp}/realtime", quiet=True)
+        # A third run with a recording monitor node, so that the monitor perturbs neither figure above.
+        watched = fleet_up(str(fleet_file), clock="lockstep", duration_s=duration_s, run_dir=f"{tmp}/monitored",
+                           quiet=True, record=f"{tmp}/monitored.mcap")  # fmt: skip
+        monitor = json.loads((pathlib.Path(tmp) / "monitored" / "results" / "monitor.json").read_text())
     out["fleet_rtf_lockstep"] = lock["rtf"]
     out["fleet_lockstep_completed"] = lock["completed"]
     out["fleet_rtf_realtime"] = real["rtf"]
@@ -128,6 +132,12 @@ def bench_fleet(duration_s: float) -> dict:
     out["fleet_realtime_overruns"] = real["overruns"]
     out["fleet_realtime_time_dilation"] = real["time_dilation"]
     out["fleet_realtime_boards"] = {k: (v["mode"], v["safe_reason"]) for k, v in real["boards"].items()}
+    # Whole-process CPU of the recording monitor (Zenoh's threads included) over the run, in % of one core.
+    out["monitor_cpu_pct"] = monitor["cpu_pct"]
+    out["monitor_messages_per_s"] = monitor["messages_per_s"]
+    out["monitor_cpu_us_per_message"] = monitor["cpu_us_per_message"]
+    out["monitor_missing_by_seq"] = monitor["recording"]["missing_total"]
+    out["fleet_rtf_lockstep_monitored"] = watched["rtf"]
     return out
 
 
@@ -164,6 +174,9 @@ def cmd_bench(args) -> int:
     if "fleet_rtf_lockstep" in result:
         table.add_row("fleet_rtf_lockstep", f"{result['fleet_rtf_lockstep']:.3f}")
         table.add_row("fleet_rtf_realtime", f"{result['fleet_rtf_realtime']:.3f}")
+        table.add_row("monitor_cpu_pct (recording, lockstep fleet)",
+                      f"{result['monitor_cpu_pct']:.1f} % at {result['monitor_messages_per_s']:.0f} msg/s "
+                      f"({result['monitor_cpu_us_per_message']:.0f} µs/msg)")
         lat = result["fleet_realtime_latency_us"] or {}
         if lat:
             table.add_row("realtime latency p50/p99/p99.9 [µs]", f"{lat['p50']:.0f} / {lat['p99']:.0f} / {lat['p999']:.0f}")

@@ -61,6 +61,7 @@ log = logging.getLogger("vhfi.board")
 HEALTH_EVERY_TICKS = 4000  # 10 Hz
 SAMPLE_WAIT_MS = 20  # the communication thread looks at its stop flag at least this often
 MAILBOX_FULL_WAIT_S = 0.001
+LATENCY_WINDOW = 1000  # Health reports latency percentiles over the last second of laws
 
 
 class BoardNode:
@@ -173,6 +174,12 @@ class BoardNode:
             for old in [t for t in self.sample_ns if t < state_tick]:
                 del self.sample_ns[old]
 
+    def ring_stale_ticks(self, last_tick: int) -> int:
+        """How old the oldest peer state this board holds is, in ticks (the ring's delay when healthy)."""
+        known = self.bank.mem.known_tick[self.b]
+        peers = [int(known[src]) for src in range(self.fw.n_boards) if src != self.b]
+        return max(0, max(last_tick - t for t in peers)) if peers and last_tick >= 0 else 0
+
     def health(self) -> Health:
         status = self.bank.status(self.b)
         counters = {f"law_{k}": v for k, v in self.inbox_law.rejected.items()}
@@ -183,6 +190,10 @@ class BoardNode:
                          "law_waits_given_up": int(self.mb.ctr[LAW_WAITS_GIVEN_UP]),
                          "samples_dropped": int(self.mb.ctr[SAMPLES_DROPPED]),
                          "laws_superseded": int(self.mb.ctr[LAWS_SUPERSEDED]), "mailbox_full": self.mailbox_full})  # fmt: skip
+        counters["ring_stale_ticks"] = self.ring_stale_ticks(status.last_tick)
+        if self.latency_us:
+            recent = np.asarray(self.latency_us[-LATENCY_WINDOW:])
+            counters["latency_p50_us"], counters["latency_p99_us"] = (int(v) for v in np.percentile(recent, [50, 99]))
         return Health(sender=f"board{self.b}", seq=self.seq, tick=max(status.last_tick, 0), node=f"board{self.b}",
                       status="safe" if status.mode == "safe" else "ok", counters=counters, mode=status.mode,
                       safe_reason=status.safe_reason or None)  # fmt: skip

@@ -53,9 +53,24 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--run-dir", default=None, help="logs, status and results (default out/fleet/<name>)")
     up.add_argument("--host", default=None, help="start only this host label's nodes")
     up.add_argument("--json", default=None)
+    up.add_argument("--record", default=None, help="also run a monitor node recording to this .mcap file")
     status = fleet_sub.add_parser("status", help="show a fleet's nodes: state, pid, restarts, log")
     status.add_argument("run_dir", nargs="?", default=None, help="default: the newest under out/fleet/")
     status.add_argument("--json", default=None)
+
+    mon = sub.add_parser("monitor", help="watch a running fleet (read-only), optionally record it to MCAP")
+    mon.add_argument("--connect", action="append", default=None,
+                     help="the fleet's Zenoh endpoint, e.g. tcp/HOST:7447 (default tcp/127.0.0.1:7447)")
+    mon.add_argument("--robot", default="bolt")
+    mon.add_argument("--record", default=None, help="write every message to this .mcap file")
+    mon.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
+    mon.add_argument("--no-dashboard", action="store_true", help="record and report only")
+    mon.add_argument("--screenshot", default=None, help="save the final dashboard as a PNG")
+    mon.add_argument("--json", default=None, help="write the report (rates, seq gaps) here")
+
+    plot = sub.add_parser("plot", help="PNG figures from a recording")
+    plot.add_argument("mcap_file")
+    plot.add_argument("--out", default="out/plots", help="folder for the figures")
 
     bench = sub.add_parser("bench", help="speed figures (in-process executor, linearization)")
     bench.add_argument("--duration", type=float, default=4.0, help="simulated seconds for fused_rtf")
@@ -80,6 +95,14 @@ def main(argv: list[str] | None = None) -> int:
             from .fleet.cli_cmd import cmd_fleet
 
             return cmd_fleet(args)
+        if args.command == "monitor":
+            from .monitor.cli_cmd import cmd_monitor
+
+            return cmd_monitor(args)
+        if args.command == "plot":
+            from .plot_cmd import cmd_plot
+
+            return cmd_plot(args)
         if args.command == "bench":
             from .bench import cmd_bench
 

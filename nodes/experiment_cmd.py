@@ -110,14 +110,30 @@ def cmd_experiment_id(args) -> int:
     fig3_onset = None
     if onset is not None and onset != args.fig3_kp:
         fig3_onset = figures.velocity_error_over_time(results, onset, out / f"fig3_velocity_error_kp{onset:g}.png")
+    run_figs = run_figures(results, args.fig3_kp, base, out)
     print_table(records, f"ID experiment, {base.profile.name} profile, {args.duration:g} s per run")
     payload = {"experiment": "id", "profile": base.profile.name, "runs": records,
                "zoh_unstable_from_kp": onset,
-               "figures": [str(p) for p in (fig2, fig3, fig3_onset) if p is not None]}  # fmt: skip
+               "figures": [str(p) for p in (fig2, fig3, fig3_onset, *run_figs) if p is not None]}  # fmt: skip
     if args.json:
         _write_json(args.json, payload)
     console.print(f"figures in {out}/")
     return 0
+
+
+def run_figures(results, kp: float, base, out: pathlib.Path) -> list[pathlib.Path]:
+    """The same per-run figures `vhfi plot` draws from a recording, for the interp run at kp (else the first)."""
+    from vhfi.dynamics.reference import CircleReference
+    from vhfi.dynamics.run_plots import RunLog, write_run_figures
+
+    chosen = [r for r in results if r.record["mode"] == "interp" and abs(r.record["kp"] - kp) < 1e-9] or results[:1]
+    if not chosen:
+        return []
+    r = chosen[0]
+    reference = CircleReference.through_home_foot(base.radius_m, base.frequency_hz, base.plane)
+    title = f"in-process, Kp {r.record['kp']:g}, {r.record['mode']}"
+    log = RunLog.from_trajectory(r.trajectory, reference, title)
+    return write_run_figures(log, out / f"run_kp{r.record['kp']:g}_{r.record['mode']}")
 
 
 def first_unstable_kp(records: list[dict]) -> float | None:

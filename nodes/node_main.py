@@ -17,6 +17,7 @@ MODULES = {
     "board": "vhfi.nodes.board_node",
     "controller": "vhfi.nodes.controller_node",
     "linearizer": "vhfi.nodes.linearizer_node",
+    "monitor": "vhfi.nodes.monitor.node",
 }
 
 

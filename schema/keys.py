@@ -19,6 +19,7 @@ TOPIC_HEALTH = "health"  # Health
 TOPIC_TELEMETRY = "telemetry"  # Telemetry
 TOPIC_LINEARIZATION = "linearization"  # Linearization
 TOPIC_ALIVE = "alive"  # liveliness token, no payload
+TOPIC_CONFIG = "config"  # the fleet's run.json (JSON), answered by the launcher's queryable
 TOPICS: tuple[str, ...] = (
     TOPIC_STATE,
     TOPIC_LAW,
@@ -27,6 +28,7 @@ TOPICS: tuple[str, ...] = (
     TOPIC_TELEMETRY,
     TOPIC_LINEARIZATION,
     TOPIC_ALIVE,
+    TOPIC_CONFIG,
 )
 # Message kind carried on each topic, so a generic subscriber can pick the decoder from the key.
 TOPIC_KINDS: dict[str, str] = {
@@ -107,6 +109,11 @@ def telemetry_key(robot: str, node_kind: str, node_id: int | str) -> str:
 
 def liveliness_key(robot: str, node_kind: str, node_id: int | str) -> str:
     return make_key(robot, node_kind, node_id, TOPIC_ALIVE)
+
+
+def fleet_config_key(robot: str) -> str:
+    """Where a late joiner (a monitor) asks for the running fleet's configuration."""
+    return make_key(robot, "fleet", 0, TOPIC_CONFIG)
 
 
 def topic_pattern(robot: str | None, node_kind: str | None, topic: str) -> str:

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 
 FLEET_TEMPLATE = """
 [fleet]
@@ -73,6 +74,7 @@ class FleetRun:
 
     def __init__(self, fleet_file: pathlib.Path, run_dir: pathlib.Path, extra=()):
         self.run_dir = run_dir
+        self.endpoint = tomllib.loads(fleet_file.read_text())["fleet"]["zenoh_listen"]
         self.json_path = run_dir.parent / f"{run_dir.name}-summary.json"
         cmd = [sys.executable, "-m", "vhfi.nodes.cli", "fleet", "up", str(fleet_file), "--run-dir", str(run_dir),
                "--json", str(self.json_path), *extra]  # fmt: skip

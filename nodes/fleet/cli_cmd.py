@@ -15,7 +15,8 @@ from .status import format_status, read_status
 def cmd_fleet(args) -> int:
     if args.fleet_command == "status":
         return _status(args)
-    summary = fleet_up(args.fleet_file, clock=args.clock, duration_s=args.duration, run_dir=args.run_dir, host=args.host)
+    summary = fleet_up(args.fleet_file, clock=args.clock, duration_s=args.duration, run_dir=args.run_dir, host=args.host,
+                       record=args.record)
     table = Table(title=f"fleet {summary['fleet']} ({summary['clock']})")
     table.add_column("figure")
     table.add_column("value", justify="right")

@@ -13,6 +13,7 @@ import numpy as np
 import zenoh
 from rich.console import Console
 
+from vhfi.schema import fleet_config_key
 from vhfi.schema.errors import VhfiError
 
 from ..cpu_latency import requested_latency_us
@@ -54,9 +55,14 @@ def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str) -> None:
 
 
 def fleet_up(path: str, clock: str | None = None, duration_s: float | None = None, run_dir: str | None = None,
-             host: str | None = None, quiet: bool = False) -> dict:  # fmt: skip
-    """Run one fleet to the end of its duration and return the summary (the --json payload)."""
+             host: str | None = None, quiet: bool = False, record: str | None = None) -> dict:  # fmt: skip
+    """Run one fleet to the end of its duration and return the summary (the --json payload).
+
+    record: also run a monitor node that records every message to this MCAP file.
+    """
     spec = load_fleet(path).with_overrides(clock=clock, duration_s=duration_s)
+    if record is not None:
+        spec = spec.with_monitor(record)
     try:
         requested_latency_us()  # every node reads it; a bad value fails here, before anything starts
     except ValueError as exc:
@@ -77,6 +83,9 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
         set_thread_command_path(False)
     except zenoh.ZError as exc:
         raise FleetRunError(f"cannot listen on {spec.zenoh_listen} (fleet file's zenoh_listen): {exc}") from None
+    # Late joiners (a monitor) ask here what is running: run.json, as JSON.
+    run_json = (rd / "run.json").read_bytes()
+    config = router.declare_queryable(fleet_config_key(spec.robot), lambda query: query.reply(query.key_expr, run_json))
     try:
         with Supervisor(spec, node_command(rd), rd, env=env, host=host) as sup:
             restore = sup.install_signal_handlers()
@@ -107,6 +116,7 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
             finally:
                 restore()
     finally:
+        config.undeclare()
         router.close()
         shutil.rmtree(run_root(run_id), ignore_errors=True)
     summary = summarize(rd, spec, events_log, run_wall_s if "run_wall_s" in locals() else None)
@@ -157,6 +167,7 @@ def summarize(rd: pathlib.Path, spec: FleetSpec, events: list[str], run_wall_s: 
         "overruns": plant.get("overruns"),
         "time_dilation": plant.get("time_dilation"),
         "cpu_s": {k: v.get("cpu_s") for k, v in results.items()},
+        "recording": results.get("monitor", {}).get("recording"),
         "boards": {k: {f: v.get(f) for f in ("mode", "safe_reason", "safe_tick", "laws_applied", "exit_reason", "health")}
                    for k, v in boards.items()},  # fmt: skip
         "events": events,

@@ -122,6 +122,15 @@ class FleetSpec:
             duration_s=self.duration_s if duration_s is None else float(duration_s),
         )
 
+    def with_monitor(self, record_path: str) -> FleetSpec:
+        """The CLI's --record: a monitor node that records everything, stopped after every other node."""
+        if "monitor" in self.node_ids():
+            raise FleetSpecError(f"{self.source}: --record adds a node 'monitor', but the fleet already has one")
+        last = max((n.stop_order for n in self.nodes), default=DEFAULT_STOP_ORDER)
+        node = NodeSpec(id="monitor", kind="monitor", host=self.nodes[0].host, stop_order=last + 10,
+                        args=MappingProxyType({"record": str(Path(record_path).resolve())}))  # fmt: skip
+        return dataclasses.replace(self, nodes=(*self.nodes, node))
+
     def to_dict(self) -> dict[str, Any]:
         d = {f.name: _thaw(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "nodes"}
         d["nodes"] = [n.to_dict() for n in self.nodes]

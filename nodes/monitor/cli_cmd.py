@@ -1,0 +1,51 @@
+"""`vhfi monitor`: the dashboard on a terminal, the recording to a file, a report at the end."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import signal
+import sys
+import threading
+
+from rich.console import Console
+
+from .monitor import DEFAULT_CONNECT, run_monitor
+from .screenshot import save_png
+
+
+def cmd_monitor(args) -> int:
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()  # the main loop finalizes the recording
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    console = Console(stderr=True)
+    try:
+        report = run_monitor(connect=args.connect or [DEFAULT_CONNECT], robot=args.robot, record=args.record,
+                             duration_s=args.duration, live=console.is_terminal and not args.no_dashboard,
+                             stop=stop, console=console)  # fmt: skip
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    view = report.pop("final_view")
+    if args.screenshot:
+        from .dashboard import render
+
+        save_png(render(view, view_now_ns(view), f"vhfi monitor — {args.robot}"), pathlib.Path(args.screenshot))
+    rec = report.get("recording")
+    if rec:
+        console.print(f"recorded {rec['messages']} messages on {rec['channels']} channels to {rec['path']}; "
+                      f"{rec['missing_total']} missing by sequence number")  # fmt: skip
+    if args.json:
+        pathlib.Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        pathlib.Path(args.json).write_text(json.dumps(report, indent=2))
+    elif not console.is_terminal:
+        json.dump(report, sys.stdout, indent=2)
+    return 0
+
+
+def view_now_ns(view) -> int:
+    """The dashboard's 'now' for a screenshot: the newest arrival, so ages read as they did live."""
+    return max((n.last_ns for n in view.nodes.values()), default=0)

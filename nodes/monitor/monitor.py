@@ -1,0 +1,159 @@
+"""`vhfi monitor`: a read-only Zenoh session on a fleet, a live dashboard, and an optional MCAP recording.
+
+Zenoh's callbacks only queue (key, payload, receive time); the main thread
+decodes, records and updates the view, and redraws a few times a second.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+
+import zenoh
+
+from vhfi.schema import fleet_config_key
+from vhfi.schema.errors import VhfiError
+
+from ..zenoh_config import make_config
+from .dashboard import render
+from .jsonwire import WireRejected, wire_to_json_dict
+from .readonly import ReadOnlySession
+from .recorder import McapRecorder
+from .view import FleetView, FootTracker
+
+log = logging.getLogger("vhfi.monitor")
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # deploy/bolt-id.toml's zenoh_listen
+REDRAW_HZ = 4.0
+CONFIG_QUERY_TIMEOUT_S = 2.0
+DATA, ALIVE, GONE = "data", "alive", "gone"  # what an arrival is
+
+
+class MonitorError(VhfiError):
+    """The monitor could not start: the message says what and what was expected."""
+
+
+def open_monitor_session(connect: list[str]) -> ReadOnlySession:
+    """A client session to the fleet's router: the monitor joins no peer mesh and can publish nothing."""
+    try:
+        return ReadOnlySession(zenoh.open(make_config("client", connect=connect)))
+    except zenoh.ZError as exc:
+        raise MonitorError(f"cannot reach the fleet at {', '.join(connect)}: {exc}; expected a running "
+                           "`vhfi fleet up` (or its router) there, see --connect") from None  # fmt: skip
+
+
+def fetch_fleet_config(session: ReadOnlySession, robot: str) -> dict | None:
+    """run.json of the running fleet, from the launcher's queryable; None if nobody answers."""
+    for reply in session.get(fleet_config_key(robot), timeout=CONFIG_QUERY_TIMEOUT_S):
+        if reply.ok is not None:
+            try:
+                return json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                log.warning("the fleet's config reply is not JSON; running without it")
+    return None
+
+
+class Monitor:
+    def __init__(self, session: ReadOnlySession, robot: str = "bolt", record: str | None = None):
+        self.session = session
+        self.robot = robot
+        self.arrivals: queue.SimpleQueue = queue.SimpleQueue()
+        self.config = fetch_fleet_config(session, robot)
+        tracker = None
+        if self.config is not None:
+            try:
+                tracker = FootTracker(self.config.get("run", {}))
+            except Exception as exc:  # noqa: BLE001 - the view works without a foot error
+                log.warning("no foot tracking error: %s", exc)
+        self.view = FleetView(foot_tracker=tracker)
+        self.recorder = McapRecorder(record, metadata=self.config) if record else None
+        self.joined_ns = time.time_ns()
+        pattern = f"vhfi/{robot}/**"
+        self._subs = [
+            session.declare_subscriber(pattern, self._on_sample),
+            session.liveliness().declare_subscriber(pattern, self._on_token, history=True),
+        ]
+
+    def _on_sample(self, sample) -> None:
+        self.arrivals.put((DATA, str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+
+    def _on_token(self, sample) -> None:
+        self.arrivals.put((ALIVE if sample.kind == zenoh.SampleKind.PUT else GONE, str(sample.key_expr), b"", 0))
+
+    def pump(self, budget_s: float) -> int:
+        """Handle arrivals for at most budget_s; returns how many."""
+        deadline = time.monotonic() + budget_s
+        n = 0
+        while True:
+            try:
+                what, key, payload, recv_ns = self.arrivals.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                return n
+            n += 1
+            if what != DATA:
+                self.view.liveliness(key, alive=what == ALIVE)
+            elif self.recorder is not None:
+                self.view.add(key, self.recorder.record(key, payload, recv_ns), recv_ns)
+            else:
+                try:
+                    msg = wire_to_json_dict(payload)
+                except WireRejected:
+                    msg = None
+                self.view.add(key, msg, recv_ns)
+            if time.monotonic() >= deadline:
+                return n
+
+    def close(self) -> dict:
+        for sub in self._subs:
+            sub.undeclare()
+        while self.pump(0.0):  # what arrived before the undeclare is recorded too
+            pass
+        report = {"messages": self.view.messages, "undecodable": self.view.undecodable,
+                  "fleet_config": self.config is not None}  # fmt: skip
+        if self.recorder is not None:
+            report["recording"] = self.recorder.close()
+        return report
+
+
+def cpu_report(cpu_s: float, wall_s: float, messages: int) -> dict:
+    """The monitor's own cost: process CPU (Zenoh's threads included) over its watching time."""
+    return {"loop_cpu_s": cpu_s, "loop_wall_s": wall_s, "cpu_pct": 100.0 * cpu_s / wall_s if wall_s > 0 else None,
+            "messages_per_s": messages / wall_s if wall_s > 0 else None,
+            "cpu_us_per_message": 1e6 * cpu_s / messages if messages else None}  # fmt: skip
+
+
+def run_monitor(connect: list[str] | None = None, robot: str = "bolt", record: str | None = None,
+                duration_s: float | None = None, live: bool = True, stop: threading.Event | None = None,
+                console=None) -> dict:  # fmt: skip
+    """Watch (and record) until duration_s has passed or stop is set; returns the report."""
+    from rich.live import Live
+
+    stop = stop or threading.Event()
+    session = open_monitor_session(connect or [DEFAULT_CONNECT])
+    try:
+        mon = Monitor(session, robot=robot, record=record)
+        t_end = None if duration_s is None else time.monotonic() + duration_s
+        title = f"vhfi monitor — {robot} via {', '.join(connect or [DEFAULT_CONNECT])}"
+        live_ctx = Live(render(mon.view, time.time_ns(), title), console=console, refresh_per_second=REDRAW_HZ,
+                        auto_refresh=False, transient=False) if live else None  # fmt: skip
+        if live_ctx is not None:
+            live_ctx.start()
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        try:
+            while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+                mon.pump(1.0 / REDRAW_HZ)
+                mon.view.sample_for_display()
+                if live_ctx is not None:
+                    live_ctx.update(render(mon.view, time.time_ns(), title), refresh=True)
+        finally:
+            if live_ctx is not None:
+                live_ctx.stop()
+            report = mon.close()
+            report.update(cpu_report(time.process_time() - cpu0, time.perf_counter() - wall0, report["messages"]))
+            report["final_view"] = mon.view
+    finally:
+        session.close()
+    return report

@@ -1,0 +1,124 @@
+"""Full-rate MCAP recording: one channel per Zenoh key, JSON messages with a JSON Schema per kind.
+
+log_time is when the monitor received the sample; publish_time is the
+sender's wall_ns (the source timestamp). Sequence gaps are counted per
+stream: a stream is what one sender numbers consecutively.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import pathlib
+
+from mcap.writer import CompressionType, Writer
+
+from vhfi.schema.codec import KINDS
+
+from .jsonwire import WireRejected, json_bytes, json_schema, wire_to_json_dict
+
+# Kinds whose seq a sender advances by one per message: each key a stream of
+# its own, or, for the linearizer (laws and arm commands share one counter),
+# each sender. Health and Telemetry borrow their sender's counter: untracked.
+PER_KEY_STREAMS = ("board_state", "linearization")
+PER_SENDER_STREAMS = ("feedback_law", "arm_command")
+
+
+class SeqTracker:
+    """Sequence gaps per stream, from the first message seen (a late joiner owes nothing before that)."""
+
+    def __init__(self):
+        self.last: dict[str, int] = {}
+        self.first: dict[str, int] = {}
+        self.count: collections.Counter = collections.Counter()
+        self.gaps: collections.Counter = collections.Counter()
+        self.out_of_order: collections.Counter = collections.Counter()
+
+    def see(self, stream: str, seq: int) -> None:
+        self.count[stream] += 1
+        last = self.last.get(stream)
+        if last is None:
+            self.first[stream] = seq
+        elif seq <= last:
+            self.out_of_order[stream] += 1
+            return
+        elif seq > last + 1:
+            self.gaps[stream] += seq - last - 1
+        self.last[stream] = seq
+
+    def report(self) -> dict:
+        return {s: {"received": self.count[s], "first_seq": self.first[s], "last_seq": self.last[s],
+                    "missing": self.gaps[s], "out_of_order": self.out_of_order[s]}
+                for s in sorted(self.last)}  # fmt: skip
+
+
+def stream_of(key: str, msg: dict) -> str | None:
+    kind = msg["kind"]
+    if kind in PER_KEY_STREAMS:
+        return key
+    if kind in PER_SENDER_STREAMS:
+        return f"sender:{msg['sender']}"
+    return None
+
+
+class McapRecorder:
+    """Write decoded messages to an MCAP file; close() finalizes it (summary, index)."""
+
+    def __init__(self, path: str | pathlib.Path, metadata: dict | None = None):
+        self.path = pathlib.Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(self.path, "wb")
+        self._writer = Writer(self._fh, compression=CompressionType.NONE)
+        self._writer.start(profile="", library="vhfi")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence: collections.Counter = collections.Counter()
+        self.seq = SeqTracker()
+        self.rejected: collections.Counter = collections.Counter()
+        self.written = 0
+        self.closed = False
+        if metadata:
+            self.add_metadata("vhfi.run", metadata)
+
+    def add_metadata(self, name: str, data: dict) -> None:
+        self._writer.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(v) for k, v in data.items()})
+
+    def _channel(self, key: str, kind: str) -> int:
+        cid = self._channels.get(key)
+        if cid is None:
+            sid = self._schemas.get(kind)
+            if sid is None:
+                sid = self._schemas[kind] = self._writer.register_schema(
+                    name=f"vhfi.{kind}", encoding="jsonschema", data=json_schema(KINDS[kind]))
+            cid = self._channels[key] = self._writer.register_channel(
+                topic=key, message_encoding="json", schema_id=sid, metadata={"kind": kind})
+        return cid
+
+    def record(self, key: str, payload: bytes, recv_ns: int) -> dict | None:
+        """Convert and write; a payload that is not a well-formed message is counted per key, not written."""
+        try:
+            msg = wire_to_json_dict(payload)
+            data = json_bytes(msg)
+        except WireRejected as exc:
+            self.rejected[f"{key}:{exc.reason}"] += 1
+            return None
+        cid = self._channel(key, msg["kind"])
+        self._sequence[cid] += 1
+        self._writer.add_message(channel_id=cid, log_time=recv_ns, data=data, publish_time=int(msg["wall_ns"]),
+                                 sequence=self._sequence[cid] & 0xFFFFFFFF)  # fmt: skip
+        stream = stream_of(key, msg)
+        if stream is not None:
+            self.seq.see(stream, int(msg["seq"]))
+        self.written += 1
+        return msg
+
+    def close(self) -> dict:
+        """Finalize (idempotent); returns the recording's report."""
+        if not self.closed:
+            self.add_metadata("vhfi.recording", {"seq": self.seq.report(), "rejected": dict(self.rejected)})
+            self._writer.finish()
+            self._fh.close()
+            self.closed = True
+        return {"path": str(self.path), "messages": self.written, "channels": len(self._channels),
+                "seq": self.seq.report(), "missing_total": sum(self.seq.gaps.values()),
+                "rejected": dict(self.rejected)}  # fmt: skip

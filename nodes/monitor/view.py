@@ -1,0 +1,163 @@
+"""What the monitor knows about a running fleet, built from the messages it sees.
+
+Everything here is cheap per message (a few dict updates); the expensive
+parts (forward kinematics for the foot error) run only when the dashboard is
+drawn, on the newest complete state.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import functools
+
+import numpy as np
+
+from vhfi.dynamics.parameters import TICK_S
+from vhfi.dynamics.robot import N_JOINTS, RIGHT_FOOT_FRAME
+from vhfi.schema.errors import KeyExprError
+from vhfi.schema.keys import COMMAND_TOPICS, parse_key
+
+RATE_WINDOW_S = 2.0  # message rates are counted over this much wall time
+SPARK_SAMPLES = 48  # torque history per joint, decimated to the dashboard's rate
+LATENCY_WINDOW = 500
+
+
+@functools.lru_cache(maxsize=1024)
+def _parse(key: str):
+    """parse_key, or None for a key outside the vhfi scheme; cached, since a fleet has a few dozen keys."""
+    try:
+        return parse_key(key)
+    except KeyExprError:
+        return None
+
+
+@dataclasses.dataclass
+class NodeStats:
+    """One node as seen by the monitor: liveliness, and message arrival times per topic."""
+
+    name: str
+    alive: bool | None = None  # None: no liveliness token seen either way
+    last_ns: int = 0
+    arrivals: dict[str, collections.deque] = dataclasses.field(default_factory=dict)
+
+    def seen(self, topic: str, now_ns: int) -> None:
+        self.arrivals.setdefault(topic, collections.deque(maxlen=20000)).append(now_ns)
+        self.last_ns = now_ns
+
+    def rate_hz(self, topic: str, now_ns: int) -> float:
+        q = self.arrivals.get(topic)
+        if not q:
+            return 0.0
+        horizon = now_ns - int(RATE_WINDOW_S * 1e9)
+        while q and q[0] < horizon:
+            q.popleft()
+        return len(q) / RATE_WINDOW_S
+
+
+class FleetView:
+    def __init__(self, foot_tracker=None):
+        self.nodes: dict[str, NodeStats] = {}
+        self.boards: dict[int, dict] = {}
+        self.board_health: dict[int, dict] = {}  # board id -> its newest Health counters
+        self.states_by_tick: dict[int, dict[int, dict]] = {}
+        self.newest_full: tuple[int, np.ndarray] | None = None  # (tick, x)
+        self.compute_us: collections.deque = collections.deque(maxlen=LATENCY_WINDOW)
+        self.linearization_wall_ns: dict[int, int] = {}
+        self.linearizer_latency_us: collections.deque = collections.deque(maxlen=LATENCY_WINDOW)
+        self.torque_history: dict[int, collections.deque] = {j: collections.deque(maxlen=SPARK_SAMPLES) for j in range(N_JOINTS)}
+        self.foot_tracker = foot_tracker
+        self.foot_error_mm: float | None = None
+        self.undecodable = 0
+        self.messages = 0
+
+    def node(self, name: str) -> NodeStats:
+        stats = self.nodes.get(name)
+        if stats is None:
+            stats = self.nodes[name] = NodeStats(name)
+        return stats
+
+    def liveliness(self, key: str, alive: bool) -> None:
+        parts = _parse(key)
+        if parts is None:
+            return
+        self.node(f"{parts.node_kind}{parts.node_id}").alive = alive
+
+    def add(self, key: str, msg: dict | None, now_ns: int) -> None:
+        """One arrival; msg is its JSON form (jsonwire.wire_to_json_dict), or None if it was rejected."""
+        parts = _parse(key)
+        if parts is None:
+            return
+        node = f"{parts.node_kind}{parts.node_id}"
+        if parts.topic in COMMAND_TOPICS:  # laws and arm commands: out of the linearizer, into a board
+            self.node("linearizer0").seen(parts.topic, now_ns)
+            self.node(node).seen(f"{parts.topic} in", now_ns)
+        else:
+            self.node(node).seen(parts.topic, now_ns)
+        if msg is None:
+            self.undecodable += 1
+            return
+        self.messages += 1
+        kind = msg["kind"]
+        if kind == "board_state":
+            self._board_state(msg)
+        elif kind == "health" and msg["node"].startswith("board"):
+            self.board_health[int(msg["node"].removeprefix("board"))] = msg["counters"]
+        elif kind == "linearization":
+            self.compute_us.append(msg["compute_us"])
+            self.linearization_wall_ns[msg["state_tick"]] = msg["wall_ns"]
+            if len(self.linearization_wall_ns) > 64:
+                del self.linearization_wall_ns[min(self.linearization_wall_ns)]
+        elif kind == "feedback_law" and msg["board_id"] == 0:
+            sent = self.linearization_wall_ns.get(msg["state_tick"])
+            if sent is not None:
+                self.linearizer_latency_us.append((msg["wall_ns"] - sent) / 1e3)
+
+    def _board_state(self, msg: dict) -> None:
+        b, tick, joints = msg["board_id"], msg["tick"], msg["joint_index"]
+        self.boards[b] = {"mode": msg["mode"], "safe_reason": msg["safe_reason"], "tick": tick,
+                          "law_seq": msg["law_seq"], "tau_nm": msg["tau_nm"], "joints": joints}  # fmt: skip
+        states = self.states_by_tick.setdefault(tick, {})
+        states[b] = msg
+        n_boards = N_JOINTS // len(joints)
+        if len(states) == n_boards:
+            x = np.zeros(2 * N_JOINTS)
+            for s in states.values():
+                x[s["joint_index"]] = s["q_rad"]
+                x[[N_JOINTS + j for j in s["joint_index"]]] = s["v_rad_s"]
+            self.newest_full = (tick, x)
+            for old in [t for t in self.states_by_tick if t <= tick]:
+                del self.states_by_tick[old]
+        elif len(self.states_by_tick) > 64:  # a dead board: forget incomplete ticks
+            del self.states_by_tick[min(self.states_by_tick)]
+
+    def sample_for_display(self) -> None:
+        """Decimated per-redraw work: a torque sample per joint, the foot error at the newest full state."""
+        for b in self.boards.values():
+            for j, tau in zip(b["joints"], b["tau_nm"]):
+                self.torque_history[j].append(float(tau))
+        if self.newest_full is not None and self.foot_tracker is not None:
+            tick, x = self.newest_full
+            self.foot_error_mm = 1e3 * self.foot_tracker(tick * TICK_S, x[:N_JOINTS])
+
+
+class FootTracker:
+    """Right-foot position error against the fleet's circle reference, from a joint state."""
+
+    def __init__(self, run_table: dict):
+        import pinocchio as pin
+
+        from vhfi.dynamics.reference import CircleReference
+        from vhfi.dynamics.robot import pinocchio_model
+
+        self._pin = pin
+        self.model = pinocchio_model()
+        self.data = self.model.createData()
+        self.fid = self.model.getFrameId(RIGHT_FOOT_FRAME)
+        kw = {k: run_table[k] for k in ("radius_m", "frequency_hz", "plane") if k in run_table}
+        self.reference = CircleReference.through_home_foot(model=self.model, **kw)
+
+    def __call__(self, t_s: float, q_rad: np.ndarray) -> float:
+        self._pin.forwardKinematics(self.model, self.data, q_rad)
+        self._pin.updateFramePlacement(self.model, self.data, self.fid)
+        return float(np.linalg.norm(self.data.oMf[self.fid].translation - self.reference.position_m(t_s)))

@@ -1,0 +1,96 @@
+"""`vhfi plot FILE.mcap --out DIR`: the run figures of a monitor recording."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from vhfi.dynamics.parameters import TICK_S
+from vhfi.dynamics.robot import N_JOINTS
+from vhfi.dynamics.run_plots import MODE_CODES, RunLog, write_run_figures
+from vhfi.schema.errors import VhfiError
+
+
+class PlotError(VhfiError):
+    """The recording cannot be plotted; the message says why and what was expected."""
+
+
+def read_recording(path: pathlib.Path) -> tuple[dict[int, dict[int, dict]], dict | None]:
+    """BoardState contents by tick and board, and the fleet's run.json (if recorded)."""
+    if not path.is_file():
+        raise PlotError(f"{path}: no such file; expected an MCAP recording from `vhfi monitor --record`")
+    states: dict[int, dict[int, dict]] = {}
+    config = None
+    try:
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            for _schema, channel, message in reader.iter_messages():
+                if channel.metadata.get("kind") != "board_state":
+                    continue
+                msg = json.loads(message.data)
+                states.setdefault(int(msg["tick"]), {})[int(msg["board_id"])] = msg
+            fh.seek(0)
+            try:
+                for record in make_reader(fh).iter_metadata():
+                    if record.name == "vhfi.run":
+                        config = {k: _maybe_json(v) for k, v in record.metadata.items()}
+            except (McapError, EOFError, ValueError):
+                config = None  # a truncated file has no summary: plot without the reference
+    except (McapError, EOFError, ValueError, KeyError, TypeError, OSError) as exc:
+        raise PlotError(f"{path}: not a readable MCAP recording ({type(exc).__name__}: {exc}); expected a file "
+                        "written by `vhfi monitor --record` (a recording cut short is read up to the cut)") from None  # fmt: skip
+    except Exception as exc:  # noqa: BLE001 - the mcap reader raises struct/lz4/zstd errors on corrupt bytes
+        raise PlotError(f"{path}: corrupt MCAP data ({type(exc).__name__}: {exc})") from None
+    return states, config
+
+
+def _maybe_json(value: str):
+    try:
+        return json.loads(value)
+    except ValueError:
+        return value
+
+
+def run_log_from_states(states: dict[int, dict[int, dict]], reference, title: str) -> RunLog:
+    n_boards = max((len(s) for s in states.values()), default=0)
+    ticks = sorted(t for t, s in states.items() if len(s) == n_boards)
+    if not ticks:
+        raise PlotError("the recording holds no complete robot state (BoardState from every board at one tick); "
+                        "expected at least one")  # fmt: skip
+    T = len(ticks)
+    q, v, tau = np.zeros((T, N_JOINTS)), np.zeros((T, N_JOINTS)), np.zeros((T, N_JOINTS))
+    modes = np.zeros((T, n_boards), dtype=np.int8)
+    for i, t in enumerate(ticks):
+        for b, msg in states[t].items():
+            j = list(msg["joint_index"])
+            q[i, j], v[i, j], tau[i, j] = msg["q_rad"], msg["v_rad_s"], msg["tau_nm"]
+            modes[i, b] = MODE_CODES.get(msg["mode"], 0)
+    t_s = np.asarray(ticks, dtype=float) * TICK_S
+    return RunLog(t_s, q, v, tau, modes, reference, title, "board estimates")
+
+
+def cmd_plot(args) -> int:
+    from rich.console import Console
+
+    from vhfi.dynamics.reference import CircleReference
+
+    path = pathlib.Path(args.mcap_file)
+    states, config = read_recording(path)
+    reference = None
+    title = path.stem
+    if config is not None:
+        run = config.get("run", {}) if isinstance(config.get("run"), dict) else {}
+        kw = {k: run[k] for k in ("radius_m", "frequency_hz", "plane") if k in run}
+        reference = CircleReference.through_home_foot(**kw)
+        title = f"{config.get('fleet', path.stem)}, {config.get('clock', '')}, Kp {run.get('kp', '?')}, {run.get('mode', '?')}"
+    paths = write_run_figures(run_log_from_states(states, reference, title), pathlib.Path(args.out))
+    console = Console(stderr=True)
+    if reference is None:
+        console.print("[yellow]no fleet configuration in the recording: foot figures skipped")
+    for p in paths:
+        console.print(str(p))
+    return 0
