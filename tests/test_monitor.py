@@ -6,6 +6,7 @@ import dataclasses
 import json
 import os
 import pathlib
+import signal
 import subprocess
 import sys
 import time
@@ -211,10 +212,20 @@ def test_a_late_monitor_records_the_fleet_at_full_rate(fleet_run, tmp_path):
     time.sleep(1.0)
     record = tmp_path / "late.mcap"
     report_path = tmp_path / "monitor.json"
-    mon = subprocess.run([sys.executable, "-m", "vhfi.nodes.cli", "monitor", "--connect", endpoint, "--record",
-                          str(record), "--duration", "5", "--json", str(report_path), "--no-dashboard"],
-                         capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert mon.returncode == 0, mon.stderr
+    mon = subprocess.Popen([sys.executable, "-m", "vhfi.nodes.cli", "monitor", "--connect", endpoint, "--record",
+                            str(record), "--json", str(report_path), "--no-dashboard"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        time.sleep(6.5)  # its imports, then at least 5 s of recording
+        mon.send_signal(signal.SIGTERM)  # the file must come out finalized
+        _, err = mon.communicate(timeout=60)
+    finally:
+        if mon.poll() is None:
+            mon.kill()
+            mon.wait()
+    assert mon.returncode == 0, err
+    with open(record, "rb") as fh:
+        assert make_reader(fh).get_summary() is not None, "SIGTERM left the recording without its summary"
     probe_sub.undeclare()
     probe.close()
     run.wait()
@@ -252,6 +263,8 @@ def test_fleet_up_record_runs_a_monitor_node_and_plot_draws_its_file(fleet_run, 
     res = subprocess.run([sys.executable, "-m", "vhfi.nodes.cli", "plot", str(record), "--out", str(out)],
                          capture_output=True, text=True, timeout=120)  # fmt: skip
     assert res.returncode == 0, res.stderr
+    with open(record, "rb") as fh:
+        assert make_reader(fh).get_summary() is not None, "the node's recording was not finalized"
     names = sorted(p.name for p in out.glob("*.png"))
     assert names == ["board_states.png", "foot_trajectory.png", "joint_velocities.png", "torques.png",
                      "tracking_error.png"], names  # fmt: skip

@@ -71,6 +71,8 @@ class Monitor:
         self.view = FleetView(foot_tracker=tracker)
         self.recorder = McapRecorder(record, metadata=self.config) if record else None
         self.joined_ns = time.time_ns()
+        self.busy_first: tuple[float, float] | None = None  # (process CPU s, wall s) at the first arrival
+        self.busy_last: tuple[float, float] | None = None
         pattern = f"vhfi/{robot}/**"
         self._subs = [
             session.declare_subscriber(pattern, self._on_sample),
@@ -95,7 +97,9 @@ class Monitor:
             n += 1
             if what != DATA:
                 self.view.liveliness(key, alive=what == ALIVE)
-            elif self.recorder is not None:
+                continue
+            self._busy_clock()
+            if self.recorder is not None:
                 self.view.add(key, self.recorder.record(key, payload, recv_ns), recv_ns)
             else:
                 try:
@@ -105,6 +109,19 @@ class Monitor:
                 self.view.add(key, msg, recv_ns)
             if time.monotonic() >= deadline:
                 return n
+
+    def _busy_clock(self) -> None:
+        # The cost figure covers first to last arrival, not the waits before and after the traffic.
+        now = (time.process_time(), time.perf_counter())
+        if self.busy_first is None:
+            self.busy_first = now
+        self.busy_last = now
+
+    def busy_report(self) -> dict:
+        if self.busy_first is None:
+            return cpu_report(0.0, 0.0, 0)
+        return cpu_report(self.busy_last[0] - self.busy_first[0], self.busy_last[1] - self.busy_first[1],
+                          self.view.messages)  # fmt: skip
 
     def close(self) -> dict:
         for sub in self._subs:
@@ -119,7 +136,7 @@ class Monitor:
 
 
 def cpu_report(cpu_s: float, wall_s: float, messages: int) -> dict:
-    """The monitor's own cost: process CPU (Zenoh's threads included) over its watching time."""
+    """The monitor's own cost: process CPU (Zenoh's threads included) over a stretch of wall time."""
     return {"loop_cpu_s": cpu_s, "loop_wall_s": wall_s, "cpu_pct": 100.0 * cpu_s / wall_s if wall_s > 0 else None,
             "messages_per_s": messages / wall_s if wall_s > 0 else None,
             "cpu_us_per_message": 1e6 * cpu_s / messages if messages else None}  # fmt: skip
@@ -141,7 +158,6 @@ def run_monitor(connect: list[str] | None = None, robot: str = "bolt", record: s
                         auto_refresh=False, transient=False) if live else None  # fmt: skip
         if live_ctx is not None:
             live_ctx.start()
-        cpu0, wall0 = time.process_time(), time.perf_counter()
         try:
             while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
                 mon.pump(1.0 / REDRAW_HZ)
@@ -152,7 +168,7 @@ def run_monitor(connect: list[str] | None = None, robot: str = "bolt", record: s
             if live_ctx is not None:
                 live_ctx.stop()
             report = mon.close()
-            report.update(cpu_report(time.process_time() - cpu0, time.perf_counter() - wall0, report["messages"]))
+            report.update(mon.busy_report())
             report["final_view"] = mon.view
     finally:
         session.close()

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import logging
-import time
 
 from ..runtime import NodeContext
-from .monitor import Monitor, cpu_report, open_monitor_session
+from .monitor import Monitor, open_monitor_session
 
 log = logging.getLogger("vhfi.monitor")
 
@@ -17,11 +16,10 @@ def main(ctx: NodeContext) -> int:
     try:
         mon = Monitor(session, robot=ctx.robot, record=ctx.args["record"])
         ctx.mark_ready()  # subscribed: everything from the go on is recorded
-        cpu0, wall0 = time.process_time(), time.perf_counter()
         while not ctx.stop_event.is_set():
             mon.pump(0.25)
         report = mon.close()
-        report.update(cpu_report(time.process_time() - cpu0, time.perf_counter() - wall0, report["messages"]))
+        report.update(mon.busy_report())
         ctx.write_result(report)
         rec = report.get("recording", {})
         log.info("recorded %s messages on %s channels to %s; %s missing by seq", rec.get("messages"),
