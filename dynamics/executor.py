@@ -58,6 +58,13 @@ def make_controller(cfg: RunConfig) -> TorqueController:
         reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane, model=model)
         return InverseDynamicsController(kp=cfg.kp, kd_rule=cfg.kd_rule, reference=reference, model=model,
                                          rate_hz=cfg.controller_rate_hz)
+    if cfg.controller == "rl":
+        from .controllers.policy import PolicyController, load_policy
+
+        weights, _meta = load_policy(cfg.policy_path)
+        reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane,
+                                                      model=pinocchio_model(cfg.urdf_path))  # fmt: skip
+        return PolicyController(weights, reference, rate_hz=cfg.controller_rate_hz)
     raise ConfigError(f"unknown controller {cfg.controller!r}")
 
 

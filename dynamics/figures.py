@@ -81,6 +81,27 @@ def velocity_error_over_time(results, kp: float, path: pathlib.Path) -> pathlib.
     return path
 
 
+def foot_speed_over_time(results, path: pathlib.Path, title: str) -> pathlib.Path:
+    """Paper Fig. 4: the right foot's velocity norm over time, one line per mode."""
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for r in sorted(results, key=lambda r: r.record["mode"], reverse=True):
+        mode = r.record["mode"]
+        color, _ = MODE_STYLE.get(mode, ("k", "o"))
+        label = f"{mode} (vibration {r.record['vibration']:.3f} rad/s)"
+        if r.record["aborted"]:
+            label += f", aborted at {r.record['abort_time_s']:.2f} s"
+        ax.plot(r.t_s, r.foot_speed_m_s, color=color, linewidth=0.8, label=label)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("right-foot velocity norm [m/s]")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def _offsets(n: int):
     # Side by side on a log axis so the error bars do not overlap.
     return [1.0 + 0.06 * (i - (n - 1) / 2) for i in range(n)]

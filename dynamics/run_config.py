@@ -13,7 +13,7 @@ from .parameters import HOST_LINK_LATENCY_TICKS, RING_HOP_TICKS, TICK_HZ, VELOCI
 from .plant_model import PlantProfile
 from .robot import BoardMap, find_bolt_urdf
 
-CONTROLLERS = ("id",)
+CONTROLLERS = ("id", "rl")
 KD_RULES = ("paper", "critical")
 
 
@@ -40,6 +40,7 @@ class RunConfig:
     plane: str = "xz"
     settle_s: float = 0.5  # metrics ignore the start-up transient
     urdf_path: str | None = None  # None: example-robot-data's bolt.urdf
+    policy_path: str | None = None  # controller "rl": a folder written by `vhfi train rl`
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
@@ -64,6 +65,12 @@ class RunConfig:
                 f"the {publish}-tick state publication (e.g. 1000, 500, 250, 200 Hz)"
             )
         find_bolt_urdf(self.urdf_path)  # a missing URDF fails here, not mid-run
+        if self.controller == "rl":
+            from .controllers.policy import load_policy
+
+            if self.policy_path is None:
+                raise ConfigError("controller 'rl' needs policy_path: a folder written by `vhfi train rl`")
+            load_policy(self.policy_path)  # a missing, corrupt or misfit policy fails here, not at the first tick
 
     @property
     def n_ticks(self) -> int:

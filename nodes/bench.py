@@ -110,6 +110,77 @@ def bench_linearize(n: int, seed: int = 0) -> dict:
             "fd_over_analytic": f["p50"] / a["p50"]}  # fmt: skip
 
 
+SHIPPED_POLICY = pathlib.Path(__file__).resolve().parents[1] / "policies" / "circle"
+
+
+def bench_rl(n: int, policy=SHIPPED_POLICY, seed: int = 0) -> dict:
+    """The shipped policy: forward pass, closed-form τ + A, and torch.func.jacrev on the same network;
+    and jacrev on a 256-128 MLP, the issue's scale reference."""
+    import torch
+
+    from vhfi.dynamics.controllers.policy import N_OBS, PolicyController, TorchPolicyController, load_policy
+    from vhfi.dynamics.reference import CircleReference
+
+    torch.set_num_threads(1)
+    weights, _ = load_policy(policy)
+    reference = CircleReference.through_home_foot()
+    closed = PolicyController(weights, reference)
+    net = torch.nn.Sequential(*[m for i, (W, b) in enumerate(zip(weights.weights, weights.biases))
+                                for m in _linear(W, b, tanh=i < len(weights.weights) - 1)])  # fmt: skip
+    generic = TorchPolicyController(_Scaled(net, weights.tau_scale_nm), reference)
+    rng = np.random.default_rng(seed)
+    states = [np.concatenate([Q_HOME_RAD + rng.uniform(-0.2, 0.2, N_JOINTS), rng.uniform(-1, 1, N_JOINTS)])
+              for _ in range(n)]  # fmt: skip
+
+    def timed(fn, xs) -> dict:
+        fn(0.0, xs[0])
+        out = []
+        for i, x in enumerate(xs):
+            t0 = time.perf_counter()
+            fn(i * 0.005, x)
+            out.append(time.perf_counter() - t0)
+        return _percentiles_us(out)
+
+    big = torch.nn.Sequential(torch.nn.Linear(N_OBS, 256), torch.nn.Tanh(), torch.nn.Linear(256, 128), torch.nn.Tanh(),
+                              torch.nn.Linear(128, N_JOINTS)).double()  # fmt: skip
+    big_generic = TorchPolicyController(big, reference)
+    return {
+        "rl_policy_layers": [list(W.shape) for W in weights.weights],
+        "rl_forward_us_p50": timed(closed.torque, states)["p50"],
+        "rl_jacobian_us_p50": timed(closed.evaluate, states)["p50"],
+        "rl_jacrev_us_p50": timed(generic.evaluate, states[: max(20, n // 10)])["p50"],
+        "mlp_256_128_jacrev_us_p50": timed(big_generic.evaluate, states[: max(20, n // 10)])["p50"],
+    }
+
+
+def _linear(W, b, tanh: bool) -> list:
+    import torch
+
+    layer = torch.nn.Linear(W.shape[1], W.shape[0]).double()
+    with torch.no_grad():
+        layer.weight.copy_(torch.as_tensor(W))
+        layer.bias.copy_(torch.as_tensor(b))
+    return [layer, torch.nn.Tanh()] if tanh else [layer]
+
+
+class _Scaled:
+    """net(o)·s as a callable module for the generic path."""
+
+    def __init__(self, net, scale: float):
+        self.net, self.scale = net, scale
+
+    def double(self):
+        self.net = self.net.double()
+        return self
+
+    def eval(self):
+        self.net.eval()
+        return self
+
+    def __call__(self, o):
+        return self.scale * self.net(o)
+
+
 def bench_fleet(duration_s: float) -> dict:
     """The fleet from deploy/bolt-id.toml, lockstep then realtime, in temporary run folders."""
     import tempfile
@@ -155,6 +226,8 @@ def cmd_bench(args) -> int:
         0.0, fused["fused_tick_us"] - parts["mj_step"] - parts["firmware_3_boards_compiled"] - parts["controller_amortized"]
     )
     result = {**fused, "tick_us": parts, **lin, "machine": machine()}
+    if (SHIPPED_POLICY / "policy.json").is_file():
+        result.update(bench_rl(args.samples))
     if not args.skip_fleet:
         from .zenoh_ping import round_trip_us
 
@@ -171,6 +244,11 @@ def cmd_bench(args) -> int:
     table.add_row("id_linearize_us_p50", f"{lin['id_linearize_us_p50']:.1f}")
     table.add_row("fd_linearize_us_p50", f"{lin['fd_linearize_us_p50']:.1f}")
     table.add_row("fd / analytic", f"{lin['fd_over_analytic']:.1f}x")
+    if "rl_jacobian_us_p50" in result:
+        table.add_row("rl_forward_us_p50 (shipped policy)", f"{result['rl_forward_us_p50']:.1f}")
+        table.add_row("rl_jacobian_us_p50 (closed form, τ and A)", f"{result['rl_jacobian_us_p50']:.1f}")
+        table.add_row("rl_jacrev_us_p50 (torch.func, same policy)", f"{result['rl_jacrev_us_p50']:.1f}")
+        table.add_row("mlp_256_128_jacrev_us_p50", f"{result['mlp_256_128_jacrev_us_p50']:.1f}")
     if "fleet_rtf_lockstep" in result:
         table.add_row("fleet_rtf_lockstep", f"{result['fleet_rtf_lockstep']:.3f}")
         table.add_row("fleet_rtf_realtime", f"{result['fleet_rtf_realtime']:.3f}")

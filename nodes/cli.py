@@ -40,6 +40,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(id_p)
     id_p.add_argument("--out", default="out/experiment-id", help="folder for the figures")
     id_p.add_argument("--fig3-kp", type=float, default=500.0, help="Kp of the velocity-error figure")
+    rl_p = exp_sub.add_parser("rl", help="learned torque policy, zoh against interp (paper Fig. 4)")
+    _add_run_options(rl_p)
+    rl_p.add_argument("--policy", required=True, help="a folder written by `vhfi train rl`")
+    rl_p.add_argument("--rate", type=float, default=200.0, help="policy rate [Hz] (the paper's: 200)")
+    rl_p.add_argument("--out", default="out/experiment-rl", help="folder for the figures")
+    rl_p.set_defaults(modes="zoh,interp")
     sens = exp_sub.add_parser("sensitivity", help="sweep the estimated plant/firmware parameters")
     _add_run_options(sens)
     sens.set_defaults(kp="500,2000", duration=2.0)
@@ -57,6 +63,14 @@ def build_parser() -> argparse.ArgumentParser:
     status = fleet_sub.add_parser("status", help="show a fleet's nodes: state, pid, restarts, log")
     status.add_argument("run_dir", nargs="?", default=None, help="default: the newest under out/fleet/")
     status.add_argument("--json", default=None)
+
+    train = sub.add_parser("train", help="train a controller")
+    train_sub = train.add_subparsers(dest="train_kind", required=True)
+    rl = train_sub.add_parser("rl", help="PPO torque policy for the foot circle, on the nominal plant")
+    rl.add_argument("--out", required=True, help="policy folder, e.g. policies/circle")
+    rl.add_argument("--steps", type=int, default=3_000_000, help="environment steps (200 Hz policy steps)")
+    rl.add_argument("--seed", type=int, default=0)
+    rl.add_argument("--envs", type=int, default=32, help="environments stepped together")
 
     mon = sub.add_parser("monitor", help="watch a running fleet (read-only), optionally record it to MCAP")
     mon.add_argument("--connect", action="append", default=None,
@@ -90,11 +104,17 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.experiment == "id":
                 return experiment_cmd.cmd_experiment_id(args)
+            if args.experiment == "rl":
+                return experiment_cmd.cmd_experiment_rl(args)
             return experiment_cmd.cmd_experiment_sensitivity(args)
         if args.command == "fleet":
             from .fleet.cli_cmd import cmd_fleet
 
             return cmd_fleet(args)
+        if args.command == "train":
+            from .train_cmd import cmd_train_rl
+
+            return cmd_train_rl(args)
         if args.command == "monitor":
             from .monitor.cli_cmd import cmd_monitor
 

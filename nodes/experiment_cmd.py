@@ -37,9 +37,9 @@ def parse_modes(text: str) -> list[str]:
     return modes
 
 
-def base_config(args) -> RunConfig:
+def base_config(args, **overrides) -> RunConfig:
     return RunConfig(
-        controller="id",
+        **{"controller": "id", **overrides},
         kd_rule=args.kd_rule,
         duration_s=args.duration,
         settle_s=min(0.5, args.duration / 4) if args.settle is None else args.settle,
@@ -84,7 +84,7 @@ def print_table(records: list[dict], title: str, extra_cols: tuple[str, ...] = (
             reasons = rec["abort_reason"].split(": ")[-1]
             aborted = f"at {rec['abort_time_s']:.2f} s ({reasons})"
         table.add_row(
-            f"{rec['kp']:g}", rec["mode"], *[f"{rec.get(c, ''):g}" if isinstance(rec.get(c), float) else str(rec.get(c, "")) for c in extra_cols],
+            "–" if rec.get("controller") == "rl" else f"{rec['kp']:g}", rec["mode"], *[f"{rec.get(c, ''):g}" if isinstance(rec.get(c), float) else str(rec.get(c, "")) for c in extra_cols],
             f"{pe['p50']:.2f}", f"{pe['p5']:.2f}–{pe['p95']:.2f}", f"{ve['p5']:.3f}–{ve['p95']:.3f}",
             f"{rec['vibration']:.3f}", aborted,
         )  # fmt: skip
@@ -115,6 +115,32 @@ def cmd_experiment_id(args) -> int:
     payload = {"experiment": "id", "profile": base.profile.name, "runs": records,
                "zoh_unstable_from_kp": onset,
                "figures": [str(p) for p in (fig2, fig3, fig3_onset, *run_figs) if p is not None]}  # fmt: skip
+    if args.json:
+        _write_json(args.json, payload)
+    console.print(f"figures in {out}/")
+    return 0
+
+
+def cmd_experiment_rl(args) -> int:
+    """The learned policy on the hardware profile, zoh against interp: paper Fig. 4 and the ID experiment's JSON."""
+    import dataclasses
+
+    modes = parse_modes(args.modes)
+    base = base_config(args, controller="rl", policy_path=args.policy, controller_rate_hz=args.rate)
+    configs = [dataclasses.replace(base, mode=m) for m in modes]  # each validated on construction
+    results = run_with_progress(configs, args.workers, f"RL policy, {len(configs)} runs of {args.duration:g} s")
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for r in results:
+        r.record["policy"] = str(args.policy)
+        r.record["controller_rate_hz"] = args.rate
+    fig4 = figures.foot_speed_over_time(results, out / "fig4_foot_velocity.png",
+                                        f"Learned policy at {args.rate:g} Hz, {base.profile.name} profile")  # fmt: skip
+    run_figs = run_figures(results, base.kp, base, out)
+    records = [r.record for r in results]
+    print_table(records, f"RL policy {args.policy}, {base.profile.name} profile, {args.duration:g} s per run")
+    payload = {"experiment": "rl", "profile": base.profile.name, "policy": str(args.policy), "runs": records,
+               "figures": [str(p) for p in (fig4, *run_figs)]}  # fmt: skip
     if args.json:
         _write_json(args.json, payload)
     console.print(f"figures in {out}/")

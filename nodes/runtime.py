@@ -25,7 +25,7 @@ log = logging.getLogger("vhfi.node")
 # RunConfig fields a fleet file's [run] table may set.
 RUN_KEYS = (
     "controller", "kp", "kd_rule", "mode", "latency_ticks", "decimation", "hop_ticks", "velocity_filter",
-    "velocity_cutoff_hz", "radius_m", "frequency_hz", "plane", "settle_s", "urdf_path", "controller_rate_hz",
+    "velocity_cutoff_hz", "radius_m", "frequency_hz", "plane", "settle_s", "urdf_path", "controller_rate_hz", "policy_path",
 )  # fmt: skip
 
 

@@ -9,7 +9,7 @@ import pytest
 from vhfi.dynamics.executor import InProcessExecutor
 from vhfi.dynamics.run_config import RunConfig
 
-from .fleet_helpers import FleetRun, processes_mentioning, write_fleet
+from .fleet_helpers import FleetRun, next_port, processes_mentioning, write_fleet
 
 
 @pytest.fixture
@@ -41,6 +41,24 @@ def test_lockstep_fleet_equals_in_process_bit_for_bit(fleet):
     assert run.result("plant")["log_samples"] == len(reference.t_s)
     for b in range(3):
         assert summary["boards"][f"board{b}"]["laws_applied"] == 250
+
+
+def test_lockstep_rl_fleet_equals_in_process_bit_for_bit(tmp_path):
+    import pathlib
+
+    from vhfi.nodes.fleet.launcher import fleet_up
+
+    repo = pathlib.Path(__file__).resolve().parents[1]
+    text = (repo / "deploy" / "bolt-rl.toml").read_text()
+    fleet_file = tmp_path / "bolt-rl.toml"  # the shipped file, on a port of the test's own
+    fleet_file.write_text(text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{next_port()}")
+                          .replace('"policies/circle"', f'"{repo / "policies" / "circle"}"'))  # fmt: skip
+    summary = fleet_up(str(fleet_file), duration_s=0.5, run_dir=str(tmp_path / "rl"), quiet=True)
+    assert summary["completed"], summary["events"]
+    cfg = RunConfig(controller="rl", policy_path=str(repo / "policies" / "circle"), controller_rate_hz=200.0,
+                    mode="interp", duration_s=0.5, settle_s=0.125)  # fmt: skip
+    assert summary["trajectory_sha256"] == InProcessExecutor(cfg).run().sha256()
+    assert not processes_mentioning(str(tmp_path / "rl"))
 
 
 def test_killed_board_makes_its_peers_latch_stale_peer(fleet):

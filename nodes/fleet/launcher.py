@@ -40,6 +40,14 @@ def node_command(run_dir: pathlib.Path):
     return command_for
 
 
+def _resolved_run_table(spec: FleetSpec) -> dict:
+    """[run] with a relative policy_path made absolute: nodes may run from another folder (or host)."""
+    run = dict(spec.run)
+    if isinstance(run.get("policy_path"), str) and not pathlib.Path(run["policy_path"]).is_absolute():
+        run["policy_path"] = str(pathlib.Path(run["policy_path"]).resolve())
+    return run
+
+
 def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str) -> None:
     meta = {
         "fleet": spec.name,
@@ -48,7 +56,7 @@ def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str) -> None:
         "clock": spec.clock,
         "duration_s": spec.duration_s,
         "zenoh_connect": [spec.zenoh_listen],
-        "run": dict(spec.run),
+        "run": _resolved_run_table(spec),
         "nodes": {n.id: {"kind": n.kind, "host": n.host, "args": dict(n.args)} for n in spec.nodes},
     }
     (run_dir / "run.json").write_text(json.dumps(meta, indent=2))
