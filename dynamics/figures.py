@@ -61,38 +61,32 @@ def velocity_error_over_time(results, kp: float, path: pathlib.Path) -> pathlib.
     chosen = [r for r in results if abs(r.record["kp"] - kp) < 1e-9]
     if not chosen:
         return None
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for r in sorted(chosen, key=lambda r: r.record["mode"], reverse=True):
-        mode = r.record["mode"]
-        color, _ = MODE_STYLE.get(mode, ("k", "o"))
-        ve = r.record["vel_err"]
-        label = f"{mode} (p5–p95 {ve['p5']:.3f}–{ve['p95']:.3f} m/s)"
-        if r.record["aborted"]:
-            label += f", aborted at {r.record['abort_time_s']:.2f} s"
-        ax.plot(r.t_s, r.vel_err_m_s, color=color, linewidth=0.8, label=label)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("right-foot velocity error [m/s]")
-    ax.set_title(f"Velocity error at Kp = {kp:g} 1/s²")
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+
+    def label(rec) -> str:
+        ve = rec["vel_err"]
+        return f"{rec['mode']} (p5–p95 {ve['p5']:.3f}–{ve['p95']:.3f} m/s)"
+
+    return _per_mode_over_time(chosen, lambda r: r.vel_err_m_s, label, "right-foot velocity error [m/s]",
+                               f"Velocity error at Kp = {kp:g} 1/s²", path)  # fmt: skip
 
 
 def foot_speed_over_time(results, path: pathlib.Path, title: str) -> pathlib.Path:
     """Paper Fig. 4: the right foot's velocity norm over time, one line per mode."""
+    return _per_mode_over_time(results, lambda r: r.foot_speed_m_s,
+                               lambda rec: f"{rec['mode']} (vibration {rec['vibration']:.3f} rad/s)",
+                               "right-foot velocity norm [m/s]", title, path)  # fmt: skip
+
+
+def _per_mode_over_time(results, series, label, ylabel: str, title: str, path: pathlib.Path) -> pathlib.Path:
     fig, ax = plt.subplots(figsize=(8, 4))
     for r in sorted(results, key=lambda r: r.record["mode"], reverse=True):
-        mode = r.record["mode"]
-        color, _ = MODE_STYLE.get(mode, ("k", "o"))
-        label = f"{mode} (vibration {r.record['vibration']:.3f} rad/s)"
+        color, _ = MODE_STYLE.get(r.record["mode"], ("k", "o"))
+        text = label(r.record)
         if r.record["aborted"]:
-            label += f", aborted at {r.record['abort_time_s']:.2f} s"
-        ax.plot(r.t_s, r.foot_speed_m_s, color=color, linewidth=0.8, label=label)
+            text += f", aborted at {r.record['abort_time_s']:.2f} s"
+        ax.plot(r.t_s, series(r), color=color, linewidth=0.8, label=text)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("right-foot velocity norm [m/s]")
+    ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     ax.legend()
