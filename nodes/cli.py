@@ -86,6 +86,12 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("mcap_file")
     plot.add_argument("--out", default="out/plots", help="folder for the figures")
 
+    router = sub.add_parser("router", help="run a Zenoh router (hosts find each other through it)")
+    router.add_argument("--listen", action="append", default=None, help="endpoint, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    router.add_argument("--connect", action="append", default=None, help="another router to join (repeatable)")
+    router.add_argument("--config", default=None, help="a Zenoh json5 config file (TLS, access control)")
+    router.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+
     bench = sub.add_parser("bench", help="speed figures (in-process executor, linearization)")
     bench.add_argument("--duration", type=float, default=4.0, help="simulated seconds for fused_rtf")
     bench.add_argument("--ticks", type=int, default=200_000, help="ticks per tick-part measurement")
@@ -123,6 +129,10 @@ def main(argv: list[str] | None = None) -> int:
             from .plot_cmd import cmd_plot
 
             return cmd_plot(args)
+        if args.command == "router":
+            from .router_cmd import cmd_router
+
+            return cmd_router(args)
         if args.command == "bench":
             from .bench import cmd_bench
 

@@ -6,6 +6,11 @@ import json
 
 import zenoh
 
+# A peer listens for its peers' direct links. Zenoh's default is every interface ("tcp/[::]:0"), which on a
+# shared lab network would open each node to anyone; a one-host fleet needs loopback only. A fleet spread
+# over machines names the interface to listen on.
+PEER_LISTEN_DEFAULT = "tcp/127.0.0.1:0"
+
 
 def make_config(mode: str = "peer", connect: list[str] | None = None, listen: list[str] | None = None,
                 config_file: str | None = None) -> zenoh.Config:  # fmt: skip
@@ -15,6 +20,8 @@ def make_config(mode: str = "peer", connect: list[str] | None = None, listen: li
     conf.insert_json5("scouting/multicast/enabled", "false")
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen is None and mode == "peer" and config_file is None:
+        listen = [PEER_LISTEN_DEFAULT]
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     return conf

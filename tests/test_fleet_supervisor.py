@@ -440,3 +440,35 @@ def test_start_fails_clearly_when_a_node_cannot_be_spawned(tmp_path: Path, run_d
         with sup:
             sup.start()
     assert sup.states() == {"plant": "stopped", "board0": "failed"} and sup.pids() == {}
+
+
+def test_router_command_serves_sessions_and_reports_a_bad_endpoint():
+    import subprocess
+    import sys
+    import time
+
+    import zenoh
+
+    from vhfi.nodes.zenoh_config import make_config
+
+    from .fleet_helpers import next_port
+
+    endpoint = f"tcp/127.0.0.1:{next_port()}"
+    router = subprocess.Popen([sys.executable, "-m", "vhfi.nodes.cli", "router", "--listen", endpoint,
+                               "--duration", "20"], stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        time.sleep(2.0)
+        got = []
+        with zenoh.open(make_config("peer", connect=[endpoint])) as a, zenoh.open(make_config("peer", connect=[endpoint])) as b:
+            sub = b.declare_subscriber("vhfi/test/**", lambda s: got.append(s.payload.to_bytes()))
+            time.sleep(0.5)
+            a.put("vhfi/test/x", b"hello")
+            time.sleep(0.5)
+            sub.undeclare()
+        assert got == [b"hello"]
+    finally:
+        router.terminate()
+        router.wait(timeout=10)
+    bad = subprocess.run([sys.executable, "-m", "vhfi.nodes.cli", "router", "--listen", "tcp/999.1.1.1:1",
+                          "--duration", "1"], capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert bad.returncode == 2 and "cannot start a router" in bad.stderr, bad.stderr
