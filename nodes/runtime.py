@@ -58,6 +58,7 @@ class NodeContext:
     duration_s: float
     run: RunConfig
     zenoh_connect: list[str]
+    zenoh_peer_listen: str | None = None  # None: loopback (zenoh_config.PEER_LISTEN_DEFAULT)
     stop_event: threading.Event = dataclasses.field(default_factory=threading.Event)
 
     @classmethod
@@ -82,6 +83,7 @@ class NodeContext:
             duration_s=float(meta["duration_s"]),
             run=run_config_from_table(meta["run"], float(meta["duration_s"])),
             zenoh_connect=list(meta["zenoh_connect"]),
+            zenoh_peer_listen=meta.get("zenoh_peer_listen"),
         )
 
     def open_session(self) -> zenoh.Session:
@@ -89,7 +91,8 @@ class NodeContext:
         policy = os.sched_getscheduler(0)
         set_thread_command_path(True)
         try:
-            return zenoh.open(make_config("peer", connect=self.zenoh_connect))
+            listen = [self.zenoh_peer_listen] if self.zenoh_peer_listen else None
+            return zenoh.open(make_config("peer", connect=self.zenoh_connect, listen=listen))
         finally:
             if policy == os.SCHED_OTHER:
                 set_thread_command_path(False)

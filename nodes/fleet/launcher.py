@@ -20,6 +20,7 @@ from ..cpu_latency import requested_latency_us
 from ..dataplane.layout import run_root
 from ..runtime import set_thread_command_path
 from ..zenoh_config import make_config
+from .hosts import HostSync
 from .spec import FleetSpec, load_fleet
 from .supervisor import Supervisor
 
@@ -48,18 +49,24 @@ def _resolved_run_table(spec: FleetSpec) -> dict:
     return run
 
 
-def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str) -> None:
+def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str, host: str | None = None) -> None:
     meta = {
         "fleet": spec.name,
         "robot": spec.robot,
         "run_id": run_id,
         "clock": spec.clock,
         "duration_s": spec.duration_s,
-        "zenoh_connect": [spec.zenoh_listen],
+        "zenoh_connect": [router_listen(spec, host)],
+        "zenoh_peer_listen": spec.hosts[host].peer_listen if host in spec.hosts else None,
         "run": _resolved_run_table(spec),
         "nodes": {n.id: {"kind": n.kind, "host": n.host, "args": dict(n.args)} for n in spec.nodes},
     }
     (run_dir / "run.json").write_text(json.dumps(meta, indent=2))
+
+
+def router_listen(spec: FleetSpec, host: str | None) -> str:
+    """This launcher's router: its host's in a multi-host fleet file, else the fleet's zenoh_listen."""
+    return spec.hosts[host].zenoh_listen if host in spec.hosts else spec.zenoh_listen
 
 
 def fleet_up(path: str, clock: str | None = None, duration_s: float | None = None, run_dir: str | None = None,
@@ -71,6 +78,8 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
     spec = load_fleet(path).with_overrides(clock=clock, duration_s=duration_s)
     if record is not None:
         spec = spec.with_monitor(record)
+    if spec.hosts and host is not None and host not in spec.hosts:
+        raise FleetRunError(f"{spec.source}: --host {host!r} has no [hosts.{host}] table; hosts: {sorted(spec.hosts)}")
     try:
         requested_latency_us()  # every node reads it; a bad value fails here, before anything starts
     except ValueError as exc:
@@ -80,17 +89,23 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
         shutil.rmtree(rd)
     rd.mkdir(parents=True)
     run_id = f"{spec.name}-{os.getpid()}"
-    write_run_file(spec, rd, run_id)
+    write_run_file(spec, rd, run_id, host)
     env = {**os.environ, **NODE_ENV}
     events_log: list[str] = []
     started = time.monotonic()
     try:
         # The router relays command-path traffic: it must not queue behind the 40 kHz loops.
         set_thread_command_path(True)
-        router = zenoh.open(make_config("router", listen=[spec.zenoh_listen]))
+        connect = list(spec.hosts[host].zenoh_connect) if host in spec.hosts else None
+        router = zenoh.open(make_config("router", listen=[router_listen(spec, host)], connect=connect))
         set_thread_command_path(False)
     except zenoh.ZError as exc:
-        raise FleetRunError(f"cannot listen on {spec.zenoh_listen} (fleet file's zenoh_listen): {exc}") from None
+        raise FleetRunError(f"cannot listen on {router_listen(spec, host)} (the fleet file's zenoh_listen for "
+                            f"{host or 'this fleet'}): {exc}") from None  # fmt: skip
+    # Several hosts: start together, end when the plant's host is done.
+    sync = HostSync(router, spec.robot, host, spec.hosts_of_nodes()) if host in spec.hosts else None
+    plant_here = any(n.kind == "plant" for n in (spec.nodes_for_host(host) if host else spec.nodes))
+    ended_by_plant_host = False
     # Late joiners (a monitor) ask here what is running: run.json, as JSON.
     run_json = (rd / "run.json").read_bytes()
     config = router.declare_queryable(fleet_config_key(spec.robot), lambda query: query.reply(query.key_expr, run_json))
@@ -103,6 +118,13 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
                     _drain(sup, events_log, quiet)
                     raise FleetRunError(f"fleet {spec.name}: nodes not ready within {spec.health_timeout_s} s: "
                                         f"{ {k: v for k, v in sup.states().items() if v != 'ready'} }")  # fmt: skip
+                if sync is not None:
+                    sync.announce_ready()
+                    ready = sync.wait_all_ready(spec.health_timeout_s, lambda: sup.stop_requested)
+                    if not sync.hosts <= ready:
+                        raise FleetRunError(f"fleet {spec.name}: host(s) {sorted(sync.hosts - ready)} not ready within "
+                                            f"{spec.health_timeout_s} s (is `vhfi fleet up ... --host LABEL` running "
+                                            "there, and can it reach this host?)")  # fmt: skip
                 (rd / "go").write_text(str(time.time()))
                 t_go = time.monotonic()
                 if not quiet:
@@ -110,7 +132,7 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
                                   f"({spec.clock})")  # fmt: skip
                 while not (rd / "results" / "plant.json").exists():
                     _drain(sup, events_log, quiet)
-                    if sup.stop_requested:
+                    if sup.stop_requested or (not plant_here and sync is not None and sync.run_over()):
                         break
                     if sup.states().get("plant") in ("failed", "exited") and not (rd / "results" / "plant.json").exists():
                         # The boards notice a dead plant on their own; give them the time to.
@@ -118,6 +140,7 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
                         break
                     time.sleep(0.05)
                 run_wall_s = time.monotonic() - t_go
+                ended_by_plant_host = sync is not None and sync.run_over() and not sup.stop_requested
                 _drain(sup, events_log, quiet)
                 sup.stop("run finished")
                 _drain(sup, events_log, quiet)
@@ -125,9 +148,15 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
                 restore()
     finally:
         config.undeclare()
+        if sync is not None:
+            sync.close()
         router.close()
         shutil.rmtree(run_root(run_id), ignore_errors=True)
     summary = summarize(rd, spec, events_log, run_wall_s if "run_wall_s" in locals() else None)
+    if not plant_here:
+        # The plant ran elsewhere: this host's run is complete when the plant's host ended it, not a signal here.
+        summary["completed"] = ended_by_plant_host
+        summary["host"] = host
     summary["launcher_wall_s"] = time.monotonic() - started
     (rd / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

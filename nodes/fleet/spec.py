@@ -18,7 +18,8 @@ KINDS: tuple[str, ...] = ("plant", "board", "controller", "linearizer", "monitor
 RESTART_POLICIES: tuple[str, ...] = ("never", "on-failure", "always")
 CLOCKS: tuple[str, ...] = ("lockstep", "realtime")
 
-TOP_LEVEL_TABLES: tuple[str, ...] = ("fleet", "run", "node")
+TOP_LEVEL_TABLES: tuple[str, ...] = ("fleet", "run", "node", "hosts")
+HOST_FIELDS: tuple[str, ...] = ("zenoh_listen", "zenoh_connect", "peer_listen")
 FLEET_FIELDS: tuple[str, ...] = (
     "name", "robot", "clock", "duration_s", "health_timeout_s", "stop_grace_s", "zenoh_listen",
 )
@@ -59,6 +60,16 @@ class NodeSpec:
 
 
 @dataclass(frozen=True)
+class HostSpec:
+    """Where one machine's share of the fleet meets the others, from the fleet file's [hosts.<label>]."""
+
+    label: str
+    zenoh_listen: str  # this host's router (its launcher's), e.g. tcp/10.0.0.2:7447
+    zenoh_connect: tuple[str, ...] = ()  # the other hosts' routers it joins
+    peer_listen: str = "tcp/127.0.0.1:0"  # where this host's nodes accept their peers' direct links
+
+
+@dataclass(frozen=True)
 class FleetSpec:
     """A whole fleet file; `nodes` keep the file's order."""
 
@@ -72,6 +83,7 @@ class FleetSpec:
     zenoh_listen: str = "tcp/127.0.0.1:7447"
     run: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}), hash=False)
     source: str = "<fleet>"  # the file it came from, for error messages
+    hosts: Mapping[str, HostSpec] = field(default_factory=lambda: MappingProxyType({}), hash=False)
 
     def node(self, node_id: str) -> NodeSpec:
         for n in self.nodes:
@@ -86,7 +98,7 @@ class FleetSpec:
         """The nodes a launcher on host `label` runs, in file order."""
         return tuple(n for n in self.nodes if n.host == label)
 
-    def hosts(self) -> tuple[str, ...]:
+    def hosts_of_nodes(self) -> tuple[str, ...]:
         return tuple(dict.fromkeys(n.host for n in self.nodes))
 
     def start_order(self) -> tuple[NodeSpec, ...]:
@@ -171,7 +183,41 @@ def parse_fleet(data: Mapping[str, Any], source: str = "<fleet>") -> FleetSpec:
     fields = _parse_fleet_table(fleet, f"{source}: [fleet]")
     nodes = tuple(_parse_node(raw, i, source) for i, raw in enumerate(raw_nodes))
     _check_fleet_shape(nodes, source)
-    return FleetSpec(nodes=nodes, run=_freeze(run), source=source, **fields)
+    hosts = _parse_hosts(data.get("hosts", {}), nodes, source)
+    return FleetSpec(nodes=nodes, run=_freeze(run), source=source, hosts=MappingProxyType(hosts), **fields)
+
+
+def _endpoint(value: Any, where: str, name: str) -> str:
+    if not isinstance(value, str) or "/" not in value:
+        raise FleetSpecError(f"{where}: field {name!r}: got {value!r}, expected a Zenoh endpoint "
+                             "such as 'tcp/10.0.0.2:7447'")  # fmt: skip
+    return value
+
+
+def _parse_hosts(raw: Any, nodes: tuple[NodeSpec, ...], source: str) -> dict[str, HostSpec]:
+    """[hosts.<label>]: optional; when present, every node's host label needs one."""
+    if not isinstance(raw, dict):
+        raise FleetSpecError(f"{source}: [hosts] must hold one table per host label, got {_tname(raw)}")
+    hosts: dict[str, HostSpec] = {}
+    for label, t in raw.items():
+        where = f"{source}: [hosts.{label}]"
+        if not isinstance(t, dict):
+            raise FleetSpecError(f"{where}: expected a table with fields {', '.join(HOST_FIELDS)}")
+        _check_known(t, HOST_FIELDS, where, "field")
+        if "zenoh_listen" not in t:
+            raise FleetSpecError(f"{where}: missing field 'zenoh_listen' (this host's router endpoint)")
+        connect = t.get("zenoh_connect", [])
+        if not isinstance(connect, list):
+            raise FleetSpecError(f"{where}: field 'zenoh_connect': expected a list of endpoints, got {_tname(connect)}")
+        hosts[label] = HostSpec(label, _endpoint(t["zenoh_listen"], where, "zenoh_listen"),
+                                tuple(_endpoint(c, where, "zenoh_connect") for c in connect),
+                                _endpoint(t.get("peer_listen", "tcp/127.0.0.1:0"), where, "peer_listen"))  # fmt: skip
+    if hosts:
+        missing = sorted({n.host for n in nodes} - set(hosts))
+        if missing:
+            raise FleetSpecError(f"{source}: nodes run on host(s) {missing} that have no [hosts.<label>] table; "
+                                 f"tables exist for {sorted(hosts)}")  # fmt: skip
+    return hosts
 
 
 def _parse_fleet_table(t: dict[str, Any], where: str) -> dict[str, Any]:
