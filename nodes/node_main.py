@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import atexit
 import importlib
 import logging
 import os
@@ -30,7 +31,9 @@ def main(argv=None) -> int:
     if os.environ.get("VHFI_PIN", "1") == "1":
         pin_by_kind(ctx.kind)
     try:
-        latency_fd = hold_cpu_latency(requested_latency_us())  # noqa: F841 - held open until exit
+        latency_fd = hold_cpu_latency(requested_latency_us())  # the request lasts while the fd is open
+        if latency_fd is not None:
+            atexit.register(os.close, latency_fd)
     except ValueError as exc:
         logging.error("%s", exc)
         return 2

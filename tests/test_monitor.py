@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import pathlib
 import signal
 import subprocess
 import sys
@@ -20,7 +19,7 @@ from vhfi.nodes.monitor.monitor import Monitor
 from vhfi.nodes.monitor.readonly import ReadOnlySession, ReadOnlyViolation
 from vhfi.nodes.monitor.recorder import McapRecorder
 from vhfi.nodes.plot_cmd import PlotError, read_recording
-from vhfi.schema import BoardState, FeedbackLaw, Linearization, decode, encode
+from vhfi.schema import BoardState, FeedbackLaw, decode, encode
 from vhfi.schema.messages import MESSAGE_TYPES
 
 from .fleet_helpers import FleetRun, processes_mentioning, write_fleet
