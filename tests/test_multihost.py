@@ -100,10 +100,11 @@ def two_namespaces():
         _ip("netns", "del", robot)
 
 
-def test_the_fleet_runs_across_two_namespaces_and_tracks(two_namespaces, tmp_path):
+def _run_two_hosts(two_namespaces, tmp_path, duration_s: float, during=None) -> dict:
+    """Each host's share in its namespace; ``during(tag)`` runs while the fleet does. Returns the robot's summary."""
     robot_ns, pi_ns = two_namespaces
     fleet = tmp_path / "two-hosts.toml"
-    fleet.write_text(FLEET.format(duration=4.0, robot_ip=ROBOT_IP, pi_ip=PI_IP,
+    fleet.write_text(FLEET.format(duration=duration_s, robot_ip=ROBOT_IP, pi_ip=PI_IP,
                                   boards="".join(BOARD.format(b=b) for b in range(3))))  # fmt: skip
     procs = {}
     try:
@@ -112,6 +113,11 @@ def test_the_fleet_runs_across_two_namespaces_and_tracks(two_namespaces, tmp_pat
                    "--host", host, "--run-dir", str(tmp_path / host), "--json", str(tmp_path / f"{host}.json")]  # fmt: skip
             log = open(tmp_path / f"{host}.log", "w")
             procs[host] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        if during is not None:
+            deadline = time.monotonic() + 180
+            while not (tmp_path / "robot" / "go").exists() and time.monotonic() < deadline:
+                time.sleep(0.1)
+            during()
         for host, p in procs.items():
             p.wait(timeout=240)
             assert p.returncode == 0, (host, (tmp_path / f"{host}.log").read_text()[-3000:])
@@ -122,7 +128,13 @@ def test_the_fleet_runs_across_two_namespaces_and_tracks(two_namespaces, tmp_pat
                 p.wait()
         for host in ("robot", "pi"):
             kill_leftovers(tmp_path / host)
-    robot = json.loads((tmp_path / "robot.json").read_text())
+    time.sleep(0.2)
+    assert not processes_mentioning(str(tmp_path)), "processes left behind"
+    return json.loads((tmp_path / "robot.json").read_text())
+
+
+def test_the_fleet_runs_across_two_namespaces_and_tracks(two_namespaces, tmp_path):
+    robot = _run_two_hosts(two_namespaces, tmp_path, 4.0)
     assert robot["completed"], robot["events"]
     for b in range(3):
         board = robot["boards"][f"board{b}"]
@@ -130,5 +142,24 @@ def test_the_fleet_runs_across_two_namespaces_and_tracks(two_namespaces, tmp_pat
     assert robot["latency_us"]["samples"] > 100
     controller = json.loads((tmp_path / "pi" / "results" / "controller.json").read_text())
     assert controller["evaluations"] > 100
-    time.sleep(0.2)
-    assert not processes_mentioning(str(tmp_path)), "processes left behind"
+
+
+def test_a_200_ms_cut_of_the_pi_link_latches_safe_then_the_linearizer_rearms(two_namespaces, tmp_path):
+    _robot_ns, pi_ns = two_namespaces
+    veth = next(line.split(":")[1].strip().split("@")[0] for line in _ip("-n", pi_ns, "-o", "link").stdout.splitlines()
+                if ": vp" in line)  # fmt: skip
+
+    def cut():
+        time.sleep(2.5)  # armed and tracking
+        assert _ip("-n", pi_ns, "link", "set", veth, "down").returncode == 0
+        time.sleep(0.2)
+        assert _ip("-n", pi_ns, "link", "set", veth, "up").returncode == 0
+
+    robot = _run_two_hosts(two_namespaces, tmp_path, 8.0, during=cut)
+    assert robot["completed"], "the plant and the robot host keep running through the cut"
+    for b in range(3):
+        board = robot["boards"][f"board{b}"]
+        assert board["health"]["safe_latches"] >= 1, board  # the law watchdog fired during the cut
+        assert board["mode"] == "armed", board  # and tracking resumed without a restart
+    linearizer = json.loads((tmp_path / "pi" / "results" / "linearizer.json").read_text())
+    assert linearizer["rearms"] >= 3, linearizer
