@@ -125,9 +125,11 @@ def bench_rl(n: int, policy=SHIPPED_POLICY, seed: int = 0) -> dict:
     weights, _ = load_policy(policy)
     reference = CircleReference.through_home_foot()
     closed = PolicyController(weights, reference)
+    last = len(weights.weights) - 1
+    scale = [1.0] * last + [weights.tau_scale_nm]  # τ = s·(W x + b): fold s into the output layer
     net = torch.nn.Sequential(*[m for i, (W, b) in enumerate(zip(weights.weights, weights.biases))
-                                for m in _linear(W, b, tanh=i < len(weights.weights) - 1)])  # fmt: skip
-    generic = TorchPolicyController(_Scaled(net, weights.tau_scale_nm), reference)
+                                for m in _linear(scale[i] * W, scale[i] * b, tanh=i < last)])  # fmt: skip
+    generic = TorchPolicyController(net, reference)
     rng = np.random.default_rng(seed)
     states = [np.concatenate([Q_HOME_RAD + rng.uniform(-0.2, 0.2, N_JOINTS), rng.uniform(-1, 1, N_JOINTS)])
               for _ in range(n)]  # fmt: skip
@@ -161,24 +163,6 @@ def _linear(W, b, tanh: bool) -> list:
         layer.weight.copy_(torch.as_tensor(W))
         layer.bias.copy_(torch.as_tensor(b))
     return [layer, torch.nn.Tanh()] if tanh else [layer]
-
-
-class _Scaled:
-    """net(o)·s as a callable module for the generic path."""
-
-    def __init__(self, net, scale: float):
-        self.net, self.scale = net, scale
-
-    def double(self):
-        self.net = self.net.double()
-        return self
-
-    def eval(self):
-        self.net.eval()
-        return self
-
-    def __call__(self, o):
-        return self.scale * self.net(o)
 
 
 def bench_fleet(duration_s: float) -> dict:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
 from vhfi.schema.errors import VhfiError
@@ -102,48 +103,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Each command's handler, imported only when run: `vhfi --help` must not load torch or MuJoCo.
+COMMANDS = {
+    ("experiment", "id"): ("experiment_cmd", "cmd_experiment_id"),
+    ("experiment", "rl"): ("experiment_cmd", "cmd_experiment_rl"),
+    ("experiment", "sensitivity"): ("experiment_cmd", "cmd_experiment_sensitivity"),
+    ("fleet", None): ("fleet.cli_cmd", "cmd_fleet"),
+    ("train", None): ("train_cmd", "cmd_train_rl"),
+    ("monitor", None): ("monitor.cli_cmd", "cmd_monitor"),
+    ("plot", None): ("plot_cmd", "cmd_plot"),
+    ("router", None): ("router_cmd", "cmd_router"),
+    ("bench", None): ("bench", "cmd_bench"),
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.command == "experiment":
-            from . import experiment_cmd
-
-            if args.experiment == "id":
-                return experiment_cmd.cmd_experiment_id(args)
-            if args.experiment == "rl":
-                return experiment_cmd.cmd_experiment_rl(args)
-            return experiment_cmd.cmd_experiment_sensitivity(args)
-        if args.command == "fleet":
-            from .fleet.cli_cmd import cmd_fleet
-
-            return cmd_fleet(args)
-        if args.command == "train":
-            from .train_cmd import cmd_train_rl
-
-            return cmd_train_rl(args)
-        if args.command == "monitor":
-            from .monitor.cli_cmd import cmd_monitor
-
-            return cmd_monitor(args)
-        if args.command == "plot":
-            from .plot_cmd import cmd_plot
-
-            return cmd_plot(args)
-        if args.command == "router":
-            from .router_cmd import cmd_router
-
-            return cmd_router(args)
-        if args.command == "bench":
-            from .bench import cmd_bench
-
-            return cmd_bench(args)
+        module, name = COMMANDS[(args.command, getattr(args, "experiment", None))]
+        return getattr(importlib.import_module(f"{__package__}.{module}"), name)(args)
     except VhfiError as exc:
         print(f"vhfi: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("vhfi: interrupted", file=sys.stderr)
         return 130
-    return 1
 
 
 if __name__ == "__main__":

@@ -100,9 +100,6 @@ class Mailbox:
                 self.sample_i, self.sample_f, self.swap)  # fmt: skip
 
     # -- comm thread -------------------------------------------------------
-    def laws_free(self) -> int:
-        return LAW_SLOTS - int(self.ctr[LAWS_IN] - atomic_load(self.ctr, LAWS_TAKEN))
-
     def post_law(self, A_rows, b_nm, apply_tick: int, seq: int, state_tick: int) -> bool:
         """Queue a validated law; False when every slot is in flight (nothing is written then)."""
         with self._lock:
@@ -169,9 +166,6 @@ class Mailbox:
         atomic_store(self.ctr, SWAPS_TAKEN, end)
         return out
 
-    def now_ns(self) -> int:
-        return int(monotonic_ns(self._timespec))
-
 
 # -- firmware thread (compiled) --------------------------------------------
 @numba.njit(nogil=True)
@@ -179,6 +173,8 @@ def take_arms(b, k, ctr, arm, st):
     """Arm requests as the bank's request_arm/request_disarm would write them; -1 means this tick."""
     n_in = load_acquire(ctr, ARMS_IN)
     n = ctr[ARMS_TAKEN]
+    if n == n_in:
+        return  # the usual tick: nothing came, and no fenced store either
     while n < n_in:
         i = n % LAW_SLOTS
         at = arm[i, 1]
@@ -197,7 +193,7 @@ def take_laws(b, k, realtime, ctr, law_meta, law_A, law_b, st, pend_A, pend_b):
     swap in at this very tick.
     """
     n_in = load_acquire(ctr, LAWS_IN)
-    n = ctr[LAWS_TAKEN]
+    n0 = n = ctr[LAWS_TAKEN]
     while n < n_in:
         if not realtime and st[b, F_PEND_VALID] == 1:
             break
@@ -213,7 +209,8 @@ def take_laws(b, k, realtime, ctr, law_meta, law_A, law_b, st, pend_A, pend_b):
         st[b, F_PEND_STATE_TICK] = law_meta[i, 2]
         st[b, F_PEND_VALID] = 1
         n += 1
-    store_seq_cst(ctr, LAWS_TAKEN, n)
+    if n != n0:
+        store_seq_cst(ctr, LAWS_TAKEN, n)
 
 
 @numba.njit(nogil=True)

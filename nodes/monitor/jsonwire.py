@@ -14,7 +14,6 @@ import json
 import typing
 from collections.abc import Mapping
 
-import numpy as np
 
 import msgpack
 
@@ -77,24 +76,6 @@ def json_bytes(obj: dict) -> bytes:
         return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
     except (ValueError, TypeError) as exc:
         raise WireRejected(REASON_NON_FINITE, f"not representable in JSON: {exc}") from None
-
-
-def to_json_dict(msg: Message) -> dict:
-    out: dict = {KIND_FIELD: msg.KIND}
-    for f in dataclasses.fields(msg):
-        value = getattr(msg, f.name)
-        if isinstance(value, np.ndarray):
-            value = value.tolist()
-        elif isinstance(value, tuple):
-            value = list(value)
-        elif isinstance(value, Mapping):
-            value = dict(value)
-        out[f.name] = value
-    return out
-
-
-def to_json_bytes(msg: Message) -> bytes:
-    return json.dumps(to_json_dict(msg), separators=(",", ":"), allow_nan=False).encode()
 
 
 _SCALARS = {int: {"type": "integer"}, float: {"type": "number"}, str: {"type": "string"}, bool: {"type": "boolean"}}

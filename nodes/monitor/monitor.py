@@ -70,7 +70,6 @@ class Monitor:
                 log.warning("no foot tracking error: %s", exc)
         self.view = FleetView(foot_tracker=tracker)
         self.recorder = McapRecorder(record, metadata=self.config) if record else None
-        self.joined_ns = time.time_ns()
         self.busy_first: tuple[float, float] | None = None  # (process CPU s, wall s) at the first arrival
         self.busy_last: tuple[float, float] | None = None
         pattern = f"vhfi/{robot}/**"
