@@ -61,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--host", default=None, help="start only this host label's nodes")
     up.add_argument("--json", default=None)
     up.add_argument("--record", default=None, help="also run a monitor node recording to this .mcap file")
+    up.add_argument("--certs", default=None, help="folder of `vhfi deploy certs` (default: VHFI_CERTS, [fleet] certs)")
     status = fleet_sub.add_parser("status", help="show a fleet's nodes: state, pid, restarts, log")
     status.add_argument("run_dir", nargs="?", default=None, help="default: the newest under out/fleet/")
     status.add_argument("--json", default=None)
@@ -77,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     mon.add_argument("--connect", action="append", default=None,
                      help="the fleet's Zenoh endpoint, e.g. tcp/HOST:7447 (default tcp/127.0.0.1:7447)")
     mon.add_argument("--robot", default="bolt")
+    mon.add_argument("--fleet", default=None, help="a multi-host fleet file: connect as --host's identity (TLS)")
+    mon.add_argument("--host", default="laptop", help="with --fleet: this machine's host label (default laptop)")
+    mon.add_argument("--certs", default=None, help="with --fleet: folder of `vhfi deploy certs`")
     mon.add_argument("--record", default=None, help="write every message to this .mcap file")
     mon.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
     mon.add_argument("--no-dashboard", action="store_true", help="record and report only")
@@ -92,6 +96,29 @@ def build_parser() -> argparse.ArgumentParser:
     router.add_argument("--connect", action="append", default=None, help="another router to join (repeatable)")
     router.add_argument("--config", default=None, help="a Zenoh json5 config file (TLS, access control)")
     router.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+
+    relay = sub.add_parser("relay", help="a TCP relay that delays every byte (a slow link without tc netem)")
+    relay.add_argument("--listen", required=True, help="HOST:PORT to accept on")
+    relay.add_argument("--to", required=True, help="HOST:PORT to forward to")
+    relay.add_argument("--delay-ms", type=float, default=1.0, help="added one-way delay [ms]")
+    relay.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    relay.add_argument("--json", default=None, help="write the report (added delay percentiles) here")
+
+    deploy = sub.add_parser("deploy", help="deployment helpers")
+    deploy_sub = deploy.add_subparsers(dest="deploy_command", required=True)
+    certs = deploy_sub.add_parser("certs", help="a fleet CA and one TLS key and certificate per host")
+    certs.add_argument("fleet_file", help="a fleet file with [hosts.<label>] tables, e.g. deploy/bolt-three-hosts.toml")
+    certs.add_argument("--out", required=True, help="folder to write (one subfolder per host; never commit it)")
+    certs.add_argument("--days", type=int, default=365, help="validity of the certificates [days]")
+    certs.add_argument("--san", action="append", default=[], help="extra name or IP for a host: LABEL=ADDR (repeatable)")
+    certs.add_argument("--force", action="store_true", help="replace an existing CA in --out")
+
+    doctor = sub.add_parser("doctor", help="check that this host can reach the others and that the keys flow")
+    doctor.add_argument("fleet_file")
+    doctor.add_argument("--host", required=True, help="this machine's host label")
+    doctor.add_argument("--certs", default=None, help="folder of `vhfi deploy certs`")
+    doctor.add_argument("--wait", type=float, default=5.0, help="seconds to listen for the fleet's keys")
+    doctor.add_argument("--json", default=None)
 
     bench = sub.add_parser("bench", help="speed figures (in-process executor, linearization)")
     bench.add_argument("--duration", type=float, default=4.0, help="simulated seconds for fused_rtf")
@@ -113,6 +140,9 @@ COMMANDS = {
     ("monitor", None): ("monitor.cli_cmd", "cmd_monitor"),
     ("plot", None): ("plot_cmd", "cmd_plot"),
     ("router", None): ("router_cmd", "cmd_router"),
+    ("relay", None): ("delay_relay", "cmd_relay"),
+    ("deploy", None): ("deploy_cmd", "cmd_deploy"),
+    ("doctor", None): ("doctor_cmd", "cmd_doctor"),
     ("bench", None): ("bench", "cmd_bench"),
 }
 

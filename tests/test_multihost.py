@@ -1,5 +1,6 @@
-"""The fleet over two Linux network namespaces, robot and pi, joined by a veth pair: each host's share started
-by its own `vhfi fleet up --host`, as on two machines."""
+"""The fleet over Linux network namespaces, as on separate machines: robot (plant, boards), pi (controller,
+linearizer) and laptop (monitor) on one bridged LAN, with TLS and access control between them, and an
+intruder beside them. Each host's share is started by its own `vhfi fleet up --host` (or `vhfi monitor`)."""
 
 from __future__ import annotations
 
@@ -9,33 +10,45 @@ import shutil
 import subprocess
 import sys
 import time
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from .fleet_helpers import kill_leftovers, processes_mentioning
+from vhfi.nodes.fleet.tracking import tracking_summary
+from vhfi.nodes.security import certs
 
-ROBOT_IP, PI_IP = "10.77.0.1", "10.77.0.2"
+from .fleet_helpers import FleetRun, kill_leftovers, processes_mentioning, write_fleet
+
+REPO = Path(__file__).resolve().parents[1]
+IPS = {"robot": "10.77.0.1", "pi": "10.77.0.2", "laptop": "10.77.0.3", "intruder": "10.77.0.9"}
+TICK_HZ = 40_000
 
 FLEET = """
 [fleet]
-name = "two-hosts"
+name = "three-hosts"
 robot = "bolt"
 clock = "realtime"
 duration_s = {duration}
-health_timeout_s = 120.0
+health_timeout_s = 150.0
+certs = "{certs}"
 
 [run]
 kp = 1000.0
 mode = "interp"
 
 [hosts.robot]
-zenoh_listen = "tcp/{robot_ip}:7447"
-peer_listen = "tcp/{robot_ip}:0"
+zenoh_listen = "tls/{robot}:7447"
+zenoh_config = "{repo}/deploy/zenoh/robot.json5"
 
 [hosts.pi]
-zenoh_listen = "tcp/{pi_ip}:7447"
-zenoh_connect = ["tcp/{robot_ip}:7447"]
-peer_listen = "tcp/{pi_ip}:0"
+zenoh_listen = "tls/{pi}:7447"
+zenoh_connect = ["tls/{robot}:{robot_port}"]
+zenoh_config = "{repo}/deploy/zenoh/pi.json5"
+
+[hosts.laptop]
+zenoh_connect = ["tls/{robot}:7447"]
+zenoh_config = "{repo}/deploy/zenoh/laptop.json5"
 
 [[node]]
 id = "plant"
@@ -72,94 +85,239 @@ def _ip(*args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture
-def two_namespaces():
+def lab():
+    """Four host namespaces on a bridge that lives in a fifth: no traffic leaves them."""
     if os.geteuid() != 0 or shutil.which("ip") is None:
         pytest.skip("network namespaces need root and iproute2 (`ip`)")
     tag = f"{os.getpid() % 100000}"
-    robot, pi = f"vhfi-r{tag}", f"vhfi-p{tag}"
-    if _ip("netns", "add", robot).returncode != 0:
+    lan = f"vhfi-lan{tag}"
+    if _ip("netns", "add", lan).returncode != 0:
         pytest.skip("this machine does not permit network namespaces")
+    names = {host: f"vhfi-{host[0]}{tag}" for host in IPS}
     try:
-        _ip("netns", "add", pi)
-        for cmd in (
-            ("link", "add", f"vr{tag}", "type", "veth", "peer", "name", f"vp{tag}"),
-            ("link", "set", f"vr{tag}", "netns", robot),
-            ("link", "set", f"vp{tag}", "netns", pi),
-            ("-n", robot, "addr", "add", f"{ROBOT_IP}/24", "dev", f"vr{tag}"),
-            ("-n", pi, "addr", "add", f"{PI_IP}/24", "dev", f"vp{tag}"),
-            ("-n", robot, "link", "set", f"vr{tag}", "up"),
-            ("-n", pi, "link", "set", f"vp{tag}", "up"),
-            ("-n", robot, "link", "set", "lo", "up"),
-            ("-n", pi, "link", "set", "lo", "up"),
-        ):
+        cmds = [("-n", lan, "link", "add", "br0", "type", "bridge"), ("-n", lan, "link", "set", "br0", "up")]
+        for host, ns in names.items():
+            outer, inner = f"b{host[0]}{tag}", f"e{host[0]}{tag}"
+            _ip("netns", "add", ns)
+            cmds += [
+                ("link", "add", outer, "type", "veth", "peer", "name", inner),
+                ("link", "set", outer, "netns", lan),
+                ("link", "set", inner, "netns", ns),
+                ("-n", lan, "link", "set", outer, "master", "br0"),
+                ("-n", lan, "link", "set", outer, "up"),
+                ("-n", ns, "addr", "add", f"{IPS[host]}/24", "dev", inner),
+                ("-n", ns, "link", "set", inner, "up"),
+                ("-n", ns, "link", "set", "lo", "up"),
+            ]
+        for cmd in cmds:
             res = _ip(*cmd)
             assert res.returncode == 0, (cmd, res.stderr)
-        yield robot, pi
+        yield {**names, "tag": tag}
     finally:
-        _ip("netns", "del", pi)
-        _ip("netns", "del", robot)
+        for ns in (*names.values(), lan):
+            _ip("netns", "del", ns)
 
 
-def _run_two_hosts(two_namespaces, tmp_path, duration_s: float, during=None) -> dict:
-    """Each host's share in its namespace; ``during(tag)`` runs while the fleet does. Returns the robot's summary."""
-    robot_ns, pi_ns = two_namespaces
-    fleet = tmp_path / "two-hosts.toml"
-    fleet.write_text(FLEET.format(duration=duration_s, robot_ip=ROBOT_IP, pi_ip=PI_IP,
-                                  boards="".join(BOARD.format(b=b) for b in range(3))))  # fmt: skip
-    procs = {}
-    try:
-        for host, ns in (("robot", robot_ns), ("pi", pi_ns)):
-            cmd = ["ip", "netns", "exec", ns, sys.executable, "-m", "vhfi.nodes.cli", "fleet", "up", str(fleet),
-                   "--host", host, "--run-dir", str(tmp_path / host), "--json", str(tmp_path / f"{host}.json")]  # fmt: skip
-            log = open(tmp_path / f"{host}.log", "w")
-            procs[host] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-        if during is not None:
-            deadline = time.monotonic() + 180
-            while not (tmp_path / "robot" / "go").exists() and time.monotonic() < deadline:
-                time.sleep(0.1)
-            during()
-        for host, p in procs.items():
-            p.wait(timeout=240)
-            assert p.returncode == 0, (host, (tmp_path / f"{host}.log").read_text()[-3000:])
-    finally:
-        for p in procs.values():
+@pytest.fixture(scope="module")
+def cert_dirs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("certs")
+    ca, key = certs.make_ca(d)
+    for host in ("robot", "pi", "laptop"):
+        certs.make_host_cert(d, host, [IPS[host]], ca, key)
+    forged = tmp_path_factory.mktemp("forged")
+    fca, fkey = certs.make_ca(forged)
+    certs.make_host_cert(forged, "pi", [IPS["pi"]], fca, fkey)  # another CA's "pi"
+    return d, forged
+
+
+def _in_ns(ns: str, *args: str) -> list[str]:
+    return ["ip", "netns", "exec", ns, sys.executable, *args]
+
+
+class Hosts:
+    """The processes of one multi-host run, all reaped however the test ends."""
+
+    def __init__(self, tmp: Path):
+        self.tmp = tmp
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, cmd: list[str]) -> None:
+        log = open(self.tmp / f"{name}.log", "w")
+        self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                            cwd=REPO)  # fmt: skip
+
+    def wait(self, name: str, timeout_s: float = 240) -> int:
+        p = self.procs[name]
+        p.wait(timeout=timeout_s)
+        return p.returncode
+
+    def log(self, name: str) -> str:
+        return (self.tmp / f"{name}.log").read_text()[-3000:]
+
+    def reap(self) -> None:
+        for p in self.procs.values():
             if p.poll() is None:
                 os.killpg(p.pid, 9)
                 p.wait()
         for host in ("robot", "pi"):
-            kill_leftovers(tmp_path / host)
-    time.sleep(0.2)
-    assert not processes_mentioning(str(tmp_path)), "processes left behind"
-    return json.loads((tmp_path / "robot.json").read_text())
-
-
-def test_the_fleet_runs_across_two_namespaces_and_tracks(two_namespaces, tmp_path):
-    robot = _run_two_hosts(two_namespaces, tmp_path, 4.0)
-    assert robot["completed"], robot["events"]
-    for b in range(3):
-        board = robot["boards"][f"board{b}"]
-        assert board["mode"] == "armed" and board["laws_applied"] > 100, board
-    assert robot["latency_us"]["samples"] > 100
-    controller = json.loads((tmp_path / "pi" / "results" / "controller.json").read_text())
-    assert controller["evaluations"] > 100
-
-
-def test_a_200_ms_cut_of_the_pi_link_latches_safe_then_the_linearizer_rearms(two_namespaces, tmp_path):
-    _robot_ns, pi_ns = two_namespaces
-    veth = next(line.split(":")[1].strip().split("@")[0] for line in _ip("-n", pi_ns, "-o", "link").stdout.splitlines()
-                if ": vp" in line)  # fmt: skip
-
-    def cut():
-        time.sleep(2.5)  # armed and tracking
-        assert _ip("-n", pi_ns, "link", "set", veth, "down").returncode == 0
+            kill_leftovers(self.tmp / host)
         time.sleep(0.2)
-        assert _ip("-n", pi_ns, "link", "set", veth, "up").returncode == 0
+        assert not processes_mentioning(str(self.tmp)), "processes left behind"
 
-    robot = _run_two_hosts(two_namespaces, tmp_path, 8.0, during=cut)
+
+def _write_fleet(tmp: Path, duration_s: float, certs_dir: Path, robot_port: int = 7447) -> Path:
+    fleet = tmp / "three-hosts.toml"
+    fleet.write_text(FLEET.format(duration=duration_s, certs=certs_dir, repo=REPO, robot=IPS["robot"], pi=IPS["pi"],
+                                  robot_port=robot_port, boards="".join(BOARD.format(b=b) for b in range(3))))  # fmt: skip
+    return fleet
+
+
+def _launch(hosts: Hosts, lab: dict, fleet: Path, host: str) -> None:
+    hosts.start(host, _in_ns(lab[host], "-m", "vhfi.nodes.cli", "fleet", "up", str(fleet), "--host", host,
+                             "--run-dir", str(hosts.tmp / host), "--json", str(hosts.tmp / f"{host}.json")))  # fmt: skip
+
+
+def _await_go(tmp: Path, timeout_s: float = 200) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not (tmp / "robot" / "go").exists():
+        assert time.monotonic() < deadline, "the fleet never started"
+        time.sleep(0.1)
+
+
+def _board_modes(mcap_path: Path) -> tuple[dict[int, list[tuple[int, str]]], list[int]]:
+    """Per board (wall ns, mode) from the recording's BoardState, and the wall ns of every recorded law."""
+    from mcap.reader import make_reader
+
+    modes: dict[int, list[tuple[int, str]]] = {0: [], 1: [], 2: []}
+    laws: list[int] = []
+    with open(mcap_path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic.endswith("/state"):
+                d = json.loads(message.data)
+                modes[d["board_id"]].append((message.log_time, d["mode"]))
+            elif channel.topic.endswith("/law"):
+                laws.append(message.log_time)
+    return modes, sorted(laws)
+
+
+def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab, cert_dirs, tmp_path):
+    certs_dir, forged = cert_dirs
+    fleet = _write_fleet(tmp_path, RUN_WALL_S, certs_dir)
+    pi_veth = f"ep{lab['tag']}"
+    hosts = Hosts(tmp_path)
+    try:
+        _launch(hosts, lab, fleet, "robot")
+        _launch(hosts, lab, fleet, "pi")
+        _await_go(tmp_path)
+        hosts.start("monitor", _in_ns(lab["laptop"], "-m", "vhfi.nodes.cli", "monitor", "--fleet", str(fleet), "--host",
+                                      "laptop", "--record", str(tmp_path / "laptop.mcap"), "--no-dashboard",
+                                      "--duration", str(RUN_WALL_S + 2), "--json", str(tmp_path / "monitor.json")))  # fmt: skip
+        hosts.start("spy", _in_ns(lab["robot"], "-m", "tests.netns_agents", "spy", str(tmp_path / "spy.json"),
+                                  "tcp/127.0.0.1:7446", str(RUN_WALL_S)))  # fmt: skip
+        time.sleep(2.0)
+        hosts.start("laptop-commands", _in_ns(lab["laptop"], "-m", "tests.netns_agents", "command",
+                                              str(tmp_path / "laptop-commands.json"), str(fleet), "laptop",
+                                              str(certs_dir), "2"))  # fmt: skip
+        hosts.start("intruder", _in_ns(lab["intruder"], "-m", "tests.netns_agents", "intrude",
+                                       str(tmp_path / "intruder.json"), IPS["robot"], str(forged)))  # fmt: skip
+        time.sleep(CUT_AT_S - 2.0)  # long enough tracking before the cut to compare with one host
+        assert _ip("-n", lab["pi"], "link", "set", pi_veth, "down").returncode == 0
+        time.sleep(0.2)
+        assert _ip("-n", lab["pi"], "link", "set", pi_veth, "up").returncode == 0
+        for name in ("robot", "pi", "monitor", "spy", "laptop-commands", "intruder"):
+            assert hosts.wait(name) == 0, (name, hosts.log(name))
+    finally:
+        hosts.reap()
+
+    robot = json.loads((tmp_path / "robot.json").read_text())
     assert robot["completed"], "the plant and the robot host keep running through the cut"
+    linearizer = json.loads((tmp_path / "pi" / "results" / "linearizer.json").read_text())
+    assert linearizer["rearms"] >= 3, linearizer
     for b in range(3):
         board = robot["boards"][f"board{b}"]
         assert board["health"]["safe_latches"] >= 1, board  # the law watchdog fired during the cut
-        assert board["mode"] == "armed", board  # and tracking resumed without a restart
-    linearizer = json.loads((tmp_path / "pi" / "results" / "linearizer.json").read_text())
-    assert linearizer["rearms"] >= 3, linearizer
+        assert board["mode"] == "armed" and board["laws_applied"] > 100, board  # tracking resumed, no restart
+        rejected = {k: v for k, v in board["health"].items() if k.startswith(("law_", "arm_")) and v and k != "law_waits_given_up"}
+        assert not rejected, rejected  # nothing malformed or forged even reached a board
+
+    # The laptop had a session, and the intruders none; no forged message reached the robot's nodes.
+    assert json.loads((tmp_path / "laptop-commands.json").read_text())["puts"] > 100
+    intruder = json.loads((tmp_path / "intruder.json").read_text())
+    assert all(a["session"] == "refused" for a in intruder.values()), intruder
+    spy = json.loads((tmp_path / "spy.json").read_text())
+    assert spy["forged"] == 0 and set(spy["senders"]) == {"linearizer"}, spy
+
+    # The laptop's recording shows the gap in the laws and every board's SAFE interval, then armed again.
+    modes, laws = _board_modes(tmp_path / "laptop.mcap")
+    gaps_ms = np.diff(laws) / 1e6
+    assert gaps_ms.max() >= 150, f"largest gap between recorded laws {gaps_ms.max():.0f} ms"
+    cut_end_ns = laws[int(np.argmax(gaps_ms)) + 1]
+    for b, series in modes.items():
+        safe = [t for t, m in series if m == "safe"]
+        assert safe, f"board {b}: no SAFE in the recording"
+        assert any(m == "armed" and t > max(safe) for t, m in series), f"board {b}: never armed after SAFE"
+        assert min(safe) < cut_end_ns
+
+    # Tracking before the cut, against the single-host realtime fleet over the same simulated window.
+    until_s = min(robot["boards"][f"board{b}"]["safe_tick"] for b in range(3)) / TICK_HZ
+    single_dir = _single_host_realtime(tmp_path / "single", until_s)
+    until_s = min(until_s, len(np.load(single_dir / "results" / "trajectory.npz")["q_rad"]) / 1000.0)
+    three = tracking_summary(tmp_path / "robot", RUN_TABLE, RUN_WALL_S, until_s=until_s)
+    single = tracking_summary(single_dir, RUN_TABLE, RUN_WALL_S, until_s=until_s)
+    (tmp_path / "tracking.json").write_text(json.dumps({"three_hosts": three, "single_host": single}))
+    print("tracking", json.dumps({"three_hosts": three, "single_host": single}))
+    assert abs(three["pos_err_mm"]["p50"] - single["pos_err_mm"]["p50"]) <= TRACKING_TOLERANCE_MM, (three, single)
+    assert abs(three["pos_err_mm"]["p95"] - single["pos_err_mm"]["p95"]) <= TRACKING_TOLERANCE_MM, (three, single)
+
+
+# Both runs track the same circle through the same firmware; only when laws land differs. Measured
+# differences were about 0.001 mm on a p50 of 8 mm (docs/deployment.md); 1 mm would be a real change.
+TRACKING_TOLERANCE_MM = 1.0
+
+
+RUN_TABLE = {"kp": 1000.0, "mode": "interp"}
+RUN_WALL_S = 20.0
+CUT_AT_S = 11.0  # wall seconds after the go
+
+
+def _single_host_realtime(tmp: Path, until_s: float) -> Path:
+    """The same fleet on one host, in the root namespace, realtime, for at least until_s of simulated time
+    (realtime durations are wall time, and this machine runs the fleet slower than the wall clock)."""
+    tmp.mkdir()
+    run = FleetRun(write_fleet(tmp, clock="realtime", duration=4 * until_s + 2, kp=1000.0, mode="interp"), tmp / "run")
+    try:
+        summary = run.wait(300)
+    finally:
+        run.close()
+    assert summary["completed"], summary["events"]
+    return tmp / "run"
+
+
+@pytest.mark.parametrize("delay_ms", [1.0, 5.0])
+def test_a_slow_pi_link_adds_its_delay_twice_to_the_law_latency(lab, cert_dirs, tmp_path, delay_ms):
+    """A relay in the robot's namespace holds the Pi's TLS stream back by delay_ms each way."""
+    certs_dir, _ = cert_dirs
+    fleet = _write_fleet(tmp_path, 4.0, certs_dir, robot_port=7448)
+    hosts = Hosts(tmp_path)
+    try:
+        hosts.start("relay", _in_ns(lab["robot"], "-m", "vhfi.nodes.cli", "relay", "--listen",
+                                    f"{IPS['robot']}:7448", "--to", f"{IPS['robot']}:7447", "--delay-ms", str(delay_ms),
+                                    "--duration", "200", "--json", str(tmp_path / "relay.json")))  # fmt: skip
+        _launch(hosts, lab, fleet, "robot")
+        _launch(hosts, lab, fleet, "pi")
+        for name in ("robot", "pi"):
+            assert hosts.wait(name) == 0, (name, hosts.log(name))
+        os.killpg(hosts.procs["relay"].pid, 15)
+        assert hosts.wait("relay", 10) == 0, hosts.log("relay")
+    finally:
+        hosts.reap()
+    robot = json.loads((tmp_path / "robot.json").read_text())
+    relay = json.loads((tmp_path / "relay.json").read_text())
+    report = {"delay_ms": delay_ms, "latency_us": robot["latency_us"], "relay": relay,
+              "safe_latches": {b: v["health"]["safe_latches"] for b, v in robot["boards"].items()},
+              "modes": {b: v["mode"] for b, v in robot["boards"].items()}, "tracking": robot["tracking"]}  # fmt: skip
+    print("slow link", json.dumps(report))
+    assert robot["completed"]
+    assert relay["added_ms_p50"] >= delay_ms  # the relay held the bytes back
+    # Every law answers a state that went up the slow link and comes back down it.
+    assert robot["latency_us"]["p50"] >= 2 * delay_ms * 1e3, report

@@ -16,7 +16,7 @@ def cmd_fleet(args) -> int:
     if args.fleet_command == "status":
         return _status(args)
     summary = fleet_up(args.fleet_file, clock=args.clock, duration_s=args.duration, run_dir=args.run_dir, host=args.host,
-                       record=args.record)
+                       record=args.record, certs=args.certs)
     table = Table(title=f"fleet {summary['fleet']} ({summary['clock']})")
     table.add_column("figure")
     table.add_column("value", justify="right")

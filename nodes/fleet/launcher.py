@@ -19,8 +19,11 @@ from vhfi.schema.errors import VhfiError
 from ..cpu_latency import requested_latency_us
 from ..dataplane.layout import run_root
 from ..runtime import set_thread_command_path
+from ..security.certs import HostFiles
+from ..security.host_config import certs_dir_for, host_config
 from ..zenoh_config import make_config
 from .hosts import HostSync
+from .tracking import tracking_summary
 from .spec import FleetSpec, load_fleet
 from .supervisor import Supervisor
 
@@ -56,7 +59,7 @@ def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str, host: st
         "run_id": run_id,
         "clock": spec.clock,
         "duration_s": spec.duration_s,
-        "zenoh_connect": [router_listen(spec, host)],
+        "zenoh_connect": [node_connect(spec, host)],
         "zenoh_peer_listen": spec.hosts[host].peer_listen if host in spec.hosts else None,
         "run": _resolved_run_table(spec),
         "nodes": {n.id: {"kind": n.kind, "host": n.host, "args": dict(n.args)} for n in spec.nodes},
@@ -64,22 +67,50 @@ def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str, host: st
     (run_dir / "run.json").write_text(json.dumps(meta, indent=2))
 
 
-def router_listen(spec: FleetSpec, host: str | None) -> str:
-    """This launcher's router: its host's in a multi-host fleet file, else the fleet's zenoh_listen."""
-    return spec.hosts[host].zenoh_listen if host in spec.hosts else spec.zenoh_listen
+def router_listen(spec: FleetSpec, host: str | None) -> list[str]:
+    """This launcher's router: its host's endpoint and a loopback one for its own nodes, else the fleet's."""
+    if host in spec.hosts:
+        h = spec.hosts[host]
+        return [h.zenoh_listen, h.local_listen]
+    return [spec.zenoh_listen]
+
+
+def node_connect(spec: FleetSpec, host: str | None) -> str:
+    """Where this launcher's nodes join its router: on loopback, so they never need the host's TLS identity."""
+    return spec.hosts[host].local_listen if host in spec.hosts else spec.zenoh_listen
+
+
+def open_router(spec: FleetSpec, host: str | None, certs: str | None) -> zenoh.Session:
+    listen = router_listen(spec, host)
+    try:
+        if host in spec.hosts:
+            conf = host_config(spec, host, "router", certs_dir_for(spec, certs), listen=listen)
+        else:
+            conf = make_config("router", listen=listen)
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise FleetRunError(f"cannot start the router of {host or 'this fleet'} on {', '.join(listen)} (the fleet "
+                            f"file's zenoh_listen): {exc}") from None  # fmt: skip
 
 
 def fleet_up(path: str, clock: str | None = None, duration_s: float | None = None, run_dir: str | None = None,
-             host: str | None = None, quiet: bool = False, record: str | None = None) -> dict:  # fmt: skip
+             host: str | None = None, quiet: bool = False, record: str | None = None,
+             certs: str | None = None) -> dict:  # fmt: skip
     """Run one fleet to the end of its duration and return the summary (the --json payload).
 
     record: also run a monitor node that records every message to this MCAP file.
+    certs: the folder of `vhfi deploy certs` (else VHFI_CERTS, else the fleet file's [fleet] certs).
     """
     spec = load_fleet(path).with_overrides(clock=clock, duration_s=duration_s)
     if record is not None:
         spec = spec.with_monitor(record)
     if spec.hosts and host is not None and host not in spec.hosts:
         raise FleetRunError(f"{spec.source}: --host {host!r} has no [hosts.{host}] table; hosts: {sorted(spec.hosts)}")
+    if host in spec.hosts and not spec.nodes_for_host(host):
+        raise FleetRunError(f"{spec.source}: host {host!r} runs no nodes; watch the fleet from it with "
+                            f"`vhfi monitor --fleet {spec.source} --host {host}`")  # fmt: skip
+    if host in spec.hosts and spec.hosts[host].uses_tls:
+        HostFiles.in_dir(certs_dir_for(spec, certs) or pathlib.Path("certs"), host).check_present()
     try:
         requested_latency_us()  # every node reads it; a bad value fails here, before anything starts
     except ValueError as exc:
@@ -93,15 +124,12 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
     env = {**os.environ, **NODE_ENV}
     events_log: list[str] = []
     started = time.monotonic()
+    # The router relays command-path traffic: it must not queue behind the 40 kHz loops.
+    set_thread_command_path(True)
     try:
-        # The router relays command-path traffic: it must not queue behind the 40 kHz loops.
-        set_thread_command_path(True)
-        connect = list(spec.hosts[host].zenoh_connect) if host in spec.hosts else None
-        router = zenoh.open(make_config("router", listen=[router_listen(spec, host)], connect=connect))
+        router = open_router(spec, host, certs)
+    finally:
         set_thread_command_path(False)
-    except zenoh.ZError as exc:
-        raise FleetRunError(f"cannot listen on {router_listen(spec, host)} (the fleet file's zenoh_listen for "
-                            f"{host or 'this fleet'}): {exc}") from None  # fmt: skip
     # Several hosts: start together, end when the plant's host is done.
     sync = HostSync(router, spec.robot, host, spec.hosts_of_nodes()) if host in spec.hosts else None
     plant_here = any(n.kind == "plant" for n in (spec.nodes_for_host(host) if host else spec.nodes))
@@ -153,6 +181,7 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
         router.close()
         shutil.rmtree(run_root(run_id), ignore_errors=True)
     summary = summarize(rd, spec, events_log, run_wall_s if "run_wall_s" in locals() else None)
+    summary["tracking"] = tracking_summary(rd, dict(spec.run), spec.duration_s) if plant_here else None
     if not plant_here:
         # The plant ran elsewhere: this host's run is complete when the plant's host ended it, not a signal here.
         summary["completed"] = ended_by_plant_host

@@ -19,9 +19,10 @@ RESTART_POLICIES: tuple[str, ...] = ("never", "on-failure", "always")
 CLOCKS: tuple[str, ...] = ("lockstep", "realtime")
 
 TOP_LEVEL_TABLES: tuple[str, ...] = ("fleet", "run", "node", "hosts")
-HOST_FIELDS: tuple[str, ...] = ("zenoh_listen", "zenoh_connect", "peer_listen")
+HOST_FIELDS: tuple[str, ...] = ("zenoh_listen", "zenoh_connect", "peer_listen", "zenoh_config", "local_listen")
+LOCAL_LISTEN_DEFAULT = "tcp/127.0.0.1:7446"
 FLEET_FIELDS: tuple[str, ...] = (
-    "name", "robot", "clock", "duration_s", "health_timeout_s", "stop_grace_s", "zenoh_listen",
+    "name", "robot", "clock", "duration_s", "health_timeout_s", "stop_grace_s", "zenoh_listen", "certs",
 )
 NODE_FIELDS: tuple[str, ...] = (
     "id", "kind", "host", "restart", "max_restarts", "stop_order", "depends_on", "args",
@@ -64,9 +65,19 @@ class HostSpec:
     """Where one machine's share of the fleet meets the others, from the fleet file's [hosts.<label>]."""
 
     label: str
-    zenoh_listen: str  # this host's router (its launcher's), e.g. tcp/10.0.0.2:7447
+    zenoh_listen: str | None  # this host's router (its launcher's), e.g. tls/10.0.0.2:7447; None: runs no router
     zenoh_connect: tuple[str, ...] = ()  # the other hosts' routers it joins
     peer_listen: str = "tcp/127.0.0.1:0"  # where this host's nodes accept their peers' direct links
+    zenoh_config: Path | None = None  # the host's Zenoh json5 (TLS options, access control), absolute
+    local_listen: str = LOCAL_LISTEN_DEFAULT  # where this host's own nodes reach its router (loopback, no TLS)
+
+    @property
+    def uses_tls(self) -> bool:
+        return any(ep.startswith("tls/") for ep in (self.zenoh_listen or "", *self.zenoh_connect))
+
+    def endpoints(self) -> tuple[str, ...]:
+        """Everywhere this host is reached at or reaches out to."""
+        return ((self.zenoh_listen,) if self.zenoh_listen else ()) + self.zenoh_connect
 
 
 @dataclass(frozen=True)
@@ -84,6 +95,7 @@ class FleetSpec:
     run: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}), hash=False)
     source: str = "<fleet>"  # the file it came from, for error messages
     hosts: Mapping[str, HostSpec] = field(default_factory=lambda: MappingProxyType({}), hash=False)
+    certs: Path | None = None  # the folder `vhfi deploy certs` wrote (absolute); VHFI_CERTS or --certs override it
 
     def node(self, node_id: str) -> NodeSpec:
         for n in self.nodes:
@@ -183,7 +195,10 @@ def parse_fleet(data: Mapping[str, Any], source: str = "<fleet>") -> FleetSpec:
     fields = _parse_fleet_table(fleet, f"{source}: [fleet]")
     nodes = tuple(_parse_node(raw, i, source) for i, raw in enumerate(raw_nodes))
     _check_fleet_shape(nodes, source)
-    hosts = _parse_hosts(data.get("hosts", {}), nodes, source)
+    base = Path(source).resolve().parent if source not in ("<fleet>", "<string>") else Path.cwd()
+    hosts = _parse_hosts(data.get("hosts", {}), nodes, source, base)
+    if "certs" in fields:
+        fields["certs"] = (base / fields["certs"]).resolve()
     return FleetSpec(nodes=nodes, run=_freeze(run), source=source, hosts=MappingProxyType(hosts), **fields)
 
 
@@ -194,8 +209,12 @@ def _endpoint(value: Any, where: str, name: str) -> str:
     return value
 
 
-def _parse_hosts(raw: Any, nodes: tuple[NodeSpec, ...], source: str) -> dict[str, HostSpec]:
-    """[hosts.<label>]: optional; when present, every node's host label needs one."""
+def _parse_hosts(raw: Any, nodes: tuple[NodeSpec, ...], source: str, base: Path) -> dict[str, HostSpec]:
+    """[hosts.<label>]: optional; when present, every node's host label needs one.
+
+    A host that runs nodes needs zenoh_listen (its launcher's router); one that only watches (a laptop
+    with the monitor) needs only zenoh_connect. zenoh_config is relative to the fleet file.
+    """
     if not isinstance(raw, dict):
         raise FleetSpecError(f"{source}: [hosts] must hold one table per host label, got {_tname(raw)}")
     hosts: dict[str, HostSpec] = {}
@@ -204,14 +223,24 @@ def _parse_hosts(raw: Any, nodes: tuple[NodeSpec, ...], source: str) -> dict[str
         if not isinstance(t, dict):
             raise FleetSpecError(f"{where}: expected a table with fields {', '.join(HOST_FIELDS)}")
         _check_known(t, HOST_FIELDS, where, "field")
-        if "zenoh_listen" not in t:
+        runs_nodes = any(n.host == label for n in nodes)
+        if "zenoh_listen" not in t and runs_nodes:
             raise FleetSpecError(f"{where}: missing field 'zenoh_listen' (this host's router endpoint)")
         connect = t.get("zenoh_connect", [])
         if not isinstance(connect, list):
             raise FleetSpecError(f"{where}: field 'zenoh_connect': expected a list of endpoints, got {_tname(connect)}")
-        hosts[label] = HostSpec(label, _endpoint(t["zenoh_listen"], where, "zenoh_listen"),
-                                tuple(_endpoint(c, where, "zenoh_connect") for c in connect),
-                                _endpoint(t.get("peer_listen", "tcp/127.0.0.1:0"), where, "peer_listen"))  # fmt: skip
+        if "zenoh_listen" not in t and not connect:
+            raise FleetSpecError(f"{where}: a host without zenoh_listen needs zenoh_connect (the routers it watches)")
+        zconf = None
+        if "zenoh_config" in t:
+            zconf = (base / _string(t, "zenoh_config", where)).resolve()
+            if not zconf.is_file():
+                raise FleetSpecError(f"{where}: field 'zenoh_config': {zconf} does not exist (paths are relative "
+                                     "to the fleet file)")  # fmt: skip
+        listen = _endpoint(t["zenoh_listen"], where, "zenoh_listen") if "zenoh_listen" in t else None
+        hosts[label] = HostSpec(label, listen, tuple(_endpoint(c, where, "zenoh_connect") for c in connect),
+                                _endpoint(t.get("peer_listen", "tcp/127.0.0.1:0"), where, "peer_listen"),
+                                zconf, _endpoint(t.get("local_listen", LOCAL_LISTEN_DEFAULT), where, "local_listen"))  # fmt: skip
     if hosts:
         missing = sorted({n.host for n in nodes} - set(hosts))
         if missing:
@@ -241,6 +270,8 @@ def _parse_fleet_table(t: dict[str, Any], where: str) -> dict[str, Any]:
             raise FleetSpecError(f"{where}: field 'zenoh_listen': got {ep!r}, expected a Zenoh endpoint "
                                  f"such as 'tcp/127.0.0.1:7447'")
         out["zenoh_listen"] = ep
+    if "certs" in t:
+        out["certs"] = _string(t, "certs", where)
     return out
 
 

@@ -22,10 +22,13 @@ def cmd_monitor(args) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     console = Console(stderr=True)
+    connect, conf, robot = args.connect or [DEFAULT_CONNECT], None, args.robot
+    if args.fleet:
+        connect, conf, robot = _from_fleet_file(args)
     try:
-        report = run_monitor(connect=args.connect or [DEFAULT_CONNECT], robot=args.robot, record=args.record,
+        report = run_monitor(connect=connect, robot=robot, record=args.record,
                              duration_s=args.duration, live=console.is_terminal and not args.no_dashboard,
-                             stop=stop, console=console)  # fmt: skip
+                             stop=stop, console=console, conf=conf)  # fmt: skip
     finally:
         for s, h in old.items():
             signal.signal(s, h)
@@ -44,6 +47,23 @@ def cmd_monitor(args) -> int:
     elif not console.is_terminal:
         json.dump(report, sys.stdout, indent=2)
     return 0
+
+
+def _from_fleet_file(args):
+    """--fleet F --host LABEL: the watcher's endpoints and TLS identity from the fleet file's [hosts.LABEL]."""
+    from ..fleet.spec import FleetSpecError, load_fleet
+    from ..security.host_config import certs_dir_for, host_config
+
+    spec = load_fleet(args.fleet)
+    if args.host not in spec.hosts:
+        raise FleetSpecError(f"{spec.source}: --host {args.host!r} has no [hosts.<label>] table; hosts: "
+                             f"{sorted(spec.hosts)}")  # fmt: skip
+    h = spec.hosts[args.host]
+    connect = list(h.zenoh_connect) or [h.local_listen]
+    conf = host_config(spec, args.host, "client", certs_dir_for(spec, args.certs))
+    if not h.zenoh_connect:  # a host of the fleet watching itself: its router's loopback endpoint
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    return connect, conf, spec.robot
 
 
 def view_now_ns(view) -> int:

@@ -36,10 +36,13 @@ class MonitorError(VhfiError):
     """The monitor could not start: the message says what and what was expected."""
 
 
-def open_monitor_session(connect: list[str]) -> ReadOnlySession:
-    """A client session to the fleet's router: the monitor joins no peer mesh and can publish nothing."""
+def open_monitor_session(connect: list[str], conf: zenoh.Config | None = None) -> ReadOnlySession:
+    """A client session to the fleet's router: the monitor joins no peer mesh and can publish nothing.
+
+    conf: a ready config (a laptop's TLS identity, from its fleet file's host table); else plain `connect`.
+    """
     try:
-        return ReadOnlySession(zenoh.open(make_config("client", connect=connect)))
+        return ReadOnlySession(zenoh.open(conf if conf is not None else make_config("client", connect=connect)))
     except zenoh.ZError as exc:
         raise MonitorError(f"cannot reach the fleet at {', '.join(connect)}: {exc}; expected a running "
                            "`vhfi fleet up` (or its router) there, see --connect") from None  # fmt: skip
@@ -143,12 +146,12 @@ def cpu_report(cpu_s: float, wall_s: float, messages: int) -> dict:
 
 def run_monitor(connect: list[str] | None = None, robot: str = "bolt", record: str | None = None,
                 duration_s: float | None = None, live: bool = True, stop: threading.Event | None = None,
-                console=None) -> dict:  # fmt: skip
+                console=None, conf: zenoh.Config | None = None) -> dict:  # fmt: skip
     """Watch (and record) until duration_s has passed or stop is set; returns the report."""
     from rich.live import Live
 
     stop = stop or threading.Event()
-    session = open_monitor_session(connect or [DEFAULT_CONNECT])
+    session = open_monitor_session(connect or [DEFAULT_CONNECT], conf)
     try:
         mon = Monitor(session, robot=robot, record=record)
         t_end = None if duration_s is None else time.monotonic() + duration_s

@@ -1,0 +1,168 @@
+"""`vhfi doctor FLEETFILE --host LABEL`: can this host reach the others, and do the fleet's keys flow?
+
+Each check prints one line: ok, or what is wrong and what to do about it. Exit code 0 when every check
+passed, 1 otherwise. The checks, in order: the certificates, the host's Zenoh config, TCP reachability
+of every endpoint this host connects to, and (with a running fleet) which nodes' liveliness tokens and
+which keys arrive within --wait seconds, seen with this host's own identity.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import socket
+import time
+
+import zenoh
+from rich.console import Console
+
+from vhfi.schema import liveliness_key
+
+from .deploy_cmd import endpoint_address
+from .fleet.spec import FleetSpecError, load_fleet
+from .security.certs import CertError, HostFiles, inspect_host
+from .security.host_config import certs_dir_for, host_config
+
+CONNECT_TIMEOUT_S = 2.0
+
+
+@dataclasses.dataclass
+class Check:
+    name: str
+    ok: bool
+    detail: str
+
+
+def _port_of(endpoint: str) -> int | None:
+    try:
+        return int(endpoint.rsplit(":", 1)[1].split("#")[0])
+    except (IndexError, ValueError):
+        return None
+
+
+def check_certs(spec, host: str, certs_dir) -> list[Check]:
+    h = spec.hosts[host]
+    if not h.uses_tls:
+        return [Check("tls", False, f"[hosts.{host}] uses no tls/ endpoints: its links to other hosts are plain "
+                                    "TCP, unauthenticated; use tls/ endpoints (docs/security.md)")]  # fmt: skip
+    if certs_dir is None:
+        return [Check("certificates", False, "no certificates set: pass --certs DIR, set VHFI_CERTS or [fleet] certs")]
+    files = HostFiles.in_dir(certs_dir, host)
+    try:
+        rep = inspect_host(files)
+    except CertError as exc:
+        return [Check("certificates", False, str(exc))]
+    out = [Check("certificate name", rep.common_name == host,
+                 f"common name {rep.common_name!r}" + ("" if rep.common_name == host else f", expected {host!r}: "
+                                                        "the other hosts' access control matches on it"))]  # fmt: skip
+    out.append(Check("certificate chain", rep.signed_by_ca, "signed by the fleet CA" if rep.signed_by_ca else
+                     f"{files.cert} is not signed by {files.ca_cert}: copy this host's folder again from the "
+                     "machine that ran `vhfi deploy certs`"))  # fmt: skip
+    out.append(Check("private key", rep.key_matches, "matches the certificate" if rep.key_matches else
+                     f"{files.key} does not belong to {files.cert}"))  # fmt: skip
+    days = (rep.not_after - datetime.datetime.now(datetime.timezone.utc)).days
+    out.append(Check("certificate validity", days > 0, f"expires in {days} days ({rep.not_after:%Y-%m-%d})"
+                     if days > 0 else f"expired on {rep.not_after:%Y-%m-%d}: run `vhfi deploy certs` again"))  # fmt: skip
+    addr = endpoint_address(h.zenoh_listen or "")
+    if addr is not None:
+        named = addr in rep.sans
+        out.append(Check("certificate address", named, f"names {addr}" if named else
+                         f"does not name {addr} (it names {', '.join(rep.sans)}): the others will refuse this host; "
+                         f"run `vhfi deploy certs` again after changing the address"))  # fmt: skip
+    return out
+
+
+def check_reachable(endpoint: str) -> Check:
+    addr, port = endpoint_address(endpoint), _port_of(endpoint)
+    if addr is None or port is None:
+        return Check(f"reach {endpoint}", False, "cannot read an address and port from this endpoint")
+    try:
+        with socket.create_connection((addr, port), timeout=CONNECT_TIMEOUT_S):
+            return Check(f"reach {endpoint}", True, "TCP connection accepted")
+    except ConnectionRefusedError:
+        return Check(f"reach {endpoint}", False, "connection refused: the host answers but nothing listens there; "
+                                                 "is its `vhfi fleet up ... --host` running?")  # fmt: skip
+    except (TimeoutError, socket.timeout):
+        return Check(f"reach {endpoint}", False, f"no answer within {CONNECT_TIMEOUT_S:g} s: wrong address, a "
+                                                 "firewall, or the link is down")  # fmt: skip
+    except OSError as exc:
+        return Check(f"reach {endpoint}", False, f"{exc.strerror or exc}: no route to that address")
+
+
+def check_keys(spec, host: str, certs_dir, wait_s: float) -> list[Check]:
+    """Join the fleet with this host's identity and see who is alive and which keys arrive."""
+    h = spec.hosts[host]
+    try:
+        conf = host_config(spec, host, "client", certs_dir)
+    except CertError as exc:
+        return [Check("session", False, str(exc))]
+    if not h.zenoh_connect:
+        conf.insert_json5("connect/endpoints", json.dumps([h.local_listen]))
+    conf.insert_json5("connect/timeout_ms", str(int(CONNECT_TIMEOUT_S * 1000)))
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        where = ", ".join(h.zenoh_connect) or f"{h.local_listen} (this host's own router)"
+        return [Check("session", False, f"cannot open a Zenoh session to {where} with the identity {host!r}: "
+                                        f"{exc}")]  # fmt: skip
+    keys: dict[str, int] = {}
+    try:
+        sub = session.declare_subscriber(f"vhfi/{spec.robot}/**", lambda s: keys.__setitem__(
+            _family(str(s.key_expr)), keys.get(_family(str(s.key_expr)), 0) + 1))  # fmt: skip
+        time.sleep(wait_s)
+        alive = {str(r.ok.key_expr) for r in session.liveliness().get(f"vhfi/{spec.robot}/**", timeout=2.0)
+                 if r.ok is not None}  # fmt: skip
+        sub.undeclare()
+    finally:
+        session.close()
+    out = [Check("session", True, f"joined the fleet as {host!r}")]
+    hosts_up = sorted(k.split("/")[3] for k in alive if k.startswith(f"vhfi/{spec.robot}/fleet/"))
+    expected_hosts = spec.hosts_of_nodes()
+    missing_hosts = [x for x in expected_hosts if x not in hosts_up]
+    out.append(Check("launchers", not missing_hosts, f"ready: {', '.join(hosts_up) or 'none'}" +
+                     (f"; not ready: {', '.join(missing_hosts)}" if missing_hosts else "")))  # fmt: skip
+    expected_nodes = {n.id: _node_token(spec, n) for n in spec.nodes if n.kind != "monitor"}
+    missing = sorted(nid for nid, key in expected_nodes.items() if key not in alive)
+    out.append(Check("nodes alive", not missing, "every node holds its liveliness token" if not missing else
+                     f"no token from {', '.join(missing)} (not started, or its host's link is down)"))  # fmt: skip
+    flowing = ", ".join(f"{k} {n / wait_s:.0f}/s" for k, n in sorted(keys.items()))
+    out.append(Check("keys flow", bool(keys), flowing or f"nothing arrived in {wait_s:g} s"))
+    return out
+
+
+def _family(key: str) -> str:
+    """vhfi/bolt/board/2/state -> board/*/state"""
+    parts = key.split("/")
+    return "/".join((parts[2], "*", *parts[4:])) if len(parts) >= 5 else key
+
+
+def _node_token(spec, node) -> str:
+    index = node.args.get("board_id", 0) if node.kind == "board" else 0
+    return liveliness_key(spec.robot, node.kind, index)
+
+
+def cmd_doctor(args) -> int:
+    spec = load_fleet(args.fleet_file)
+    if args.host not in spec.hosts:
+        raise FleetSpecError(f"{spec.source}: --host {args.host!r} has no [hosts.<label>] table; hosts: "
+                             f"{sorted(spec.hosts)}")  # fmt: skip
+    certs_dir = certs_dir_for(spec, args.certs)
+    h = spec.hosts[args.host]
+    checks = check_certs(spec, args.host, certs_dir)
+    if h.zenoh_config is not None:
+        try:
+            zenoh.Config.from_file(str(h.zenoh_config))
+            checks.append(Check("zenoh config", True, str(h.zenoh_config)))
+        except zenoh.ZError as exc:
+            checks.append(Check("zenoh config", False, f"{h.zenoh_config}: {exc}"))
+    checks += [check_reachable(ep) for ep in h.zenoh_connect]
+    checks += check_keys(spec, args.host, certs_dir, args.wait)
+    console = Console()
+    for c in checks:
+        console.print(f"[{'green' if c.ok else 'red'}]{'ok  ' if c.ok else 'FAIL'}[/] {c.name}: {c.detail}",
+                      highlight=False)  # fmt: skip
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump([dataclasses.asdict(c) for c in checks], f, indent=2)
+    return 0 if all(c.ok for c in checks) else 1

@@ -1,0 +1,43 @@
+"""The right foot's tracking error of a fleet run, from the plant's 1 kHz log: the same figures as
+`vhfi experiment id`, so a fleet on one host, on three, and the in-process executor compare directly."""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+
+from vhfi.dynamics.metrics import foot_track, highpass_rms, percentiles
+from vhfi.dynamics.reference import CircleReference
+
+from ..runtime import run_config_from_table
+
+LOG_HZ = 1000.0
+
+
+def tracking_summary(run_dir: pathlib.Path, run_table: dict, duration_s: float,
+                     until_s: float | None = None) -> dict | None:  # fmt: skip
+    """pos_err_mm and vel_err percentiles after the settle time (and before until_s [s] of simulated time),
+    and the vibration; None without a log."""
+    path = run_dir / "results" / "trajectory.npz"
+    if not path.is_file():
+        return None
+    log = np.load(path)
+    q_rad, v_rad_s = log["q_rad"], log["v_rad_s"]
+    if len(q_rad) == 0:
+        return None
+    cfg = run_config_from_table(dict(run_table), duration_s)
+    t_s = np.arange(1, len(q_rad) + 1) / LOG_HZ
+    track = foot_track(t_s, q_rad, v_rad_s, CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz,
+                                                                               cfg.plane))  # fmt: skip
+    window = t_s >= cfg.settle_s
+    if until_s is not None:
+        window &= t_s < until_s
+    if not window.any():
+        return None
+    return {
+        "pos_err_mm": percentiles(track.pos_err_m[window] * 1000.0),
+        "vel_err_m_s": percentiles(track.vel_err_m_s[window]),
+        "vibration_rad_s": highpass_rms(v_rad_s[window], LOG_HZ),
+        "window_s": [float(t_s[window][0]), float(t_s[window][-1])],
+    }
