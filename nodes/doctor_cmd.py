@@ -12,6 +12,7 @@ import dataclasses
 import datetime
 import json
 import socket
+import ssl
 import time
 
 import zenoh
@@ -23,6 +24,7 @@ from .deploy_cmd import endpoint_address
 from .fleet.spec import FleetSpecError, load_fleet
 from .security.certs import CertError, HostFiles, inspect_host
 from .security.host_config import certs_dir_for, host_config
+from .zenoh_config import make_config
 
 CONNECT_TIMEOUT_S = 2.0
 
@@ -73,13 +75,27 @@ def check_certs(spec, host: str, certs_dir) -> list[Check]:
     return out
 
 
-def check_reachable(endpoint: str) -> Check:
+def check_reachable(endpoint: str, files: HostFiles | None) -> Check:
+    """TCP to the endpoint; for tls/ with this host's identity, the handshake too: the far end must show a
+    certificate from the fleet CA that names the address, and accept ours."""
     addr, port = endpoint_address(endpoint), _port_of(endpoint)
     if addr is None or port is None:
         return Check(f"reach {endpoint}", False, "cannot read an address and port from this endpoint")
     try:
-        with socket.create_connection((addr, port), timeout=CONNECT_TIMEOUT_S):
-            return Check(f"reach {endpoint}", True, "TCP connection accepted")
+        with socket.create_connection((addr, port), timeout=CONNECT_TIMEOUT_S) as sock:
+            if not endpoint.startswith("tls/") or files is None:
+                return Check(f"reach {endpoint}", True, "TCP connection accepted")
+            ctx = ssl.create_default_context(cafile=str(files.ca_cert))
+            ctx.load_cert_chain(str(files.cert), str(files.key))
+            with ctx.wrap_socket(sock, server_hostname=addr) as tls:
+                peer = dict(x[0] for x in tls.getpeercert()["subject"]).get("commonName", "?")
+                return Check(f"reach {endpoint}", True, f"TLS handshake done; the far end is {peer!r}")
+    except ssl.SSLCertVerificationError as exc:
+        return Check(f"reach {endpoint}", False, f"the far end's certificate is refused ({exc.verify_message}): "
+                                                 "not from this fleet's CA, or not naming this address")  # fmt: skip
+    except ssl.SSLError as exc:
+        return Check(f"reach {endpoint}", False, f"TLS handshake failed ({exc.reason or exc}): is it a vhfi router "
+                                                 "with TLS, and does it accept this host's certificate?")  # fmt: skip
     except ConnectionRefusedError:
         return Check(f"reach {endpoint}", False, "connection refused: the host answers but nothing listens there; "
                                                  "is its `vhfi fleet up ... --host` running?")  # fmt: skip
@@ -90,22 +106,34 @@ def check_reachable(endpoint: str) -> Check:
         return Check(f"reach {endpoint}", False, f"{exc.strerror or exc}: no route to that address")
 
 
-def check_keys(spec, host: str, certs_dir, wait_s: float) -> list[Check]:
-    """Join the fleet with this host's identity and see who is alive and which keys arrive."""
+def _open_watch_session(spec, host: str, certs_dir) -> tuple[zenoh.Session | None, str]:
+    """A host that runs nodes looks through its own router (what its nodes see), if its launcher runs;
+    otherwise, and on a watching host, it joins the other hosts' routers with its own TLS identity."""
     h = spec.hosts[host]
-    try:
-        conf = host_config(spec, host, "client", certs_dir)
-    except CertError as exc:
-        return [Check("session", False, str(exc))]
-    if not h.zenoh_connect:
-        conf.insert_json5("connect/endpoints", json.dumps([h.local_listen]))
-    conf.insert_json5("connect/timeout_ms", str(int(CONNECT_TIMEOUT_S * 1000)))
-    try:
-        session = zenoh.open(conf)
-    except zenoh.ZError as exc:
-        where = ", ".join(h.zenoh_connect) or f"{h.local_listen} (this host's own router)"
-        return [Check("session", False, f"cannot open a Zenoh session to {where} with the identity {host!r}: "
-                                        f"{exc}")]  # fmt: skip
+    attempts: list[tuple[str, zenoh.Config]] = []
+    if spec.nodes_for_host(host) or not h.zenoh_connect:
+        attempts.append((f"{h.local_listen} (this host's router)", make_config("client", connect=[h.local_listen])))
+    if h.zenoh_connect:
+        try:
+            attempts.append((", ".join(h.zenoh_connect), host_config(spec, host, "client", certs_dir)))
+        except CertError as exc:
+            if not attempts:
+                return None, str(exc)
+    errors = []
+    for where, conf in attempts:
+        conf.insert_json5("connect/timeout_ms", str(int(CONNECT_TIMEOUT_S * 1000)))
+        try:
+            return zenoh.open(conf), where
+        except zenoh.ZError as exc:
+            errors.append(f"{where}: {exc}")
+    return None, f"cannot open a Zenoh session as {host!r}: " + "; ".join(errors)
+
+
+def check_keys(spec, host: str, certs_dir, wait_s: float) -> list[Check]:
+    """Join the fleet as this host and see who is alive and which keys arrive."""
+    session, where = _open_watch_session(spec, host, certs_dir)
+    if session is None:
+        return [Check("session", False, where)]
     keys: dict[str, int] = {}
     try:
         sub = session.declare_subscriber(f"vhfi/{spec.robot}/**", lambda s: keys.__setitem__(
@@ -116,7 +144,7 @@ def check_keys(spec, host: str, certs_dir, wait_s: float) -> list[Check]:
         sub.undeclare()
     finally:
         session.close()
-    out = [Check("session", True, f"joined the fleet as {host!r}")]
+    out = [Check("session", True, f"joined the fleet as {host!r} through {where}")]
     hosts_up = sorted(k.split("/")[3] for k in alive if k.startswith(f"vhfi/{spec.robot}/fleet/"))
     expected_hosts = spec.hosts_of_nodes()
     missing_hosts = [x for x in expected_hosts if x not in hosts_up]
@@ -156,7 +184,10 @@ def cmd_doctor(args) -> int:
             checks.append(Check("zenoh config", True, str(h.zenoh_config)))
         except zenoh.ZError as exc:
             checks.append(Check("zenoh config", False, f"{h.zenoh_config}: {exc}"))
-    checks += [check_reachable(ep) for ep in h.zenoh_connect]
+    files = HostFiles.in_dir(certs_dir, args.host) if certs_dir is not None and h.uses_tls else None
+    if files is not None and not all(p.is_file() for p in (files.ca_cert, files.cert, files.key)):
+        files = None
+    checks += [check_reachable(ep, files) for ep in h.zenoh_connect]
     checks += check_keys(spec, args.host, certs_dir, args.wait)
     console = Console()
     for c in checks:

@@ -184,6 +184,11 @@ def _await_go(tmp: Path, timeout_s: float = 200) -> None:
         time.sleep(0.1)
 
 
+def _doctor(lab: dict, fleet: Path, host: str, out: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(_in_ns(lab[host], "-m", "vhfi.nodes.cli", "doctor", str(fleet), "--host", host, "--wait", "1",
+                                 "--json", str(out)), capture_output=True, text=True, timeout=60, cwd=REPO)  # fmt: skip
+
+
 def _board_modes(mcap_path: Path) -> tuple[dict[int, list[tuple[int, str]]], list[int]]:
     """Per board (wall ns, mode) from the recording's BoardState, and the wall ns of every recorded law."""
     from mcap.reader import make_reader
@@ -206,9 +211,19 @@ def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab,
     pi_veth = f"ep{lab['tag']}"
     hosts = Hosts(tmp_path)
     try:
+        # Before the robot host is up, the Pi's doctor says so.
+        early = _doctor(lab, fleet, "pi", tmp_path / "doctor-early.json")
+        assert early.returncode == 1, early.stdout
+        reach = next(c for c in json.loads((tmp_path / "doctor-early.json").read_text()) if c["name"].startswith("reach"))
+        assert not reach["ok"] and "connection refused" in reach["detail"], reach
         _launch(hosts, lab, fleet, "robot")
         _launch(hosts, lab, fleet, "pi")
         _await_go(tmp_path)
+        for host in ("laptop", "pi"):  # with the fleet running, every check passes and the keys flow
+            res = _doctor(lab, fleet, host, tmp_path / f"doctor-{host}.json")
+            checks = {c["name"]: c for c in json.loads((tmp_path / f"doctor-{host}.json").read_text())}
+            assert res.returncode == 0, (host, res.stdout)
+            assert "board/*/state" in checks["keys flow"]["detail"], checks["keys flow"]
         hosts.start("monitor", _in_ns(lab["laptop"], "-m", "vhfi.nodes.cli", "monitor", "--fleet", str(fleet), "--host",
                                       "laptop", "--record", str(tmp_path / "laptop.mcap"), "--no-dashboard",
                                       "--duration", str(RUN_WALL_S + 2), "--json", str(tmp_path / "monitor.json")))  # fmt: skip
@@ -239,6 +254,7 @@ def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab,
         assert board["mode"] == "armed" and board["laws_applied"] > 100, board  # tracking resumed, no restart
         rejected = {k: v for k, v in board["health"].items() if k.startswith(("law_", "arm_")) and v and k != "law_waits_given_up"}
         assert not rejected, rejected  # nothing malformed or forged even reached a board
+        assert board["health"]["saturated"] == 0, board  # a forged 2.5 Nm law would have saturated the motors
 
     # The laptop had a session, and the intruders none; no forged message reached the robot's nodes.
     assert json.loads((tmp_path / "laptop-commands.json").read_text())["puts"] > 100

@@ -137,3 +137,61 @@ def test_the_robot_routers_access_control(cert_dir):
     assert (STATE_KEY, b"pi") not in by_sender  # but cannot pose as the robot
     assert not [kv for kv in seen if kv[1] == b"laptop"]  # the laptop put nothing anywhere
     assert STATE_KEY in laptop_got  # and reads what the robot publishes
+
+
+def _vhfi(*args: str, cwd=None):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "vhfi.nodes.cli", *args], capture_output=True, text=True,
+                          timeout=120, cwd=cwd or REPO)  # fmt: skip
+
+
+def test_deploy_certs_writes_one_folder_per_host_and_keeps_its_ca(tmp_path):
+    fleet = str(REPO / "deploy" / "bolt-three-hosts.toml")
+    out = tmp_path / "certs"
+    res = _vhfi("deploy", "certs", fleet, "--out", str(out), "--san", "pi=pi.lab")
+    assert res.returncode == 0, res.stderr
+    for h in ALL_HOSTS:
+        assert sorted(p.name for p in (out / h).iterdir()) == sorted(["ca.pem", f"{h}.pem", f"{h}.key"])
+    assert "10.77.0.1" in certs.inspect_host(certs.HostFiles.in_dir(out, "robot")).sans
+    assert "pi.lab" in certs.inspect_host(certs.HostFiles.in_dir(out, "pi")).sans
+    ca_before = (out / "ca.pem").read_bytes()
+    assert _vhfi("deploy", "certs", fleet, "--out", str(out)).returncode == 0
+    assert (out / "ca.pem").read_bytes() == ca_before  # new host certificates, same CA: deployed hosts still trust
+    bad = _vhfi("deploy", "certs", fleet, "--out", str(out), "--san", "robotx=1.2.3.4")
+    assert bad.returncode == 2 and "expected LABEL=ADDR" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_doctor_says_what_is_missing(tmp_path):
+    res = _vhfi("doctor", str(REPO / "deploy" / "bolt-three-hosts.toml"), "--host", "pi", "--certs",
+                str(tmp_path / "none"), "--wait", "0.1", "--json", str(tmp_path / "d.json"))  # fmt: skip
+    assert res.returncode == 1
+    checks = {c["name"]: c for c in json.loads((tmp_path / "d.json").read_text())}
+    assert not checks["certificates"]["ok"] and "vhfi deploy certs" in checks["certificates"]["detail"]
+    assert not checks["session"]["ok"]
+
+
+def test_fleet_up_without_certificates_is_one_clear_error(tmp_path):
+    res = _vhfi("fleet", "up", str(REPO / "deploy" / "bolt-three-hosts.toml"), "--host", "pi", "--certs",
+                str(tmp_path / "none"), "--run-dir", str(tmp_path / "run"))  # fmt: skip
+    assert res.returncode == 2 and "missing TLS files" in res.stderr and "Traceback" not in res.stderr
+    laptop = _vhfi("fleet", "up", str(REPO / "deploy" / "bolt-three-hosts.toml"), "--host", "laptop",
+                   "--run-dir", str(tmp_path / "run"))  # fmt: skip
+    assert laptop.returncode == 2 and "vhfi monitor --fleet" in laptop.stderr
+
+
+def test_host_tables_are_validated(tmp_path):
+    from vhfi.nodes.fleet.spec import FleetSpecError, loads_fleet
+
+    base = (REPO / "deploy" / "bolt-three-hosts.toml").read_text()
+    no_listen = base.replace('zenoh_listen = "tls/10.77.0.2:7447"\n', "")
+    with pytest.raises(FleetSpecError, match=r"\[hosts.pi\]: missing field 'zenoh_listen'"):
+        loads_fleet(no_listen, source=str(REPO / "deploy" / "f.toml"))
+    with pytest.raises(FleetSpecError, match="does not exist"):
+        loads_fleet(base, source=str(tmp_path / "f.toml"))  # zenoh/robot.json5 is not beside this file
+
+
+def test_relay_rejects_a_bad_address():
+    res = _vhfi("relay", "--listen", "nowhere", "--to", "127.0.0.1:1")
+    assert res.returncode == 2 and "expected HOST:PORT" in res.stderr

@@ -109,8 +109,10 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
     if host in spec.hosts and not spec.nodes_for_host(host):
         raise FleetRunError(f"{spec.source}: host {host!r} runs no nodes; watch the fleet from it with "
                             f"`vhfi monitor --fleet {spec.source} --host {host}`")  # fmt: skip
-    if host in spec.hosts and spec.hosts[host].uses_tls:
-        HostFiles.in_dir(certs_dir_for(spec, certs) or pathlib.Path("certs"), host).check_present()
+    if host in spec.hosts:
+        _warn_unprotected(spec, host, quiet)
+        if spec.hosts[host].uses_tls:
+            HostFiles.in_dir(certs_dir_for(spec, certs) or pathlib.Path("certs"), host).check_present()
     try:
         requested_latency_us()  # every node reads it; a bad value fails here, before anything starts
     except ValueError as exc:
@@ -192,6 +194,23 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
 
 
 BOARD_EXIT_GRACE_S = 5.0
+
+
+def _warn_unprotected(spec: FleetSpec, host: str, quiet: bool) -> None:
+    """Say so when this host's share runs without the protections of docs/security.md."""
+    h = spec.hosts[host]
+    warnings = []
+    if not h.uses_tls:
+        warnings.append(f"[hosts.{host}] links to the other hosts are plain TCP: anyone on the network can join "
+                        "and command the boards; use tls/ endpoints and `vhfi deploy certs`")  # fmt: skip
+    if h.zenoh_config is None:
+        warnings.append(f"[hosts.{host}] has no zenoh_config: its router applies no access control")
+    if not (h.peer_listen.startswith("tcp/127.") or h.peer_listen.startswith("tcp/[::1]")):
+        warnings.append(f"[hosts.{host}] peer_listen {h.peer_listen} lets other machines link to this host's "
+                        "nodes directly, past its router's access control")  # fmt: skip
+    for w in warnings:
+        if not quiet:
+            console.print(f"[yellow]warning: {w}")
 
 
 def _await_boards_exit(sup: Supervisor, spec: FleetSpec, events_log: list[str], quiet: bool, grace_s: float) -> None:
