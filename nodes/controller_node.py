@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-import queue
+import threading
 import time
 
 import msgpack
@@ -32,75 +32,96 @@ def _due(payload: bytes, period: int, last_tick: int) -> bool:
     return tick % period == 0 and tick > last_tick
 
 
+class ControllerLoop:
+    """Everything the controller does with one BoardState payload; called on Zenoh's receiving thread.
+
+    Working in the callback saves a thread hand-off per message on the command path's critical loop
+    (state -> linearization -> law -> board): on a 2-core machine each wake-up of another thread costs
+    about as much as the work. Zenoh may call from several receiving threads, hence the lock.
+    """
+
+    def __init__(self, cfg, pub, n_boards: int):
+        self.cfg = cfg
+        self.pub = pub
+        self.n_boards = n_boards
+        self.controller = make_controller(cfg)
+        self.period = cfg.controller_period_ticks
+        self.inbox = Inbox(BoardState, n_joints=N_JOINTS, name="controller/state")
+        self.by_tick: dict[int, dict[int, BoardState]] = {}
+        self.x = np.zeros(2 * N_JOINTS)
+        self.seq, self.evaluated, self.compute_us, self.transit_us = first_seq(), 0, [], []
+        self.cpu = {"decode": 0.0, "evaluate": 0.0}
+        self.last_tick = -1
+        self.lock = threading.Lock()
+        self.running = False  # set at the go: before it, states are dropped unread
+
+    def on_payload(self, payload: bytes) -> None:
+        if not self.running:
+            return
+        with self.lock:
+            self._step(payload)
+
+    def _step(self, payload: bytes) -> None:
+        c1 = time.thread_time()
+        if not _due(payload, self.period, self.last_tick):
+            return  # a 1 kHz sample between our 500 Hz evaluations: not worth a strict decode
+        msg = self.inbox.accept(payload)
+        self.cpu["decode"] += time.thread_time() - c1
+        if msg is None:
+            return
+        self.transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
+        if msg.tick % self.period or msg.tick <= self.last_tick:
+            return
+        states = self.by_tick.setdefault(msg.tick, {})
+        states[msg.board_id] = msg
+        if len(states) < self.n_boards:
+            return
+        # Complete: run on it, and forget anything older (realtime may skip).
+        k = msg.tick
+        for old in [t for t in self.by_tick if t <= k]:
+            del self.by_tick[old]
+        x = self.x
+        for s in states.values():
+            x[list(s.joint_index)] = s.q_rad
+            x[[N_JOINTS + j for j in s.joint_index]] = s.v_rad_s
+        t0 = time.perf_counter()
+        c2 = time.thread_time()
+        tau, A = self.controller.evaluate(k * TICK_S, x)
+        dt_us = (time.perf_counter() - t0) * 1e6
+        self.cpu["evaluate"] += time.thread_time() - c2
+        self.compute_us.append(dt_us)
+        self.pub.put(encode(Linearization(sender="controller", seq=self.seq, tick=k, state_tick=k, x=x, tau_nm=tau,
+                                          A=A, controller=self.cfg.controller, compute_us=dt_us)))  # fmt: skip
+        self.seq += 1
+        self.evaluated += 1
+        self.last_tick = k
+
+    def result(self) -> dict:
+        with self.lock:
+            return {"evaluations": self.evaluated,
+                    "compute_us_p50": float(np.median(self.compute_us)) if self.compute_us else None,
+                    "callback_cpu_s": dict(self.cpu),
+                    "state_transit_us_p50": float(np.median(self.transit_us)) if self.transit_us else None,
+                    "rejected": self.inbox.rejected}  # fmt: skip
+
+
 def main(ctx: NodeContext) -> int:
     cfg = ctx.run
-    fw = cfg.firmware_config()
-    n_boards = fw.n_boards
-    controller = make_controller(cfg)
-    period = cfg.controller_period_ticks
-    inbox = Inbox(BoardState, n_joints=N_JOINTS, name="controller/state")
-    arrivals: queue.SimpleQueue = queue.SimpleQueue()
     ctx.install_signal_handlers()
-
-    def on_state(sample) -> None:
-        arrivals.put(sample.payload.to_bytes())  # decoded on the main thread: the GIL stays free
-
-    by_tick: dict[int, dict[int, BoardState]] = {}
-    x = np.zeros(2 * N_JOINTS)
-    seq, evaluated, compute_us, transit_us = first_seq(), 0, [], []
-    cpu = {"wait": 0.0, "decode": 0.0, "evaluate": 0.0}
-    last_tick = -1
     set_thread_command_path(True)  # the whole process is command path
     with ctx.open_session() as session:
         pub = session.declare_publisher(linearization_key(ctx.robot), **COMMAND)
-        sub = session.declare_subscriber(topic_pattern(ctx.robot, "board", "state"), on_state)
+        loop = ControllerLoop(cfg, pub, cfg.firmware_config().n_boards)
+        sub = session.declare_subscriber(topic_pattern(ctx.robot, "board", "state"),
+                                         lambda sample: loop.on_payload(sample.payload.to_bytes()))  # fmt: skip
         token = session.liveliness().declare_token(liveliness_key(ctx.robot, "controller", 0))
         ctx.mark_ready()
         ctx.wait_go()
-        while not ctx.stop_event.is_set():
-            c0 = time.thread_time()
-            try:
-                payload = arrivals.get(timeout=0.1)
-            except queue.Empty:
-                cpu["wait"] += time.thread_time() - c0
-                continue
-            c1 = time.thread_time()
-            cpu["wait"] += c1 - c0
-            if not _due(payload, period, last_tick):
-                continue  # a 1 kHz sample between our 500 Hz evaluations: not worth a strict decode
-            msg = inbox.accept(payload)
-            cpu["decode"] += time.thread_time() - c1
-            if msg is None:
-                continue
-            transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
-            if msg.tick % period or msg.tick <= last_tick:
-                continue
-            states = by_tick.setdefault(msg.tick, {})
-            states[msg.board_id] = msg
-            if len(states) < n_boards:
-                continue
-            # Complete: run on it, and forget anything older (realtime may skip).
-            k = msg.tick
-            for old in [t for t in by_tick if t <= k]:
-                del by_tick[old]
-            for s in states.values():
-                x[list(s.joint_index)] = s.q_rad
-                x[[N_JOINTS + j for j in s.joint_index]] = s.v_rad_s
-            t0 = time.perf_counter()
-            c2 = time.thread_time()
-            tau, A = controller.evaluate(k * TICK_S, x)
-            dt_us = (time.perf_counter() - t0) * 1e6
-            cpu["evaluate"] += time.thread_time() - c2
-            compute_us.append(dt_us)
-            pub.put(encode(Linearization(sender="controller", seq=seq, tick=k, state_tick=k, x=x, tau_nm=tau, A=A,
-                                         controller=cfg.controller, compute_us=dt_us)))  # fmt: skip
-            seq += 1
-            evaluated += 1
-            last_tick = k
-        ctx.write_result({"evaluations": evaluated, "compute_us_p50": float(np.median(compute_us)) if compute_us else None,
-                          "main_thread_cpu_s": cpu,
-                          "state_transit_us_p50": float(np.median(transit_us)) if transit_us else None,
-                          "rejected": inbox.rejected})  # fmt: skip
+        loop.running = True
+        while not ctx.stop_event.wait(0.1):  # the work happens in Zenoh's callback (ControllerLoop)
+            pass
+        loop.running = False
         sub.undeclare()
+        ctx.write_result(loop.result())
         token.undeclare()
     return 0

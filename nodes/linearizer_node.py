@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import threading
 import time
 
 import numpy as np
@@ -54,11 +55,7 @@ def main(ctx: NodeContext) -> int:
     fw = cfg.firmware_config()
     lin = Linearizer(fw.joint_index, cfg.mode, cfg.latency_ticks)
     inbox = Inbox(Linearization, n_joints=N_JOINTS, name="linearizer/linearization")
-    arrivals: queue.SimpleQueue = queue.SimpleQueue()
     ctx.install_signal_handlers()
-
-    def on_linearization(sample) -> None:
-        arrivals.put(sample.payload.to_bytes())  # decoded on the main thread: the GIL stays free
 
     # Board health (10 Hz) tells the linearizer which boards sit in SAFE, and why.
     state_inbox = Inbox(Health, name="linearizer/health")
@@ -73,13 +70,12 @@ def main(ctx: NodeContext) -> int:
     seq, laws_sent, armed = first_seq(), 0, False
     transit_us: list[float] = []
     rearms = 0
+    lock = threading.Lock()
+    running = threading.Event()  # set at the go: before it, nothing is commanded
     set_thread_command_path(True)  # the whole process is command path
     with ctx.open_session() as session:
         law_pubs = [session.declare_publisher(board_law_key(ctx.robot, b), **COMMAND) for b in range(fw.n_boards)]
         arm_pubs = [session.declare_publisher(board_arm_key(ctx.robot, b), **COMMAND) for b in range(fw.n_boards)]
-        sub = session.declare_subscriber(linearization_key(ctx.robot), on_linearization)
-        sub_state = session.declare_subscriber(topic_pattern(ctx.robot, "board", "health"), on_state)
-        token = session.liveliness().declare_token(liveliness_key(ctx.robot, "linearizer", 0))
 
         def arm_all(arm: bool, tick: int) -> None:
             nonlocal seq
@@ -87,50 +83,64 @@ def main(ctx: NodeContext) -> int:
                 pub.put(encode(ArmCommand(sender="linearizer", seq=seq, tick=tick, board_id=b, arm=arm)))
                 seq += 1
 
+        def on_linearization(sample) -> None:
+            """One Linearization in, one FeedbackLaw per board out, on Zenoh's receiving thread: a thread
+            hand-off here would cost as much as the work (see ControllerLoop in controller_node)."""
+            nonlocal seq, laws_sent, armed, rearms
+            if not running.is_set():
+                return
+            payload = sample.payload.to_bytes()
+            with lock:
+                msg = inbox.accept(payload)
+                if msg is None:
+                    return
+                transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
+                try:
+                    laws = lin.build(msg.x, msg.tau_nm, msg.A, msg.state_tick)
+                except LinearizationRejected as exc:
+                    log.warning("%s", exc)
+                    return
+                if not armed:
+                    # Armed for the tick the first law applies; boards in lockstep wait for both.
+                    arm_all(True, laws[0].apply_tick)
+                    armed = True
+                _take_states(states, state_inbox, board_safe_reason)
+                now = time.monotonic()
+                for b, reason in list(board_safe_reason.items()):
+                    # Only a lapse of laws is ours to repair: a stale peer or a limit
+                    # violation is a hardware matter for the operator.
+                    if reason in REARM_REASONS and now - rearmed_at_s.get(b, -1e9) > REARM_HOLDOFF_S:
+                        arm_pubs[b].put(encode(ArmCommand(sender="linearizer", seq=seq, tick=laws[0].apply_tick,
+                                                          board_id=b, arm=True)))  # fmt: skip
+                        seq += 1
+                        rearms += 1
+                        rearmed_at_s[b] = now
+                        log.warning("re-arming board %d after %s", b, reason)
+                        del board_safe_reason[b]
+                for law, pub in zip(laws, law_pubs):
+                    pub.put(encode(FeedbackLaw(sender="linearizer", seq=seq, tick=law.state_tick, board_id=law.board_id,
+                                               A_rows=law.A_rows, b_nm=law.b_nm, apply_tick=law.apply_tick,
+                                               state_tick=law.state_tick, mode=law.mode)))  # fmt: skip
+                    seq += 1
+                    laws_sent += 1
+
+        sub = session.declare_subscriber(linearization_key(ctx.robot), on_linearization)
+        sub_state = session.declare_subscriber(topic_pattern(ctx.robot, "board", "health"), on_state)
+        token = session.liveliness().declare_token(liveliness_key(ctx.robot, "linearizer", 0))
         ctx.mark_ready()
         ctx.wait_go()
-        while not ctx.stop_event.is_set():
-            try:
-                msg = inbox.accept(arrivals.get(timeout=0.1))
-            except queue.Empty:
-                continue
-            if msg is None:
-                continue
-            transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
-            try:
-                laws = lin.build(msg.x, msg.tau_nm, msg.A, msg.state_tick)
-            except LinearizationRejected as exc:
-                log.warning("%s", exc)
-                continue
-            if not armed:
-                # Armed for the tick the first law applies; boards in lockstep wait for both.
-                arm_all(True, laws[0].apply_tick)
-                armed = True
-            _take_states(states, state_inbox, board_safe_reason)
-            now = time.monotonic()
-            for b, reason in list(board_safe_reason.items()):
-                # Only a lapse of laws is ours to repair: a stale peer or a limit
-                # violation is a hardware matter for the operator.
-                if reason in REARM_REASONS and now - rearmed_at_s.get(b, -1e9) > REARM_HOLDOFF_S:
-                    arm_pubs[b].put(encode(ArmCommand(sender="linearizer", seq=seq, tick=laws[0].apply_tick,
-                                                      board_id=b, arm=True)))  # fmt: skip
-                    seq += 1
-                    rearms += 1
-                    rearmed_at_s[b] = now
-                    log.warning("re-arming board %d after %s", b, reason)
-                    del board_safe_reason[b]
-            for law, pub in zip(laws, law_pubs):
-                pub.put(encode(FeedbackLaw(sender="linearizer", seq=seq, tick=law.state_tick, board_id=law.board_id,
-                                           A_rows=law.A_rows, b_nm=law.b_nm, apply_tick=law.apply_tick,
-                                           state_tick=law.state_tick, mode=law.mode)))  # fmt: skip
-                seq += 1
-                laws_sent += 1
+        running.set()
+        while not ctx.stop_event.wait(0.1):
+            pass
+        running.clear()
+        sub.undeclare()
+        lock.acquire()  # a callback still running finishes its laws before the disarm
         # Stopping: boards go to their safe law before anything else stops.
         if armed:
             arm_all(False, 0)
         ctx.write_result({"rearms": rearms, "linearization_transit_us_p50": float(np.median(transit_us)) if transit_us else None,
                           "laws_sent": laws_sent, "rejected_linearizations": lin.rejected, "rejected": inbox.rejected})
-        sub.undeclare()
+        lock.release()
         sub_state.undeclare()
         token.undeclare()
     return 0
