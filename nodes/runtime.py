@@ -11,10 +11,12 @@ import pathlib
 import signal
 import threading
 import time
+from collections.abc import Mapping
 
 import zenoh
 
 from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.parameters import SafetyParams
 from vhfi.dynamics.plant_model import PlantProfile
 from vhfi.dynamics.run_config import RunConfig
 
@@ -35,15 +37,31 @@ def first_seq() -> int:
 
 
 def run_config_from_table(table: dict, duration_s: float) -> RunConfig:
-    """The [run] table of a fleet file as a RunConfig; unknown keys are errors."""
-    unknown = sorted(set(table) - set(RUN_KEYS) - {"profile"})
+    """The [run] table of a fleet file as a RunConfig; unknown keys are errors.
+
+    [run.safety] sets the boards' watchdog (SafetyParams), e.g. law_timeout_s for a slow link or a 200 Hz
+    controller in realtime.
+    """
+    unknown = sorted(set(table) - set(RUN_KEYS) - {"profile", "safety"})
     if unknown:
-        raise ConfigError(f"[run] has unknown keys {unknown}; valid keys: {', '.join(RUN_KEYS + ('profile',))}")
+        raise ConfigError(f"[run] has unknown keys {unknown}; valid keys: {', '.join(RUN_KEYS + ('profile', 'safety'))}")
     kwargs = {k: table[k] for k in RUN_KEYS if k in table}
     if "profile" in table:
         kwargs["profile"] = PlantProfile(table["profile"])
+    if "safety" in table:
+        kwargs["safety"] = _safety_from_table(table["safety"])
     kwargs.setdefault("settle_s", min(0.5, duration_s / 4))
     return RunConfig(duration_s=duration_s, **kwargs)
+
+
+def _safety_from_table(table) -> SafetyParams:
+    fields = [f.name for f in dataclasses.fields(SafetyParams)]
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"[run.safety] must be a table with keys {', '.join(fields)}, got {type(table).__name__}")
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        raise ConfigError(f"[run.safety] has unknown keys {unknown}; valid keys: {', '.join(fields)}")
+    return SafetyParams(**table)
 
 
 @dataclasses.dataclass

@@ -472,3 +472,18 @@ def test_router_command_serves_sessions_and_reports_a_bad_endpoint():
     bad = subprocess.run([sys.executable, "-m", "vhfi.nodes.cli", "router", "--listen", "tcp/999.1.1.1:1",
                           "--duration", "1"], capture_output=True, text=True, timeout=60)  # fmt: skip
     assert bad.returncode == 2 and "cannot start a router" in bad.stderr, bad.stderr
+
+
+def test_run_safety_table_sets_the_board_watchdog_and_rejects_unknown_keys(tmp_path: Path) -> None:
+    from vhfi.dynamics.errors import ConfigError
+    from vhfi.nodes.fleet.spec import thaw
+    from vhfi.nodes.runtime import run_config_from_table
+
+    text = fleet_text(*base_nodes()).replace("[run]\n", "[run]\nsafety = { law_timeout_s = 0.02 }\n")
+    spec = load_fleet(write(tmp_path, text))
+    cfg = run_config_from_table(thaw(spec.run), 1.0)
+    assert cfg.firmware_config().law_timeout_ticks == 800  # 20 ms at 40 kHz
+    with pytest.raises(ConfigError, match=r"\[run.safety\] has unknown keys \['law_timeout'\]"):
+        run_config_from_table({"safety": {"law_timeout": 0.02}}, 1.0)
+    with pytest.raises(ConfigError, match="law_timeout_s must be a finite positive number"):
+        run_config_from_table({"safety": {"law_timeout_s": -1}}, 1.0)

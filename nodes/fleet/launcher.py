@@ -18,13 +18,13 @@ from vhfi.schema.errors import VhfiError
 
 from ..cpu_latency import requested_latency_us
 from ..dataplane.layout import run_root
-from ..runtime import set_thread_command_path
+from ..runtime import run_config_from_table, set_thread_command_path
 from ..security.certs import HostFiles
 from ..security.host_config import certs_dir_for, host_config
 from ..zenoh_config import make_config
 from .hosts import HostSync
 from .tracking import tracking_summary
-from .spec import FleetSpec, load_fleet
+from .spec import FleetSpec, thaw, load_fleet
 from .supervisor import Supervisor
 
 console = Console(stderr=True)
@@ -46,7 +46,7 @@ def node_command(run_dir: pathlib.Path):
 
 def _resolved_run_table(spec: FleetSpec) -> dict:
     """[run] with a relative policy_path made absolute: nodes may run from another folder (or host)."""
-    run = dict(spec.run)
+    run = thaw(spec.run)
     if isinstance(run.get("policy_path"), str) and not pathlib.Path(run["policy_path"]).is_absolute():
         run["policy_path"] = str(pathlib.Path(run["policy_path"]).resolve())
     return run
@@ -115,8 +115,9 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
             HostFiles.in_dir(certs_dir_for(spec, certs) or pathlib.Path("certs"), host).check_present()
     try:
         requested_latency_us()  # every node reads it; a bad value fails here, before anything starts
-    except ValueError as exc:
-        raise FleetRunError(str(exc)) from None
+        run_config_from_table(thaw(spec.run), spec.duration_s)  # and so does a bad [run] table
+    except (ValueError, VhfiError) as exc:
+        raise FleetRunError(f"{spec.source}: {exc}") from None
     rd = pathlib.Path(run_dir or f"out/fleet/{spec.name}").resolve()
     if rd.exists():
         shutil.rmtree(rd)
@@ -183,7 +184,7 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
         router.close()
         shutil.rmtree(run_root(run_id), ignore_errors=True)
     summary = summarize(rd, spec, events_log, run_wall_s if "run_wall_s" in locals() else None)
-    summary["tracking"] = tracking_summary(rd, dict(spec.run), spec.duration_s) if plant_here else None
+    summary["tracking"] = tracking_summary(rd, spec.run, spec.duration_s) if plant_here else None
     if not plant_here:
         # The plant ran elsewhere: this host's run is complete when the plant's host ended it, not a signal here.
         summary["completed"] = ended_by_plant_host

@@ -57,7 +57,7 @@ class NodeSpec:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain, JSON-serialisable copy (args thawed)."""
-        return {f.name: _thaw(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        return {f.name: thaw(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
 
 @dataclass(frozen=True)
@@ -156,7 +156,7 @@ class FleetSpec:
         return dataclasses.replace(self, nodes=(*self.nodes, node))
 
     def to_dict(self) -> dict[str, Any]:
-        d = {f.name: _thaw(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "nodes"}
+        d = {f.name: thaw(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "nodes"}
         d["nodes"] = [n.to_dict() for n in self.nodes]
         return d
 
@@ -445,9 +445,9 @@ def _freeze(v: Any) -> Any:
     return v
 
 
-def _thaw(v: Any) -> Any:
+def thaw(v: Any) -> Any:
     if isinstance(v, Mapping):
-        return {k: _thaw(x) for k, x in v.items()}
+        return {k: thaw(x) for k, x in v.items()}
     if isinstance(v, tuple):
-        return [_thaw(x) for x in v]
+        return [thaw(x) for x in v]
     return v

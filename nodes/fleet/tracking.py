@@ -11,6 +11,7 @@ from vhfi.dynamics.metrics import foot_track, highpass_rms, percentiles
 from vhfi.dynamics.reference import CircleReference
 
 from ..runtime import run_config_from_table
+from .spec import thaw
 
 LOG_HZ = 1000.0
 
@@ -26,7 +27,7 @@ def tracking_summary(run_dir: pathlib.Path, run_table: dict, duration_s: float,
     q_rad, v_rad_s = log["q_rad"], log["v_rad_s"]
     if len(q_rad) == 0:
         return None
-    cfg = run_config_from_table(dict(run_table), duration_s)
+    cfg = run_config_from_table(thaw(run_table), duration_s)
     t_s = np.arange(1, len(q_rad) + 1) / LOG_HZ
     track = foot_track(t_s, q_rad, v_rad_s, CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz,
                                                                                cfg.plane))  # fmt: skip
