@@ -95,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     router.add_argument("--listen", action="append", default=None, help="endpoint, e.g. tcp/0.0.0.0:7447 (repeatable)")
     router.add_argument("--connect", action="append", default=None, help="another router to join (repeatable)")
     router.add_argument("--config", default=None, help="a Zenoh json5 config file (TLS, access control)")
+    router.add_argument("--fleet", default=None, help="run a host's router from a fleet file (TLS, access control)")
+    router.add_argument("--host", default=None, help="with --fleet: the host label")
+    router.add_argument("--certs", default=None, help="with --fleet: folder of `vhfi deploy certs`")
     router.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
 
     relay = sub.add_parser("relay", help="a TCP relay that delays every byte (a slow link without tc netem)")

@@ -33,11 +33,11 @@ def _due(payload: bytes, period: int, last_tick: int) -> bool:
 
 
 class ControllerLoop:
-    """Everything the controller does with one BoardState payload; called on Zenoh's receiving thread.
+    """Everything the controller does with one BoardState payload; called from the subscriber's callback.
 
     Working in the callback saves a thread hand-off per message on the command path's critical loop
     (state -> linearization -> law -> board): on a 2-core machine each wake-up of another thread costs
-    about as much as the work. Zenoh may call from several receiving threads, hence the lock.
+    about as much as the work. Callbacks may come from more than one thread, hence the lock.
     """
 
     def __init__(self, cfg, pub, n_boards: int):
@@ -113,7 +113,7 @@ def main(ctx: NodeContext) -> int:
         pub = session.declare_publisher(linearization_key(ctx.robot), **COMMAND)
         loop = ControllerLoop(cfg, pub, cfg.firmware_config().n_boards)
         sub = session.declare_subscriber(topic_pattern(ctx.robot, "board", "state"),
-                                         lambda sample: loop.on_payload(sample.payload.to_bytes()))  # fmt: skip
+                                         ctx.in_callback(lambda sample: loop.on_payload(sample.payload.to_bytes())))  # fmt: skip
         token = session.liveliness().declare_token(liveliness_key(ctx.robot, "controller", 0))
         ctx.mark_ready()
         ctx.wait_go()
@@ -124,4 +124,5 @@ def main(ctx: NodeContext) -> int:
         sub.undeclare()
         ctx.write_result(loop.result())
         token.undeclare()
+    ctx.raise_callback_error()
     return 0

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
+import pathlib
 import socket
 import ssl
 import time
@@ -22,11 +23,12 @@ from vhfi.schema import liveliness_key
 
 from .deploy_cmd import endpoint_address
 from .fleet.spec import FleetSpecError, load_fleet
-from .security.certs import CertError, HostFiles, inspect_host
+from .security.certs import CA_KEY, CertError, HostFiles, inspect_host
 from .security.host_config import certs_dir_for, host_config
 from .zenoh_config import make_config
 
 CONNECT_TIMEOUT_S = 2.0
+POST_HANDSHAKE_WAIT_S = 0.5
 
 
 @dataclasses.dataclass
@@ -51,13 +53,18 @@ def check_certs(spec, host: str, certs_dir) -> list[Check]:
     if certs_dir is None:
         return [Check("certificates", False, "no certificates set: pass --certs DIR, set VHFI_CERTS or [fleet] certs")]
     files = HostFiles.in_dir(certs_dir, host)
+    out = []
+    ca_key = pathlib.Path(certs_dir) / CA_KEY
+    if ca_key.exists():
+        out.append(Check("CA key", False, f"{ca_key} is on this host: whoever reads it can make any host's "
+                                          "certificate; keep it only where `vhfi deploy certs` runs"))  # fmt: skip
     try:
         rep = inspect_host(files)
     except CertError as exc:
-        return [Check("certificates", False, str(exc))]
-    out = [Check("certificate name", rep.common_name == host,
+        return out + [Check("certificates", False, str(exc))]
+    out.append(Check("certificate name", rep.common_name == host,
                  f"common name {rep.common_name!r}" + ("" if rep.common_name == host else f", expected {host!r}: "
-                                                        "the other hosts' access control matches on it"))]  # fmt: skip
+                                                        "the other hosts' access control matches on it")))  # fmt: skip
     out.append(Check("certificate chain", rep.signed_by_ca, "signed by the fleet CA" if rep.signed_by_ca else
                      f"{files.cert} is not signed by {files.ca_cert}: copy this host's folder again from the "
                      "machine that ran `vhfi deploy certs`"))  # fmt: skip
@@ -89,13 +96,28 @@ def check_reachable(endpoint: str, files: HostFiles | None) -> Check:
             ctx.load_cert_chain(str(files.cert), str(files.key))
             with ctx.wrap_socket(sock, server_hostname=addr) as tls:
                 peer = dict(x[0] for x in tls.getpeercert()["subject"]).get("commonName", "?")
-                return Check(f"reach {endpoint}", True, f"TLS handshake done; the far end is {peer!r}")
+                # In TLS 1.3 the far end judges our certificate after our side of the handshake is done: a
+                # refusal arrives as an alert on the first read. A router that accepted us sends nothing
+                # until we speak, so the read times out.
+                tls.settimeout(POST_HANDSHAKE_WAIT_S)
+                try:
+                    data = tls.recv(1)
+                except (TimeoutError, socket.timeout):
+                    return Check(f"reach {endpoint}", True, f"mutual TLS done: the far end is {peer!r} and "
+                                                            "accepted this host's certificate")  # fmt: skip
+                if data:
+                    return Check(f"reach {endpoint}", True, f"TLS done with {peer!r}; it spoke first")
+                return Check(f"reach {endpoint}", False, f"{peer!r} closed the link after the handshake: it "
+                                                         "does not accept this host's certificate")  # fmt: skip
     except ssl.SSLCertVerificationError as exc:
         return Check(f"reach {endpoint}", False, f"the far end's certificate is refused ({exc.verify_message}): "
-                                                 "not from this fleet's CA, or not naming this address")  # fmt: skip
+                                                 "not from this fleet's CA, or not naming this address; a "
+                                                 "TLS-intercepting proxy on the way looks like this too")  # fmt: skip
     except ssl.SSLError as exc:
-        return Check(f"reach {endpoint}", False, f"TLS handshake failed ({exc.reason or exc}): is it a vhfi router "
-                                                 "with TLS, and does it accept this host's certificate?")  # fmt: skip
+        return Check(f"reach {endpoint}", False, f"TLS failed ({exc.reason or exc}): the far end does not accept "
+                                                 "this host's certificate, or is no TLS listener")  # fmt: skip
+    except socket.gaierror as exc:
+        return Check(f"reach {endpoint}", False, f"cannot resolve {addr!r}: {exc.strerror or exc}")
     except ConnectionRefusedError:
         return Check(f"reach {endpoint}", False, "connection refused: the host answers but nothing listens there; "
                                                  "is its `vhfi fleet up ... --host` running?")  # fmt: skip
@@ -111,6 +133,7 @@ def _open_watch_session(spec, host: str, certs_dir) -> tuple[zenoh.Session | Non
     otherwise, and on a watching host, it joins the other hosts' routers with its own TLS identity."""
     h = spec.hosts[host]
     attempts: list[tuple[str, zenoh.Config]] = []
+    errors: list[str] = []
     if spec.nodes_for_host(host) or not h.zenoh_connect:
         attempts.append((f"{h.local_listen} (this host's router)", make_config("client", connect=[h.local_listen])))
     if h.zenoh_connect:
@@ -119,7 +142,7 @@ def _open_watch_session(spec, host: str, certs_dir) -> tuple[zenoh.Session | Non
         except CertError as exc:
             if not attempts:
                 return None, str(exc)
-    errors = []
+            errors.append(str(exc))
     for where, conf in attempts:
         conf.insert_json5("connect/timeout_ms", str(int(CONNECT_TIMEOUT_S * 1000)))
         try:

@@ -71,7 +71,7 @@ def main(ctx: NodeContext) -> int:
     transit_us: list[float] = []
     rearms = 0
     lock = threading.Lock()
-    running = threading.Event()  # set at the go: before it, nothing is commanded
+    commanding = False  # from the go until the disarm, under the lock: nothing is commanded outside it
     set_thread_command_path(True)  # the whole process is command path
     with ctx.open_session() as session:
         law_pubs = [session.declare_publisher(board_law_key(ctx.robot, b), **COMMAND) for b in range(fw.n_boards)]
@@ -84,13 +84,13 @@ def main(ctx: NodeContext) -> int:
                 seq += 1
 
         def on_linearization(sample) -> None:
-            """One Linearization in, one FeedbackLaw per board out, on Zenoh's receiving thread: a thread
-            hand-off here would cost as much as the work (see ControllerLoop in controller_node)."""
+            """One Linearization in, one FeedbackLaw per board out, in the callback: a thread hand-off here
+            would cost as much as the work (see ControllerLoop in controller_node)."""
             nonlocal seq, laws_sent, armed, rearms
-            if not running.is_set():
-                return
             payload = sample.payload.to_bytes()
             with lock:
+                if not commanding:  # before the go, or a callback still running after the disarm
+                    return
                 msg = inbox.accept(payload)
                 if msg is None:
                     return
@@ -124,23 +124,24 @@ def main(ctx: NodeContext) -> int:
                     seq += 1
                     laws_sent += 1
 
-        sub = session.declare_subscriber(linearization_key(ctx.robot), on_linearization)
+        sub = session.declare_subscriber(linearization_key(ctx.robot), ctx.in_callback(on_linearization))
         sub_state = session.declare_subscriber(topic_pattern(ctx.robot, "board", "health"), on_state)
         token = session.liveliness().declare_token(liveliness_key(ctx.robot, "linearizer", 0))
         ctx.mark_ready()
         ctx.wait_go()
-        running.set()
+        with lock:
+            commanding = True
         while not ctx.stop_event.wait(0.1):
             pass
-        running.clear()
+        with lock:  # a callback still running finishes its laws first; none commands after the disarm
+            commanding = False
+            # Stopping: boards go to their safe law before anything else stops.
+            if armed:
+                arm_all(False, 0)
         sub.undeclare()
-        lock.acquire()  # a callback still running finishes its laws before the disarm
-        # Stopping: boards go to their safe law before anything else stops.
-        if armed:
-            arm_all(False, 0)
         ctx.write_result({"rearms": rearms, "linearization_transit_us_p50": float(np.median(transit_us)) if transit_us else None,
                           "laws_sent": laws_sent, "rejected_linearizations": lin.rejected, "rejected": inbox.rejected})
-        lock.release()
         sub_state.undeclare()
         token.undeclare()
+    ctx.raise_callback_error()
     return 0

@@ -23,13 +23,34 @@ class RouterError(VhfiError):
     """The router could not start; the message names the endpoint."""
 
 
+def _host_router_config(args) -> tuple[zenoh.Config, list[str]]:
+    """--fleet F --host H: the router that host's launcher would run (endpoints, access control, TLS)."""
+    from .fleet.launcher import router_listen
+    from .fleet.spec import FleetSpecError, load_fleet
+    from .security.host_config import certs_dir_for, host_config
+
+    if args.listen or args.connect or args.config:
+        raise RouterError("--fleet takes the endpoints and the config from the fleet file; drop --listen, "
+                          "--connect and --config")  # fmt: skip
+    spec = load_fleet(args.fleet)
+    if args.host not in spec.hosts or spec.hosts[args.host].zenoh_listen is None:
+        runs = sorted(h for h, t in spec.hosts.items() if t.zenoh_listen)
+        raise FleetSpecError(f"{spec.source}: --host {args.host!r} has no router; hosts with one: {runs}")
+    listen = router_listen(spec, args.host)
+    return host_config(spec, args.host, "router", certs_dir_for(spec, args.certs), listen=listen), listen
+
+
 def cmd_router(args) -> int:
-    listen = args.listen or ["tcp/127.0.0.1:7447"]
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    if args.fleet:
+        conf, listen = _host_router_config(args)
+    else:
+        listen = args.listen or ["tcp/127.0.0.1:7447"]
+        conf = make_config("router", listen=listen, connect=args.connect, config_file=args.config)
     try:
-        session = zenoh.open(make_config("router", listen=listen, connect=args.connect, config_file=args.config))
+        session = zenoh.open(conf)
     except zenoh.ZError as exc:
         raise RouterError(f"cannot start a router listening on {', '.join(listen)}: {exc}") from None
     try:

@@ -78,6 +78,7 @@ class NodeContext:
     zenoh_connect: list[str]
     zenoh_peer_listen: str | None = None  # None: loopback (zenoh_config.PEER_LISTEN_DEFAULT)
     stop_event: threading.Event = dataclasses.field(default_factory=threading.Event)
+    callback_error: BaseException | None = None
 
     @classmethod
     def from_argv(cls, argv=None) -> "NodeContext":
@@ -124,6 +125,26 @@ class NodeContext:
 
         signal.signal(signal.SIGTERM, handler)
         signal.signal(signal.SIGINT, handler)
+
+    def in_callback(self, fn):
+        """fn wrapped for a Zenoh callback. zenoh-python runs callbacks on a thread of its own, where an
+        exception would only be printed: the node would keep its liveliness token and send nothing. Here
+        it stops the node instead, and raise_callback_error() then fails it, for its restart policy."""
+
+        def guarded(*args):
+            try:
+                fn(*args)
+            except Exception as exc:  # noqa: BLE001 - re-raised on the main thread
+                if self.callback_error is None:
+                    self.callback_error = exc
+                    log.exception("%s: a callback failed; stopping", self.node_id)
+                self.stop_event.set()
+
+        return guarded
+
+    def raise_callback_error(self) -> None:
+        if self.callback_error is not None:
+            raise self.callback_error
 
     def mark_ready(self) -> None:
         ready = self.run_dir / "ready"

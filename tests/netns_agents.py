@@ -2,7 +2,7 @@
 
   python -m tests.netns_agents spy OUT.json ENDPOINT SECONDS            who puts on the board command keys
   python -m tests.netns_agents command OUT.json FLEET HOST CERTS SECONDS  put forged laws with HOST's identity
-  python -m tests.netns_agents intrude OUT.json ROBOT_IP FORGED_CERTS     try to join without a valid identity
+  python -m tests.netns_agents intrude OUT.json ROBOT_IP FORGED_CERTS CA  try to join without a valid identity
 """
 
 from __future__ import annotations
@@ -70,9 +70,14 @@ def command(out: str, fleet: str, host: str, certs: str, seconds: float) -> None
     pathlib.Path(out).write_text(json.dumps({"session": "opened", "puts": puts}))
 
 
-def intrude(out: str, robot_ip: str, forged_certs: str) -> None:
-    """No certificate, a certificate from another CA, plain TCP: each must be refused before any put."""
-    forged = HostFiles.in_dir(forged_certs, "pi")
+def intrude(out: str, robot_ip: str, forged_certs: str, fleet_ca: str) -> None:
+    """No certificate, a certificate from another CA, plain TCP: each must be refused before any put.
+
+    The intruder trusts the fleet's real CA (its certificate is public), so the robot's certificate
+    passes and only the robot's own check of the intruder can refuse it.
+    """
+    forged_dir = HostFiles.in_dir(forged_certs, "pi")
+    forged = HostFiles(ca_cert=pathlib.Path(fleet_ca), cert=forged_dir.cert, key=forged_dir.key)
     attempts = {
         "tls, forged pi certificate": (f"tls/{robot_ip}:7447", forged),
         "tls, no client certificate": (f"tls/{robot_ip}:7447", None),
@@ -109,6 +114,6 @@ if __name__ == "__main__":
     elif role == "command":
         command(rest[0], rest[1], rest[2], rest[3], float(rest[4]))
     elif role == "intrude":
-        intrude(rest[0], rest[1], rest[2])
+        intrude(rest[0], rest[1], rest[2], rest[3])
     else:
         raise SystemExit(f"unknown role {role!r}; expected spy, command or intrude")

@@ -124,6 +124,7 @@ def cert_dirs(tmp_path_factory):
     ca, key = certs.make_ca(d)
     for host in ("robot", "pi", "laptop"):
         certs.make_host_cert(d, host, [IPS[host]], ca, key)
+    (d / certs.CA_KEY).unlink()  # as deployed: the CA's key stays where the certificates were made
     forged = tmp_path_factory.mktemp("forged")
     fca, fkey = certs.make_ca(forged)
     certs.make_host_cert(forged, "pi", [IPS["pi"]], fca, fkey)  # another CA's "pi"
@@ -142,9 +143,9 @@ class Hosts:
         self.procs: dict[str, subprocess.Popen] = {}
 
     def start(self, name: str, cmd: list[str]) -> None:
-        log = open(self.tmp / f"{name}.log", "w")
-        self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                                            cwd=REPO)  # fmt: skip
+        with open(self.tmp / f"{name}.log", "w") as log:  # the child keeps its own copy of the descriptor
+            self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                                cwd=REPO)  # fmt: skip
 
     def wait(self, name: str, timeout_s: float = 240) -> int:
         p = self.procs[name]
@@ -234,7 +235,8 @@ def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab,
                                               str(tmp_path / "laptop-commands.json"), str(fleet), "laptop",
                                               str(certs_dir), "2"))  # fmt: skip
         hosts.start("intruder", _in_ns(lab["intruder"], "-m", "tests.netns_agents", "intrude",
-                                       str(tmp_path / "intruder.json"), IPS["robot"], str(forged)))  # fmt: skip
+                                       str(tmp_path / "intruder.json"), IPS["robot"], str(forged),
+                                       str(certs_dir / "pi" / "ca.pem")))  # fmt: skip
         time.sleep(CUT_AT_S - 2.0)  # long enough tracking before the cut to compare with one host
         assert _ip("-n", lab["pi"], "link", "set", pi_veth, "down").returncode == 0
         time.sleep(0.2)
@@ -309,31 +311,44 @@ def _single_host_realtime(tmp: Path, until_s: float) -> Path:
     return tmp / "run"
 
 
-@pytest.mark.parametrize("delay_ms", [1.0, 5.0])
-def test_a_slow_pi_link_adds_its_delay_twice_to_the_law_latency(lab, cert_dirs, tmp_path, delay_ms):
-    """A relay in the robot's namespace holds the Pi's TLS stream back by delay_ms each way."""
+SLOW_LINK_DELAYS_MS = (0.0, 1.0, 5.0)
+
+
+def test_a_slow_pi_link_adds_its_delay_to_the_law_latency(lab, cert_dirs, tmp_path):
+    """A relay in the robot's namespace holds the Pi's TLS stream back by delay_ms each way (0: no relay)."""
     certs_dir, _ = cert_dirs
-    fleet = _write_fleet(tmp_path, 4.0, certs_dir, robot_port=7448)
-    hosts = Hosts(tmp_path)
+    reports = {delay_ms: _slow_link_run(lab, certs_dir, tmp_path / f"delay-{delay_ms:g}", delay_ms)
+               for delay_ms in SLOW_LINK_DELAYS_MS}  # fmt: skip
+    (tmp_path / "slow-link.json").write_text(json.dumps(reports, indent=2))
+    print("slow link", json.dumps(reports))
+    base_p50_us = reports[0.0]["latency_us"]["p50"]
+    for delay_ms in SLOW_LINK_DELAYS_MS[1:]:
+        # Every law answers a state that went up the slow link and comes back down it.
+        added_ms = (reports[delay_ms]["latency_us"]["p50"] - base_p50_us) / 1e3
+        assert added_ms >= 2 * delay_ms, (delay_ms, added_ms, reports)
+
+
+def _slow_link_run(lab: dict, certs_dir: Path, tmp: Path, delay_ms: float) -> dict:
+    tmp.mkdir()
+    fleet = _write_fleet(tmp, 4.0, certs_dir, robot_port=7448 if delay_ms else 7447)
+    hosts = Hosts(tmp)
     try:
-        hosts.start("relay", _in_ns(lab["robot"], "-m", "vhfi.nodes.cli", "relay", "--listen",
-                                    f"{IPS['robot']}:7448", "--to", f"{IPS['robot']}:7447", "--delay-ms", str(delay_ms),
-                                    "--duration", "200", "--json", str(tmp_path / "relay.json")))  # fmt: skip
+        if delay_ms:
+            hosts.start("relay", _in_ns(lab["robot"], "-m", "vhfi.nodes.cli", "relay", "--listen",
+                                        f"{IPS['robot']}:7448", "--to", f"{IPS['robot']}:7447", "--delay-ms",
+                                        str(delay_ms), "--duration", "200", "--json", str(tmp / "relay.json")))  # fmt: skip
         _launch(hosts, lab, fleet, "robot")
         _launch(hosts, lab, fleet, "pi")
         for name in ("robot", "pi"):
             assert hosts.wait(name) == 0, (name, hosts.log(name))
-        os.killpg(hosts.procs["relay"].pid, 15)
-        assert hosts.wait("relay", 10) == 0, hosts.log("relay")
+        if delay_ms:
+            os.killpg(hosts.procs["relay"].pid, 15)
+            assert hosts.wait("relay", 10) == 0, hosts.log("relay")
     finally:
         hosts.reap()
-    robot = json.loads((tmp_path / "robot.json").read_text())
-    relay = json.loads((tmp_path / "relay.json").read_text())
-    report = {"delay_ms": delay_ms, "latency_us": robot["latency_us"], "relay": relay,
-              "safe_latches": {b: v["health"]["safe_latches"] for b, v in robot["boards"].items()},
-              "modes": {b: v["mode"] for b, v in robot["boards"].items()}, "tracking": robot["tracking"]}  # fmt: skip
-    print("slow link", json.dumps(report))
+    robot = json.loads((tmp / "robot.json").read_text())
     assert robot["completed"]
-    assert relay["added_ms_p50"] >= delay_ms  # the relay held the bytes back
-    # Every law answers a state that went up the slow link and comes back down it.
-    assert robot["latency_us"]["p50"] >= 2 * delay_ms * 1e3, report
+    return {"delay_ms": delay_ms, "latency_us": robot["latency_us"],
+            "relay": json.loads((tmp / "relay.json").read_text()) if delay_ms else None,
+            "safe_latches": {b: v["health"]["safe_latches"] for b, v in robot["boards"].items()},
+            "modes": {b: v["mode"] for b, v in robot["boards"].items()}, "tracking": robot["tracking"]}  # fmt: skip

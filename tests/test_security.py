@@ -15,6 +15,7 @@ import pytest
 import zenoh
 
 from vhfi.nodes.deploy_cmd import endpoint_address
+from vhfi.nodes.doctor_cmd import check_reachable
 from vhfi.nodes.fleet.spec import load_fleet
 from vhfi.nodes.security import certs
 from vhfi.nodes.security.host_config import host_config, insert_tls
@@ -69,12 +70,41 @@ def test_endpoint_addresses_for_the_certificates():
     assert endpoint_address("tls/0.0.0.0:7447") is None
 
 
-def _robot_spec(tls_port: int, local_port: int):
-    """The shipped three-host fleet file with the robot's router moved onto loopback."""
+def _on_loopback(host: str, tls_port: int, local_port: int, zenoh_config: bool = True):
+    """The shipped three-host fleet file with `host`'s router moved onto loopback."""
     spec = load_fleet(REPO / "deploy" / "bolt-three-hosts.toml")
-    robot = dataclasses.replace(spec.hosts["robot"], zenoh_listen=f"tls/127.0.0.1:{tls_port}",
-                                local_listen=f"tcp/127.0.0.1:{local_port}")  # fmt: skip
-    return dataclasses.replace(spec, hosts=MappingProxyType({**spec.hosts, "robot": robot}))
+    h = dataclasses.replace(spec.hosts[host], zenoh_listen=f"tls/127.0.0.1:{tls_port}", zenoh_connect=(),
+                            local_listen=f"tcp/127.0.0.1:{local_port}",
+                            zenoh_config=spec.hosts[host].zenoh_config if zenoh_config else None)  # fmt: skip
+    return dataclasses.replace(spec, hosts=MappingProxyType({**spec.hosts, host: h}))
+
+
+class LoopbackRouter:
+    """A host's router as its launcher opens it, on loopback, with one of its local nodes subscribed to all."""
+
+    def __init__(self, d: pathlib.Path, host: str, zenoh_config: bool = True):
+        self.tls_port, local_port = free_port(), free_port()
+        self.tls = f"tls/127.0.0.1:{self.tls_port}"
+        self.spec = _on_loopback(host, self.tls_port, local_port, zenoh_config)
+        self.sessions = [zenoh.open(host_config(self.spec, host, "router", d,
+                                                listen=[self.tls, f"tcp/127.0.0.1:{local_port}"]))]  # fmt: skip
+        self.seen: list[tuple[str, bytes]] = []
+        self.local = zenoh.open(zenoh.Config.from_json5(json.dumps({
+            "mode": "peer", "scouting": {"multicast": {"enabled": False}},
+            "connect": {"endpoints": [f"tcp/127.0.0.1:{local_port}"]}, "listen": {"endpoints": ["tcp/127.0.0.1:0"]}})))
+        self.sessions.append(self.local)
+        self.local.declare_subscriber("vhfi/bolt/**", lambda s: self.seen.append((str(s.key_expr), s.payload.to_bytes())))
+        time.sleep(0.5)
+
+    def client(self, files: certs.HostFiles | None, ca: pathlib.Path, endpoint: str | None = None,
+               conf: zenoh.Config | None = None) -> zenoh.Session:  # fmt: skip
+        session = conf and zenoh.open(conf) or _client(endpoint or self.tls, files, ca)
+        self.sessions.append(session)
+        return session
+
+    def close(self) -> None:
+        for s in reversed(self.sessions):
+            s.close()
 
 
 def _client(endpoint: str, files: certs.HostFiles | None, ca: pathlib.Path) -> zenoh.Session:
@@ -93,50 +123,86 @@ def _client(endpoint: str, files: certs.HostFiles | None, ca: pathlib.Path) -> z
 COMMAND_KEYS = ("vhfi/bolt/board/0/law", "vhfi/bolt/board/1/arm")
 STATE_KEY = "vhfi/bolt/board/0/state"
 LIN_KEY = "vhfi/bolt/controller/0/linearization"
+ALL_KEYS = (*COMMAND_KEYS, STATE_KEY, LIN_KEY)
 
 
 def test_the_robot_routers_access_control(cert_dir):
     """robot.json5 on a real router: the Pi may command, nobody else may; only the robot publishes state."""
     d, evil = cert_dir
-    tls_port, local_port = free_port(), free_port()
-    spec = _robot_spec(tls_port, local_port)
-    router = zenoh.open(host_config(spec, "robot", "router", d, listen=[f"tls/127.0.0.1:{tls_port}",
-                                                                       f"tcp/127.0.0.1:{local_port}"]))  # fmt: skip
-    seen: list[tuple[str, bytes]] = []
-    local = zenoh.open(zenoh.Config.from_json5(json.dumps({
-        "mode": "peer", "scouting": {"multicast": {"enabled": False}},
-        "connect": {"endpoints": [f"tcp/127.0.0.1:{local_port}"]}, "listen": {"endpoints": ["tcp/127.0.0.1:0"]}})))
-    sessions = [router, local]
+    router = LoopbackRouter(d, "robot")
     try:
-        local.declare_subscriber("vhfi/bolt/**", lambda s: seen.append((str(s.key_expr), s.payload.to_bytes())))
+        pi = router.client(certs.HostFiles.in_dir(d, "pi"), d / "pi" / "ca.pem")
+        laptop = router.client(certs.HostFiles.in_dir(d, "laptop"), d / "laptop" / "ca.pem")
+        laptop_got: list[tuple[str, bytes]] = []  # a session also hears its own puts: compare payloads
+        laptop.declare_subscriber("vhfi/bolt/**", lambda s: laptop_got.append((str(s.key_expr), s.payload.to_bytes())))
         time.sleep(0.5)
-        tls = f"tls/127.0.0.1:{tls_port}"
-        pi = _client(tls, certs.HostFiles.in_dir(d, "pi"), d / "pi" / "ca.pem")
-        laptop = _client(tls, certs.HostFiles.in_dir(d, "laptop"), d / "laptop" / "ca.pem")
-        sessions += [pi, laptop]
-        laptop_got: list[str] = []
-        laptop.declare_subscriber("vhfi/bolt/**", lambda s: laptop_got.append(str(s.key_expr)))
-        time.sleep(0.5)
-        for key in (*COMMAND_KEYS, STATE_KEY, LIN_KEY):
+        for key in ALL_KEYS:
             pi.put(key, b"pi")
             laptop.put(key, b"laptop")
-        local.put(STATE_KEY, b"robot")
+        router.local.put(STATE_KEY, b"robot")
         time.sleep(1.0)
 
         # Strangers never get a session: a certificate from another CA (even one claiming "pi"), no
-        # certificate at all, and plain TCP on the TLS port.
+        # certificate at all, and plain TCP on the TLS port. Each trusts the fleet's real (public) CA.
         forged = certs.HostFiles(ca_cert=d / "pi" / "ca.pem", cert=evil / "pi" / "pi.pem", key=evil / "pi" / "pi.key")
-        for files, endpoint in ((forged, tls), (None, tls), (None, f"tcp/127.0.0.1:{tls_port}")):
+        for files, endpoint in ((forged, router.tls), (None, router.tls), (None, f"tcp/127.0.0.1:{router.tls_port}")):
             with pytest.raises(zenoh.ZError):
-                sessions.append(_client(endpoint, files, d / "pi" / "ca.pem"))
+                router.client(files, d / "pi" / "ca.pem", endpoint)
+        # `vhfi doctor` tells the two apart: the far end accepts the Pi's certificate, not the forged one.
+        assert check_reachable(router.tls, certs.HostFiles.in_dir(d, "pi")).ok
+        refused = check_reachable(router.tls, forged)
+        assert not refused.ok and "does not accept" in refused.detail, refused
     finally:
-        for s in reversed(sessions):
-            s.close()
-    by_sender = {(k, v) for k, v in seen}
+        router.close()
+    by_sender = set(router.seen)
     assert {(k, b"pi") for k in (*COMMAND_KEYS, LIN_KEY)} <= by_sender  # the Pi commands and reports
     assert (STATE_KEY, b"pi") not in by_sender  # but cannot pose as the robot
-    assert not [kv for kv in seen if kv[1] == b"laptop"]  # the laptop put nothing anywhere
-    assert STATE_KEY in laptop_got  # and reads what the robot publishes
+    assert not [kv for kv in router.seen if kv[1] == b"laptop"]  # the laptop put nothing anywhere
+    assert (STATE_KEY, b"robot") in laptop_got  # and reads what the robot publishes
+
+
+def test_the_pi_routers_access_control(cert_dir):
+    """pi.json5: the robot host may publish board state to the Pi, and never command; the laptop gets nothing."""
+    d, _ = cert_dir
+    router = LoopbackRouter(d, "pi")
+    try:
+        robot = router.client(certs.HostFiles.in_dir(d, "robot"), d / "robot" / "ca.pem")
+        laptop = router.client(certs.HostFiles.in_dir(d, "laptop"), d / "laptop" / "ca.pem")
+        laptop_got: list[tuple[str, bytes]] = []  # a session also hears its own puts: compare payloads
+        laptop.declare_subscriber("vhfi/bolt/**", lambda s: laptop_got.append((str(s.key_expr), s.payload.to_bytes())))
+        time.sleep(0.5)
+        for key in ALL_KEYS:
+            robot.put(key, b"robot")
+            laptop.put(key, b"laptop")
+        router.local.put(LIN_KEY, b"pi")
+        time.sleep(1.0)
+    finally:
+        router.close()
+    assert {k for k, v in router.seen if v == b"robot"} == {STATE_KEY}  # state in, no commands, no linearization
+    assert not [kv for kv in router.seen if kv[1] == b"laptop"]
+    assert not [kv for kv in laptop_got if kv[1] != b"laptop"]  # the Pi serves no laptop at all
+
+
+def test_the_laptops_own_config_sends_nothing_but_interest(cert_dir):
+    """laptop.json5 on the laptop's session, against a router without access control."""
+    d, _ = cert_dir
+    router = LoopbackRouter(d, "robot", zenoh_config=False)
+    try:
+        spec = load_fleet(REPO / "deploy" / "bolt-three-hosts.toml")
+        laptop_spec = dataclasses.replace(spec, hosts=MappingProxyType({**spec.hosts, "laptop": dataclasses.replace(
+            spec.hosts["laptop"], zenoh_connect=(router.tls,))}))  # fmt: skip
+        laptop = router.client(None, d, conf=host_config(laptop_spec, "laptop", "client", d))
+        got: list[tuple[str, bytes]] = []
+        laptop.declare_subscriber("vhfi/bolt/**", lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
+        time.sleep(0.5)
+        for key in ALL_KEYS:
+            laptop.put(key, b"laptop")
+        router.local.put(STATE_KEY, b"robot")
+        time.sleep(1.0)
+    finally:
+        router.close()
+    assert not [kv for kv in router.seen if kv[1] == b"laptop"]
+    assert (STATE_KEY, b"robot") in got
 
 
 def _vhfi(*args: str, cwd=None):

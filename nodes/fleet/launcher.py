@@ -19,7 +19,7 @@ from vhfi.schema.errors import VhfiError
 from ..cpu_latency import requested_latency_us
 from ..dataplane.layout import run_root
 from ..runtime import run_config_from_table, set_thread_command_path
-from ..security.certs import HostFiles
+from ..security.certs import CA_KEY, HostFiles
 from ..security.host_config import certs_dir_for, host_config
 from ..zenoh_config import make_config
 from .hosts import HostSync
@@ -89,8 +89,13 @@ def open_router(spec: FleetSpec, host: str | None, certs: str | None) -> zenoh.S
             conf = make_config("router", listen=listen)
         return zenoh.open(conf)
     except zenoh.ZError as exc:
+        extra = ""
+        if host in spec.hosts:
+            h = spec.hosts[host]
+            extra = f"; its zenoh_config {h.zenoh_config}" if h.zenoh_config else ""
+            extra += f"; certificates from {certs_dir_for(spec, certs)}" if h.uses_tls else ""
         raise FleetRunError(f"cannot start the router of {host or 'this fleet'} on {', '.join(listen)} (the fleet "
-                            f"file's zenoh_listen): {exc}") from None  # fmt: skip
+                            f"file's zenoh_listen{extra}): {exc}") from None  # fmt: skip
 
 
 def fleet_up(path: str, clock: str | None = None, duration_s: float | None = None, run_dir: str | None = None,
@@ -112,7 +117,15 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
     if host in spec.hosts:
         _warn_unprotected(spec, host, quiet)
         if spec.hosts[host].uses_tls:
-            HostFiles.in_dir(certs_dir_for(spec, certs) or pathlib.Path("certs"), host).check_present()
+            certs_dir = certs_dir_for(spec, certs)
+            if certs_dir is None:
+                raise FleetRunError(f"{spec.source}: [hosts.{host}] uses tls/ endpoints but no certificates are "
+                                    "set: pass --certs DIR, set VHFI_CERTS, or set [fleet] certs (make them "
+                                    f"with `vhfi deploy certs {spec.source} --out DIR`)")  # fmt: skip
+            HostFiles.in_dir(certs_dir, host).check_present()
+            if (certs_dir / CA_KEY).exists() and not quiet:
+                console.print(f"[yellow]warning: the CA's private key {certs_dir / CA_KEY} is on this host; keep it "
+                              "only where `vhfi deploy certs` runs")  # fmt: skip
     try:
         requested_latency_us()  # every node reads it; a bad value fails here, before anything starts
         run_config_from_table(thaw(spec.run), spec.duration_s)  # and so does a bad [run] table

@@ -24,6 +24,10 @@ def cmd_monitor(args) -> int:
     console = Console(stderr=True)
     connect, conf, robot = args.connect or [DEFAULT_CONNECT], None, args.robot
     if args.fleet:
+        if args.connect:
+            from .monitor import MonitorError
+
+            raise MonitorError("--fleet takes the endpoints from the fleet file's host table; drop --connect")
         connect, conf, robot = _from_fleet_file(args)
     try:
         report = run_monitor(connect=connect, robot=robot, record=args.record,

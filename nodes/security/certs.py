@@ -64,6 +64,7 @@ def _write_key(path: pathlib.Path, key) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     data = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)  # private keys: owner only
+    os.fchmod(fd, 0o600)  # also when the file was there before, with another mode
     with os.fdopen(fd, "wb") as f:
         f.write(data)
 
