@@ -27,6 +27,9 @@ def cmd_fleet(args) -> int:
         lat = summary["latency_us"]
         table.add_row("latency p50/p99/p99.9 [µs]", f"{lat['p50']:.0f} / {lat['p99']:.0f} / {lat['p999']:.0f}")
     table.add_row("overruns", str(summary["overruns"]))
+    if summary.get("tracking"):
+        err = summary["tracking"]["pos_err_mm"]
+        table.add_row("foot error p50/p95 [mm]", f"{err['p50']:.2f} / {err['p95']:.2f}")
     for name, board in summary["boards"].items():
         table.add_row(name, f"{board['mode']} {board['safe_reason'] or ''} laws={board['laws_applied']}")
     for name, cpu in summary["cpu_s"].items():
