@@ -22,6 +22,12 @@ def endpoint_address(endpoint: str) -> str | None:
     return None if addr in ("0.0.0.0", "::") else addr
 
 
+def endpoint_port(endpoint: str) -> int | None:
+    """tls/10.0.0.2:7447 -> 7447 (None if unparsable)."""
+    m = _HOST_OF.match(endpoint)
+    return int(m.group(0).rsplit(":", 1)[1]) if m else None
+
+
 def cmd_deploy(args) -> int:
     spec = load_fleet(args.fleet_file)
     if not spec.hosts:

@@ -21,7 +21,7 @@ from rich.console import Console
 
 from vhfi.schema import liveliness_key
 
-from .deploy_cmd import endpoint_address
+from .deploy_cmd import endpoint_address, endpoint_port
 from .fleet.spec import FleetSpecError, load_fleet
 from .security.certs import CA_KEY, CertError, HostFiles, inspect_host
 from .security.host_config import certs_dir_for, host_config
@@ -36,13 +36,6 @@ class Check:
     name: str
     ok: bool
     detail: str
-
-
-def _port_of(endpoint: str) -> int | None:
-    try:
-        return int(endpoint.rsplit(":", 1)[1].split("#")[0])
-    except (IndexError, ValueError):
-        return None
 
 
 def check_certs(spec, host: str, certs_dir) -> list[Check]:
@@ -85,7 +78,7 @@ def check_certs(spec, host: str, certs_dir) -> list[Check]:
 def check_reachable(endpoint: str, files: HostFiles | None) -> Check:
     """TCP to the endpoint; for tls/ with this host's identity, the handshake too: the far end must show a
     certificate from the fleet CA that names the address, and accept ours."""
-    addr, port = endpoint_address(endpoint), _port_of(endpoint)
+    addr, port = endpoint_address(endpoint), endpoint_port(endpoint)
     if addr is None or port is None:
         return Check(f"reach {endpoint}", False, "cannot read an address and port from this endpoint")
     try:

@@ -98,9 +98,24 @@ class LoopbackRouter:
 
     def client(self, files: certs.HostFiles | None, ca: pathlib.Path, endpoint: str | None = None,
                conf: zenoh.Config | None = None) -> zenoh.Session:  # fmt: skip
-        session = conf and zenoh.open(conf) or _client(endpoint or self.tls, files, ca)
+        session = zenoh.open(conf) if conf is not None else _client(endpoint or self.tls, files, ca)
         self.sessions.append(session)
         return session
+
+    def everyone_puts(self, d: pathlib.Path, host: str, local_key: str, local_payload: bytes) -> list[tuple[str, bytes]]:
+        """`host` and the laptop put ALL_KEYS (payload: their name), a local node puts one key; returns what
+        the laptop received. A session also hears its own puts, hence the payloads."""
+        peer = self.client(certs.HostFiles.in_dir(d, host), d / host / "ca.pem")
+        laptop = self.client(certs.HostFiles.in_dir(d, "laptop"), d / "laptop" / "ca.pem")
+        laptop_got: list[tuple[str, bytes]] = []
+        laptop.declare_subscriber("vhfi/bolt/**", lambda s: laptop_got.append((str(s.key_expr), s.payload.to_bytes())))
+        time.sleep(0.5)
+        for key in ALL_KEYS:
+            peer.put(key, host.encode())
+            laptop.put(key, b"laptop")
+        self.local.put(local_key, local_payload)
+        time.sleep(1.0)
+        return laptop_got
 
     def close(self) -> None:
         for s in reversed(self.sessions):
@@ -131,16 +146,7 @@ def test_the_robot_routers_access_control(cert_dir):
     d, evil = cert_dir
     router = LoopbackRouter(d, "robot")
     try:
-        pi = router.client(certs.HostFiles.in_dir(d, "pi"), d / "pi" / "ca.pem")
-        laptop = router.client(certs.HostFiles.in_dir(d, "laptop"), d / "laptop" / "ca.pem")
-        laptop_got: list[tuple[str, bytes]] = []  # a session also hears its own puts: compare payloads
-        laptop.declare_subscriber("vhfi/bolt/**", lambda s: laptop_got.append((str(s.key_expr), s.payload.to_bytes())))
-        time.sleep(0.5)
-        for key in ALL_KEYS:
-            pi.put(key, b"pi")
-            laptop.put(key, b"laptop")
-        router.local.put(STATE_KEY, b"robot")
-        time.sleep(1.0)
+        laptop_got = router.everyone_puts(d, "pi", STATE_KEY, b"robot")
 
         # Strangers never get a session: a certificate from another CA (even one claiming "pi"), no
         # certificate at all, and plain TCP on the TLS port. Each trusts the fleet's real (public) CA.
@@ -166,16 +172,7 @@ def test_the_pi_routers_access_control(cert_dir):
     d, _ = cert_dir
     router = LoopbackRouter(d, "pi")
     try:
-        robot = router.client(certs.HostFiles.in_dir(d, "robot"), d / "robot" / "ca.pem")
-        laptop = router.client(certs.HostFiles.in_dir(d, "laptop"), d / "laptop" / "ca.pem")
-        laptop_got: list[tuple[str, bytes]] = []  # a session also hears its own puts: compare payloads
-        laptop.declare_subscriber("vhfi/bolt/**", lambda s: laptop_got.append((str(s.key_expr), s.payload.to_bytes())))
-        time.sleep(0.5)
-        for key in ALL_KEYS:
-            robot.put(key, b"robot")
-            laptop.put(key, b"laptop")
-        router.local.put(LIN_KEY, b"pi")
-        time.sleep(1.0)
+        laptop_got = router.everyone_puts(d, "robot", LIN_KEY, b"pi")
     finally:
         router.close()
     assert {k for k, v in router.seen if v == b"robot"} == {STATE_KEY}  # state in, no commands, no linearization

@@ -19,8 +19,8 @@ from vhfi.schema.errors import VhfiError
 from ..cpu_latency import requested_latency_us
 from ..dataplane.layout import run_root
 from ..runtime import run_config_from_table, set_thread_command_path
-from ..security.certs import CA_KEY, HostFiles
-from ..security.host_config import certs_dir_for, host_config
+from ..security.certs import CA_KEY
+from ..security.host_config import certs_dir_for, host_config, host_tls_files
 from ..zenoh_config import make_config
 from .hosts import HostSync
 from .tracking import tracking_summary
@@ -116,16 +116,10 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
                             f"`vhfi monitor --fleet {spec.source} --host {host}`")  # fmt: skip
     if host in spec.hosts:
         _warn_unprotected(spec, host, quiet)
-        if spec.hosts[host].uses_tls:
-            certs_dir = certs_dir_for(spec, certs)
-            if certs_dir is None:
-                raise FleetRunError(f"{spec.source}: [hosts.{host}] uses tls/ endpoints but no certificates are "
-                                    "set: pass --certs DIR, set VHFI_CERTS, or set [fleet] certs (make them "
-                                    f"with `vhfi deploy certs {spec.source} --out DIR`)")  # fmt: skip
-            HostFiles.in_dir(certs_dir, host).check_present()
-            if (certs_dir / CA_KEY).exists() and not quiet:
-                console.print(f"[yellow]warning: the CA's private key {certs_dir / CA_KEY} is on this host; keep it "
-                              "only where `vhfi deploy certs` runs")  # fmt: skip
+        certs_dir = certs_dir_for(spec, certs)
+        if host_tls_files(spec, host, certs_dir) is not None and (certs_dir / CA_KEY).exists() and not quiet:
+            console.print(f"[yellow]warning: the CA's private key {certs_dir / CA_KEY} is on this host; keep it "
+                          "only where `vhfi deploy certs` runs")  # fmt: skip
     try:
         requested_latency_us()  # every node reads it; a bad value fails here, before anything starts
         run_config_from_table(thaw(spec.run), spec.duration_s)  # and so does a bad [run] table

@@ -45,16 +45,26 @@ def insert_tls(conf: zenoh.Config, files: HostFiles) -> None:
         conf.insert_json5(f"transport/link/tls/{key}", json.dumps(value))
 
 
+def host_tls_files(spec, host: str, certs_dir: pathlib.Path | None) -> HostFiles | None:
+    """The host's TLS files, checked present; None when its links use no TLS."""
+    if not spec.hosts[host].uses_tls:
+        return None
+    if certs_dir is None:
+        raise CertError(f"{spec.source}: [hosts.{host}] uses tls/ endpoints but no certificates are set: pass "
+                        f"--certs DIR, set {CERTS_ENV}, or set [fleet] certs (make them with "
+                        f"`vhfi deploy certs {spec.source} --out DIR`)")  # fmt: skip
+    files = HostFiles.in_dir(certs_dir, host)
+    files.check_present()
+    return files
+
+
 def host_config(spec, host: str, mode: str, certs_dir: pathlib.Path | None,
                 listen: list[str] | None = None) -> zenoh.Config:  # fmt: skip
     """The config of host `host`'s router (mode "router") or watcher (mode "client"), from the fleet file."""
     h = spec.hosts[host]
     conf = make_config(mode, connect=list(h.zenoh_connect) or None, listen=listen,
                        config_file=str(h.zenoh_config) if h.zenoh_config else None)  # fmt: skip
-    if h.uses_tls:
-        if certs_dir is None:
-            raise CertError(f"{spec.source}: [hosts.{host}] uses tls/ endpoints but no certificates are set: pass "
-                            f"--certs DIR, set {CERTS_ENV}, or set [fleet] certs (make them with "
-                            f"`vhfi deploy certs {spec.source} --out DIR`)")  # fmt: skip
-        insert_tls(conf, HostFiles.in_dir(certs_dir, host))
+    files = host_tls_files(spec, host, certs_dir)
+    if files is not None:
+        insert_tls(conf, files)
     return conf
