@@ -9,6 +9,8 @@ import numpy as np
 
 from vhfi.schema.errors import VhfiError
 
+from .ring import ring_delay_ticks
+
 TICK_HZ = 40_000
 
 VELOCITY_FILTERS = ("lpf", "diff")
@@ -82,7 +84,7 @@ class FirmwareConfig:
                 f"0..{self.n_joints - 1} exactly once"
             )
 
-        ring_delay = self.hop_ticks * (self.n_boards - 1)
+        ring_delay = ring_delay_ticks(self.hop_ticks, self.n_boards)
         if self.peer_stale_ticks <= ring_delay:
             raise FirmwareConfigError(
                 f"peer_stale_ticks={self.peer_stale_ticks} must exceed the ring's own delay "

@@ -6,6 +6,7 @@ Every test drives a BoardBank directly with synthetic encoder angles; no plant.
 from __future__ import annotations
 
 import math
+import types
 from collections.abc import Callable
 
 import numpy as np
@@ -13,6 +14,8 @@ import pytest
 
 from vhfi.boards.bank import BoardBank
 from vhfi.boards.config import FirmwareConfig, FirmwareConfigError
+from vhfi.boards.ring import hop_distance, ring_delay_ticks, ring_stale_ticks
+from vhfi.boards.state import F_PEND_VALID
 
 BOLT_JOINT_INDEX = ((0, 3), (1, 2), (4, 5))
 N_JOINTS = 6
@@ -185,6 +188,43 @@ def test_ring_delay_is_hop_ticks_times_hop_distance(hop_ticks):
                 for joint in board_cols(j):
                     assert mem.known_x[i, q_idx(joint)] == enc_of(stamp)[joint]
                     assert mem.known_x[i, v_idx(joint)] == own_x[stamp, v_idx(joint)]
+            # The Health counter: the farthest peer (B - 1 hops) once heard, k + 1 before (never heard).
+            expected_stale = min(hop_ticks * (N_BOARDS - 1), k + 1)
+            assert ring_stale_ticks(mem.known_tick[i], i, k) == expected_stale, (k, i)
+
+
+def test_hop_distance_follows_the_ring_direction():
+    # Frames go 0 -> 1 -> 2 -> 0: board 1 is one hop from 0, board 0 two hops from 1.
+    table = [[hop_distance(src, dst, N_BOARDS) for dst in range(N_BOARDS)] for src in range(N_BOARDS)]
+    assert table == [[0, 1, 2], [2, 0, 1], [1, 2, 0]]
+    assert [ring_delay_ticks(h, N_BOARDS) for h in (1, 3, 25)] == [2, 6, 50]
+    assert ring_delay_ticks(4, 1) == 0
+
+
+@pytest.mark.parametrize("hop_ticks", [1, 4])
+def test_ring_stale_ticks_health_counter_is_the_ring_delay_on_a_healthy_ring(hop_ticks):
+    """Health's ring_stale_ticks, computed by BoardNode from its board's known_tick row: 2 for H = 1 on Bolt."""
+    from vhfi.nodes.board_node import BoardNode
+
+    cfg = make_cfg(hop_ticks=hop_ticks, law_timeout_ticks=NO_TIMEOUT)
+    bank = BoardBank(cfg)
+    arm_all(bank, b_nm=(0.1, 0.1))
+    last = 10 * hop_ticks + 20
+    run(bank, range(0, last + 1))
+    bound = {1: 2, 4: 8}[hop_ticks]  # H * (B - 1), written out
+    for b in range(N_BOARDS):
+        assert ring_stale_ticks(bank.mem.known_tick[b], b, last) == bound
+        # The node's counter is this rule on its own row (no fleet needed: the method reads bank, b, fw).
+        node = types.SimpleNamespace(bank=bank, b=b, fw=cfg)
+        assert BoardNode.ring_stale_ticks(node, bank.status(b).last_tick) == bound
+        assert BoardNode.ring_stale_ticks(node, -1) == 0  # before the first tick
+    assert modes(bank) == ["armed"] * 3
+    # Board 2 falls silent after tick `last`. Its frames in flight still arrive for H ticks; the last one
+    # carried board 1's state of tick last - H, board 0's oldest peer state from then on, which ages a tick a tick.
+    survivors = BoardBank(cfg, local_ids=[0, 1], memory=bank.mem)
+    for k in range(last + 1, last + 2 * hop_ticks + 10):
+        run(survivors, range(k, k + 1))
+        assert ring_stale_ticks(bank.mem.known_tick[0], 0, k) == max(bound, k - (last - hop_ticks)), k
 
 
 # -- law ----------------------------------------------------------------------
@@ -410,11 +450,11 @@ def test_ragged_law_is_rejected_and_counted_not_raised():
 def test_malformed_law_for_a_non_local_board_is_handled_at_the_boundary():
     bank = BoardBank(make_cfg(), local_ids=(1,))  # a fleet process hosting board 1 only
     A_nan = np.full((2, N_STATE), np.nan)
-    try:
-        ok = bank.install_law(0, A_nan, np.zeros(2), apply_tick=10, seq=1)
-    except FirmwareConfigError:
-        return
-    assert ok is False
+    # Counted against board 0, never raised, never staged: a remote board's bad law is no crash.
+    assert bank.install_law(0, A_nan, np.zeros(2), apply_tick=10, seq=1) is False
+    assert bank.status(0).rejected == {"non_finite": 1}
+    assert bank.status(1).rejected == {}
+    assert bank.mem.status[0, F_PEND_VALID] == 0
 
 
 # -- current limit ----------------------------------------------------------------
@@ -473,17 +513,18 @@ def test_fresh_laws_keep_the_law_watchdog_quiet():
     assert all(bank.status(b).safe_latches == 0 and bank.status(b).laws_applied == 50 for b in range(N_BOARDS))
 
 
-def _expected_stale_latch(observer: int, dead: int, dead_from: int, hop: int, stale: int) -> int:
-    """Tick at which ``observer`` sees some peer's newest stamp older than ``stale`` ticks.
+def _expected_stale_latch(observer: int, dead: int, dead_from: int, hop: int, stale: int) -> int | None:
+    """Tick at which ``observer`` sees some peer's newest stamp older than ``stale`` ticks (None: never).
 
-    Peer j's state reaches the observer along j -> j+1 -> ... -> observer; once the dead board
-    is on that path, the newest stamp freezes at what the dead board last forwarded.
+    ``dead``'s outgoing link carries no frame sent at ``dead_from`` or later (the board died, or
+    only its link stalled). Peer j's state reaches the observer along j -> j+1 -> ... -> observer;
+    once that link is on the path, the newest stamp freezes at what ``dead`` last forwarded.
     """
     latest = []
     for j in range(N_BOARDS):
         if j != observer and (dead - j) % N_BOARDS < (observer - j) % N_BOARDS:
             latest.append(dead_from - 1 - hop * ((dead - j) % N_BOARDS))
-    return min(latest) + stale + 1
+    return min(latest) + stale + 1 if latest else None
 
 
 @pytest.mark.parametrize("hop_ticks", [1, 3])
@@ -512,15 +553,58 @@ def test_stale_peer_latches_the_surviving_boards(hop_ticks, dead):
     assert bank.status(dead).mode == "armed"  # frozen where it died
 
 
-def test_healthy_ring_never_latches_stale_peer():
-    try:
-        cfg = make_cfg(hop_ticks=25, peer_stale_ticks=40, law_timeout_ticks=NO_TIMEOUT)
-    except FirmwareConfigError:
-        return  # refusing the config is an acceptable fix
+@pytest.mark.parametrize("hop_ticks", [1, 3])
+@pytest.mark.parametrize("stalled", [0, 1, 2])
+def test_stalled_link_latches_stale_peer_at_the_threshold_tick(hop_ticks, stalled):
+    """Every board keeps ticking, but the link out of board ``stalled`` delivers nothing from tick
+    stall_from on. The boards downstream of it latch 'stale_peer' at the tick the threshold gives;
+    ``stalled`` itself still hears everyone and stays armed."""
+    P = 40
+    cfg = make_cfg(hop_ticks=hop_ticks, peer_stale_ticks=P, law_timeout_ticks=NO_TIMEOUT)
     bank = BoardBank(cfg)
     arm_all(bank, b_nm=(0.1, 0.1), apply_tick=0, seq=0)
-    run(bank, range(0, 400))
+    stall_from = 100
+    n_slots = bank.mem.link_sent.shape[1]
+    tau = np.empty((stall_from + P + 3 * hop_ticks + 20, N_JOINTS))
+    for k in range(tau.shape[0]):
+        tau[k] = run(bank, range(k, k + 1))[0]
+        if k >= stall_from:
+            bank.mem.link_sent[stalled, k % n_slots] = -1  # the frame of tick k never arrives
+    expected = {b: _expected_stale_latch(b, stalled, stall_from, hop_ticks, P) for b in range(N_BOARDS)}
+    assert expected[stalled] is None and all(expected[b] is not None for b in range(N_BOARDS) if b != stalled)
+    for b in range(N_BOARDS):
+        st = bank.status(b)
+        if expected[b] is None:
+            assert (st.mode, st.safe_reason, st.safe_latches) == ("armed", "", 0)
+            np.testing.assert_array_equal(tau[:, board_cols(b)], 0.1)
+            continue
+        assert (st.mode, st.safe_reason, st.safe_tick, st.safe_latches) == ("safe", "stale_peer", expected[b], 1)
+        np.testing.assert_array_equal(tau[: expected[b], board_cols(b)], 0.1)
+        np.testing.assert_array_equal(tau[expected[b]:, board_cols(b)], 0.0)
+    # Written out for three boards: stalled + 1 hears nobody any more, and its oldest peer state is the one
+    # of stalled - 1 (one hop behind the last frame, of tick stall_from - 1); stalled + 2 misses only stalled.
+    assert expected == {stalled: None, (stalled + 1) % 3: stall_from - hop_ticks + P, (stalled + 2) % 3: stall_from + P}
+
+
+@pytest.mark.parametrize(("hop_ticks", "peer_stale_ticks"), [(25, 40), (25, 50), (1, 2), (1, 1)])
+def test_stale_threshold_within_the_ring_delay_is_refused(hop_ticks, peer_stale_ticks):
+    """A healthy ring holds its farthest peer H * (B - 1) ticks late: a threshold at or below that is refused."""
+    delay = hop_ticks * (N_BOARDS - 1)
+    with pytest.raises(FirmwareConfigError, match=rf"peer_stale_ticks={peer_stale_ticks} must exceed .* = {delay}"):
+        make_cfg(hop_ticks=hop_ticks, peer_stale_ticks=peer_stale_ticks)
+
+
+@pytest.mark.parametrize("hop_ticks", [1, 25])
+def test_healthy_ring_at_the_tightest_accepted_threshold_never_latches(hop_ticks):
+    delay = hop_ticks * (N_BOARDS - 1)
+    cfg = make_cfg(hop_ticks=hop_ticks, peer_stale_ticks=delay + 1, law_timeout_ticks=NO_TIMEOUT)
+    bank = BoardBank(cfg)
+    arm_all(bank, b_nm=(0.1, 0.1), apply_tick=0, seq=0)
+    n_ticks = 8 * delay + 100
+    tau = run(bank, range(0, n_ticks))
     assert [(bank.status(b).mode, bank.status(b).safe_reason) for b in range(N_BOARDS)] == [("armed", "")] * 3
+    np.testing.assert_array_equal(tau, 0.1)
+    assert [ring_stale_ticks(bank.mem.known_tick[b], b, n_ticks - 1) for b in range(N_BOARDS)] == [delay] * 3
 
 
 @pytest.mark.parametrize("safe_mode", ["damping", "zero"])

@@ -230,22 +230,71 @@ def test_malformed_rejected(case: str) -> None:
 )
 def test_n_joints_mismatch(kind: str, n_joints: int, needle: str) -> None:
     golden = golden_path(kind).read_bytes()
-    decode(golden, n_joints=6)  # fits Bolt
+    assert decode(golden, n_joints=6) == EXAMPLES[kind]  # fits Bolt
     with pytest.raises(DecodeError, match=needle) as info:
         decode(golden, n_joints=n_joints)
     assert info.value.reason == s.REASON_SHAPE
 
 
-def test_every_corruption_raises_only_decode_error() -> None:
-    # Flip every byte and cut at every length: decode returns a message or raises DecodeError, never anything else.
-    for kind in EXAMPLES:
-        golden = golden_path(kind).read_bytes()
-        for i in range(len(golden)):
-            for payload in (golden[:i], golden[:i] + bytes([golden[i] ^ 0xFF]) + golden[i + 1:]):
-                try:
-                    decode(payload, n_joints=6)
-                except DecodeError:
-                    pass
+def _corruptions(golden: bytes) -> tuple[list[bytes], list[bytes]]:
+    """Every strict prefix, and every byte with all its bits flipped or only its lowest one.
+
+    XOR 0xFF breaks the msgpack structure; XOR 0x01 keeps it and renames a field ('seq' -> 'req'),
+    shifts an int or a count by one, nudges a float: the checks past msgpack.
+    """
+    cuts = [golden[:i] for i in range(len(golden))]
+    flips = [golden[:i] + bytes([golden[i] ^ mask]) + golden[i + 1:] for mask in (0xFF, 0x01) for i in range(len(golden))]
+    return cuts, flips
+
+
+@pytest.mark.parametrize("kind", sorted(EXAMPLES))
+def test_every_corruption_is_a_valid_message_or_a_counted_decode_error(kind: str) -> None:
+    """The codec's contract on bad bytes: decode returns a message that passes every check the
+    constructor and n_joints make, or raises DecodeError with a known reason and says what it
+    expected; the Inbox counts exactly those rejections and never applies them."""
+    original = EXAMPLES[kind]
+    cls = type(original)
+    cuts, flips = _corruptions(golden_path(kind).read_bytes())
+    inbox = Inbox(cls, n_joints=6)
+    rejected: dict[str, int] = dict.fromkeys(s.INBOX_REASONS, 0)
+    decoded = 0
+    last_seq: dict[str, int] = {}  # the Inbox's order rule, restated: seq strictly rises per sender
+    for is_cut, payload in [(True, p) for p in cuts] + [(False, p) for p in flips]:
+        msg = None
+        try:
+            msg = decode(payload, cls, n_joints=6)
+        except DecodeError as exc:
+            assert exc.reason in s.DECODE_REASONS, exc.reason
+            assert "expected" in str(exc), str(exc)
+            if is_cut:  # an incomplete map is never mistaken for a message
+                assert exc.reason == s.REASON_MALFORMED and "msgpack" in str(exc), str(exc)
+            rejected[exc.reason] += 1
+        else:
+            assert not is_cut, f"a {len(payload)}-byte prefix decoded"
+            decoded += 1
+            if msg.seq <= last_seq.get(msg.sender, -1):
+                rejected[s.REASON_STALE_SEQ] += 1
+            else:
+                last_seq[msg.sender] = msg.seq
+            assert type(msg) is cls and msg != original  # the bytes differ, so the message must too
+            assert decode(encode(msg), cls, n_joints=6) == msg
+            assert dataclasses.replace(msg) == msg  # rebuilt through the validating constructor
+            for f in dataclasses.fields(msg):
+                value = getattr(msg, f.name)
+                if isinstance(value, np.ndarray):
+                    assert value.dtype == np.float64 and not value.flags.writeable
+                    assert np.all(np.isfinite(value))
+        accepted_before = inbox.accepted
+        got = inbox.accept(payload)
+        assert (got is None) == (inbox.accepted == accepted_before)
+        assert got is None or got == msg  # what the Inbox hands on is what decode made of the bytes
+    assert inbox.rejected == rejected
+    assert inbox.accepted == decoded - rejected[s.REASON_STALE_SEQ]
+    assert inbox.accepted + inbox.rejected_total == len(cuts) + len(flips)
+    # The fuzz reaches past the msgpack layer into the message checks.
+    assert rejected[s.REASON_MALFORMED] >= len(cuts)
+    assert rejected[s.REASON_VERSION] >= 1 and rejected[s.REASON_INVALID] >= 1
+    assert rejected[s.REASON_STALE_SEQ] >= 1 and inbox.accepted >= 1
 
 
 # ---- construction: copies, read-only, validation -----------------------------------------------
@@ -279,6 +328,17 @@ def test_copies_stay_validated_and_read_only() -> None:
             assert clone == msg and encode(clone) == encode(msg)
     clone = copy.deepcopy(EXAMPLES["feedback_law"])
     assert not clone.A_rows.flags.writeable
+    # "Validated": a copy is rebuilt through the constructor, so a tampered pickle is refused, not restored.
+    rebuild, (cls, kwargs) = EXAMPLES["feedback_law"].__reduce__()
+    tampered = pickle.dumps(EXAMPLES["feedback_law"]).replace(
+        np.asarray(kwargs["b_nm"], dtype="<f8").tobytes(), np.array([np.nan, 0.0]).tobytes()
+    )
+    assert tampered != pickle.dumps(EXAMPLES["feedback_law"])
+    with pytest.raises(DecodeError, match="'b_nm'") as info:
+        pickle.loads(tampered)
+    assert info.value.reason == s.REASON_NON_FINITE
+    with pytest.raises(DecodeError, match="'seq'"):
+        rebuild(cls, kwargs | {"seq": -1})
 
 
 @pytest.mark.parametrize(
@@ -366,7 +426,8 @@ def test_inbox_never_raises_on_corrupt_input() -> None:
     for i in range(len(GOLDEN_LAW)):
         inbox.accept(GOLDEN_LAW[:i])
         inbox.accept(GOLDEN_LAW[:i] + bytes([GOLDEN_LAW[i] ^ 0x5A]) + GOLDEN_LAW[i + 1:])
-    assert inbox.rejected_total >= len(GOLDEN_LAW)
+    assert inbox.rejected_total + inbox.accepted == 2 * len(GOLDEN_LAW)
+    assert inbox.rejected[s.REASON_MALFORMED] >= len(GOLDEN_LAW)  # at least every cut
 
 
 def test_inbox_logs_rate_limited(caplog: pytest.LogCaptureFixture) -> None:
