@@ -176,9 +176,9 @@ class BoardNode:
 
     def ring_stale_ticks(self, last_tick: int) -> int:
         """How old the oldest peer state this board holds is, in ticks (the ring's delay when healthy)."""
-        known = self.bank.mem.known_tick[self.b]
-        peers = [int(known[src]) for src in range(self.fw.n_boards) if src != self.b]
-        return max(0, max(last_tick - t for t in peers)) if peers and last_tick >= 0 else 0
+        from vhfi.boards.ring import ring_stale_ticks  # the pure rule, tested without a fleet
+
+        return ring_stale_ticks(self.bank.mem.known_tick[self.b], self.b, last_tick)
 
     def health(self) -> Health:
         status = self.bank.status(self.b)
