@@ -39,6 +39,7 @@ from vhfi.schema import (
     liveliness_key,
 )
 
+from .board_record import AppliedLawRecord, LatencyPairing
 from .dataplane.atomics import WAIT_OK, WAIT_STOP, publish
 from .dataplane.layout import PLANT_PID, link_fields, link_path, pid_index, plant_fields, plant_path
 from .dataplane.loops import RUN_HALTED, board_run
@@ -49,6 +50,7 @@ from .dataplane.mailbox import (
     SAMPLES_DROPPED,
     SAMPLES_OUT,
     SAMPLES_TAKEN,
+    SWAPS_DROPPED,
     Mailbox,
 )
 from .dataplane.shm import ShmRegion
@@ -89,8 +91,8 @@ class BoardNode:
         self._arm_lock = threading.Lock()
         self.mailbox_full = 0
         self.law_transit_us: list[float] = []
-        self.sample_ns: dict[int, int] = {}
-        self.latency_us: list[float] = []
+        self.latency = LatencyPairing()
+        self.applied_laws = AppliedLawRecord()
         self.seq = first_seq()
         self.exit_reason = "never started"
         # The firmware thread's resumable loop state: next tick, next due law, waiting, give-up mark, swaps seen.
@@ -111,6 +113,7 @@ class BoardNode:
             if msg is None or not self.bank.check_law(self.b, msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq):
                 return
             self.law_transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
+            self.applied_laws.note_accepted(msg.seq, msg.sender, msg.state_tick, msg.A_rows, msg.b_nm)
             while not self.mb.post_law(msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq, msg.state_tick):
                 if self.realtime or self.ctx.stop_event.is_set():
                     self.mailbox_full += 1  # a stuck firmware thread; the law watchdog will act
@@ -154,7 +157,7 @@ class BoardNode:
     # -- communication thread ----------------------------------------------------
     def publish_sample(self, pub_state, pub_health, sample) -> None:
         tick, mode_i, reason_i, law_seq, wall_ns, q, v, tau = sample
-        self.sample_ns[tick] = wall_ns
+        self.latency.note_sample(tick, wall_ns)
         mode = MODE_NAMES[mode_i]
         pub_state.put(encode(BoardState(
             sender=f"board{self.b}", seq=self.seq, tick=tick, board_id=self.b,
@@ -166,13 +169,11 @@ class BoardNode:
             pub_health.put(encode(self.health()))
 
     def note_swaps(self) -> None:
-        """Latency from a state sample to the law built from it being active here (one clock, one process)."""
-        for state_tick, swap_ns in self.mb.take_swaps():
-            sampled = self.sample_ns.pop(state_tick, None)
-            if sampled is not None:
-                self.latency_us.append((swap_ns - sampled) / 1e3)
-            for old in [t for t in self.sample_ns if t < state_tick]:
-                del self.sample_ns[old]
+        """The firmware's swaps: latency from a state sample to the law built from it being active here (one
+        clock, one process), and the record of the laws applied."""
+        for swap in self.mb.take_swaps():
+            self.latency.note_swap(swap.state_tick, swap.wall_ns)
+            self.applied_laws.note_swap(swap.seq, swap.state_tick, swap.tick)
 
     def ring_stale_ticks(self, last_tick: int) -> int:
         """How old the oldest peer state this board holds is, in ticks (the ring's delay when healthy)."""
@@ -189,10 +190,11 @@ class BoardNode:
                          "saturated": status.saturated_ticks,
                          "law_waits_given_up": int(self.mb.ctr[LAW_WAITS_GIVEN_UP]),
                          "samples_dropped": int(self.mb.ctr[SAMPLES_DROPPED]),
-                         "laws_superseded": int(self.mb.ctr[LAWS_SUPERSEDED]), "mailbox_full": self.mailbox_full})  # fmt: skip
+                         "laws_superseded": int(self.mb.ctr[LAWS_SUPERSEDED]), "mailbox_full": self.mailbox_full,
+                         "swaps_dropped": int(self.mb.ctr[SWAPS_DROPPED])})  # fmt: skip
         counters["ring_stale_ticks"] = self.ring_stale_ticks(status.last_tick)
-        if self.latency_us:
-            recent = np.asarray(self.latency_us[-LATENCY_WINDOW:])
+        if self.latency.latency_us:
+            recent = np.asarray(self.latency.latency_us[-LATENCY_WINDOW:])
             counters["latency_p50_us"], counters["latency_p99_us"] = (int(v) for v in np.percentile(recent, [50, 99]))
         return Health(sender=f"board{self.b}", seq=self.seq, tick=max(status.last_tick, 0), node=f"board{self.b}",
                       status="safe" if status.mode == "safe" else "ok", counters=counters, mode=status.mode,
@@ -244,7 +246,7 @@ class BoardNode:
 
     def result(self) -> dict:
         status = self.bank.status(self.b)
-        lat = np.asarray(self.latency_us)
+        lat = np.asarray(self.latency.latency_us)
         return {
             "board_id": self.b,
             "law_transit_us_p50": float(np.median(self.law_transit_us)) if self.law_transit_us else None,
@@ -259,6 +261,7 @@ class BoardNode:
             "inbox_law_rejected": self.inbox_law.rejected,
             "inbox_arm_rejected": self.inbox_arm.rejected,
             "latency_us": lat.tolist()[-20000:],
+            "applied_laws": self.applied_laws.to_json(),
         }
 
 

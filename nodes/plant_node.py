@@ -18,6 +18,7 @@ from .dataplane.atomics import WAIT_STOP, WAIT_TIMEOUT
 from .dataplane.layout import DONE0, PLANT_PID, PLANT_TICK, STOP, dead_index, pid_index, plant_fields, plant_path
 from .dataplane.loops import plant_loop
 from .dataplane.shm import ShmRegion
+from .plant_pacing import Pacer, time_dilation
 from .qos import HOUSEKEEPING
 from .runtime import NodeContext
 
@@ -57,7 +58,8 @@ def main(ctx: NodeContext) -> int:
     n_chunks = n_total // publish + 1
     q_log = np.zeros((n_chunks, N_JOINTS))
     v_log = np.zeros((n_chunks, N_JOINTS))
-    overruns, died = 0, []
+    died = []
+    pacer = Pacer(TICK_S, overrun_after_s=publish * TICK_S)  # late by more than one 1 ms chunk: an overrun
 
     with ctx.open_session() as session:
         token = session.liveliness().declare_token(liveliness_key(ctx.robot, "plant", 0))
@@ -67,7 +69,7 @@ def main(ctx: NodeContext) -> int:
             ctr[STOP] = 1
             region.close()
             return 1
-        wall0 = time.perf_counter()
+        pacer.start()
         cpu0 = time.process_time()
         k, i, seq = 0, 0, 0
         chunk = (0, 1)
@@ -97,20 +99,16 @@ def main(ctx: NodeContext) -> int:
             v_log[i] = plant.v_link_rad_s
             i += 1
             if ctx.clock == "realtime":
-                lag_s = (time.perf_counter() - wall0) - (k + 1) * TICK_S
-                if lag_s < 0:
-                    time.sleep(-lag_s)
-                elif lag_s > publish * TICK_S:
-                    overruns += 1
+                pacer.after_chunk(k)
             if k % 4000 == 0:
-                wall = time.perf_counter() - wall0
+                wall = pacer.elapsed_s()
                 telemetry.put(encode(Telemetry(sender="plant", seq=seq, tick=k, node="plant",
                                                values={"rtf": (k + 1) * TICK_S / max(wall, 1e-9)})))  # fmt: skip
                 seq += 1
             if k + publish > n_total:
                 break
             chunk = (k + 1, publish)
-        wall = time.perf_counter() - wall0
+        wall = pacer.elapsed_s()
         ctr[STOP] = 1  # releases every board's wait
         sim_s = (k + 1) * TICK_S
         h = hashlib.sha256()
@@ -124,8 +122,8 @@ def main(ctx: NodeContext) -> int:
             "loop_cpu_s": time.process_time() - cpu0,
             "trajectory_sha256": h.hexdigest(),
             "log_samples": int(i),
-            "overruns": overruns,
-            "time_dilation": wall / sim_s if sim_s > 0 else None,
+            "overruns": pacer.overruns,
+            "time_dilation": time_dilation(wall, sim_s),
             "boards_died": died,
             "stopped_early": stopped,
             "q_final_rad": plant.q_link_rad.tolist(),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import pathlib
@@ -10,6 +11,7 @@ import subprocess
 import sys
 import time
 import tomllib
+from typing import NamedTuple
 
 FLEET_TEMPLATE = """
 [fleet]
@@ -70,16 +72,24 @@ def write_fleet(tmp_path: pathlib.Path, clock="lockstep", duration=0.5, kp=1000.
 
 
 class FleetRun:
-    """`vhfi fleet up` in a subprocess; always reaped, with every node, on close()."""
+    """`vhfi fleet up` in a subprocess; always reaped, with every node, on close().
+
+    While it exists this test process is a child subreaper, so a node the launcher did not reap
+    becomes our child (alive, or a zombie until we reap it) and `leftovers` finds it.
+    """
 
     def __init__(self, fleet_file: pathlib.Path, run_dir: pathlib.Path, extra=()):
         self.run_dir = run_dir
+        self.leftovers: list[Leftover] | None = None  # set once the launcher has exited by itself
+        self._plant = None
+        SUBREAPER.acquire()
         self.endpoint = tomllib.loads(fleet_file.read_text())["fleet"]["zenoh_listen"]
         self.json_path = run_dir.parent / f"{run_dir.name}-summary.json"
         cmd = [sys.executable, "-m", "vhfi.nodes.cli", "fleet", "up", str(fleet_file), "--run-dir", str(run_dir),
                "--json", str(self.json_path), *extra]  # fmt: skip
         self.log = open(run_dir.parent / f"{run_dir.name}-launcher.log", "w")
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
+        OWN_CHILDREN.add(self.proc.pid)
 
     def wait_started(self, timeout_s: float = 120.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -102,11 +112,47 @@ class FleetRun:
         return pid
 
     def wait(self, timeout_s: float = 180.0) -> dict:
+        """Wait for the launcher to exit by itself; then, before any cleanup, note what it left behind."""
         try:
             self.proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             raise AssertionError(f"fleet hung past {timeout_s} s: {self.launcher_log()}") from None
+        self.leftovers = leftovers(self.run_dir, sessions={self.proc.pid})
         return json.loads(self.json_path.read_text())
+
+    def stop(self, timeout_s: float = 120.0) -> dict:
+        """Ask the launcher to stop (as Ctrl-C would) and wait for it to exit by itself."""
+        os.kill(self.proc.pid, signal.SIGTERM)
+        return self.wait(timeout_s)
+
+    def sim_tick(self) -> int:
+        """The plant's tick, read from its shared memory (-1 before it has stepped)."""
+        if self._plant is None:
+            from vhfi.dynamics.robot import N_JOINTS
+            from vhfi.nodes.dataplane.layout import plant_fields, plant_path
+            from vhfi.nodes.dataplane.shm import ShmRegion
+
+            run = json.loads((self.run_dir / "run.json").read_text())
+            n_boards = sum(1 for n in run["nodes"].values() if n["kind"] == "board")
+            self._plant = ShmRegion.attach(plant_path(run["run_id"]), plant_fields(N_JOINTS, n_boards))
+        from vhfi.nodes.dataplane.layout import PLANT_TICK
+
+        return int(self._plant["ctr"][PLANT_TICK])
+
+    def wait_sim_tick(self, tick: int, timeout_s: float = 180.0) -> int:
+        """Wait until the plant has reached simulated tick `tick` (the timeout is only a safety net)."""
+        self.wait_started(timeout_s)
+        deadline = time.monotonic() + timeout_s
+        while (now := self.sim_tick()) < tick:
+            if self.proc.poll() is not None:
+                raise AssertionError(f"launcher exited at tick {now} before tick {tick}: {self.launcher_log()}")
+            if time.monotonic() > deadline:
+                raise AssertionError(f"the plant reached only tick {now} of {tick} within {timeout_s} s")
+            time.sleep(0.01)
+        return now
+
+    def endpoint_for_tests(self) -> str:
+        return json.loads((self.run_dir / "run.json").read_text())["zenoh_connect"][0]
 
     def result(self, node_id: str) -> dict:
         return json.loads((self.run_dir / "results" / f"{node_id}.json").read_text())
@@ -124,23 +170,18 @@ class FleetRun:
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait()
         self.log.close()
+        OWN_CHILDREN.discard(self.proc.pid)
         kill_leftovers(self.run_dir)
+        reap_orphans()
+        if self._plant is not None:
+            self._plant.close()
+            self._plant = None
+        SUBREAPER.release()
 
 
 def processes_mentioning(text: str) -> list[int]:
     """Live (non-zombie) processes whose command line contains text."""
-    found = []
-    for entry in pathlib.Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if text in cmdline and state != "Z":
-            found.append(int(entry.name))
-    return found
+    return [pid for pid, state, _ppid, _sid, cmdline in _proc_entries() if text in cmdline and state != "Z"]
 
 
 def kill_leftovers(run_dir: pathlib.Path) -> list[int]:
@@ -151,3 +192,77 @@ def kill_leftovers(run_dir: pathlib.Path) -> list[int]:
         except ProcessLookupError:
             pass
     return pids
+
+
+# -- what a run leaves behind -----------------------------------------------------------------
+
+PR_SET_CHILD_SUBREAPER = 36  # <linux/prctl.h>
+
+
+class _Subreaper:
+    """Makes this process the reaper of orphans below it while anyone needs it (counted)."""
+
+    def __init__(self):
+        self._users = 0
+        self._libc = ctypes.CDLL(None, use_errno=True)
+
+    def acquire(self) -> None:
+        if self._users == 0 and self._libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_CHILD_SUBREAPER)")
+        self._users += 1
+
+    def release(self) -> None:
+        self._users -= 1
+        if self._users == 0:
+            self._libc.prctl(PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
+
+
+SUBREAPER = _Subreaper()
+OWN_CHILDREN: set[int] = set()  # pids of the Popen children the tests started and will reap themselves
+
+
+class Leftover(NamedTuple):
+    pid: int
+    state: str  # /proc state letter: Z for a zombie
+    ppid: int
+    why: str  # "mentions the run dir", "in the launcher's session", "orphan handed to the test"
+    cmdline: str
+
+
+def _proc_entries():
+    for entry in pathlib.Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        # state, ppid, pgrp, session
+        yield int(entry.name), fields[0], int(fields[1]), int(fields[3]), cmdline
+
+
+def leftovers(text: str | pathlib.Path, sessions: set[int] = frozenset()) -> list[Leftover]:
+    """Every process, live or zombie, that a finished run left: its command line mentions `text`, or it is
+    in one of the launchers' `sessions`, or it is a child of this test process (a subreaper: orphans come
+    here) that no Popen of ours owns. Call it after the launcher exited by itself, before any cleanup."""
+    found = []
+    for pid, state, ppid, sid, cmdline in _proc_entries():
+        if str(text) in cmdline:
+            found.append(Leftover(pid, state, ppid, "mentions the run dir", cmdline[:200]))
+        elif sid in sessions:
+            found.append(Leftover(pid, state, ppid, "in the launcher's session", cmdline[:200]))
+        elif ppid == os.getpid() and pid not in OWN_CHILDREN:
+            found.append(Leftover(pid, state, ppid, "orphan handed to the test", cmdline[:200]))
+    return found
+
+
+def reap_orphans() -> None:
+    """Kill and reap the children of this process that no Popen of ours owns (orphans of a run)."""
+    for pid, _state, ppid, _sid, _cmd in list(_proc_entries()):
+        if ppid == os.getpid() and pid not in OWN_CHILDREN:
+            try:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass

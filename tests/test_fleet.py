@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
-import time
+import hashlib
+import threading
 
+import numpy as np
 import pytest
 
-from vhfi.dynamics.executor import InProcessExecutor
+from vhfi.dynamics.executor import InProcessExecutor, make_controller
+from vhfi.dynamics.parameters import TICK_S
 from vhfi.dynamics.run_config import RunConfig
 
-from .fleet_helpers import FleetRun, next_port, processes_mentioning, write_fleet
+from .fleet_helpers import FleetRun, leftovers, next_port, write_fleet
+
+LAW_TIMEOUT_TICKS = RunConfig().firmware_config().law_timeout_ticks  # the fleets here keep the default
 
 
 @pytest.fixture
@@ -22,28 +27,80 @@ def fleet(tmp_path):
         return run
 
     yield start
-    leftovers = {}
-    for run in runs:
-        run.close()
-        time.sleep(0.2)
-        alive = processes_mentioning(str(run.run_dir))
-        if alive:
-            leftovers[str(run.run_dir)] = alive
-    assert not leftovers, f"processes left behind: {leftovers}"
+    try:
+        # Checked before any cleanup kill: FleetRun.wait() looked at the process table as soon as the
+        # launcher had exited by itself.
+        for run in runs:
+            assert run.leftovers is not None, f"{run.run_dir}: the launcher never exited by itself"
+            assert run.leftovers == [], f"processes left behind by {run.run_dir}: {run.leftovers}"
+    finally:
+        for run in runs:
+            run.close()
+
+
+def applied(run: FleetRun, board: int) -> list[dict]:
+    """The board's record of the laws it applied (every one: none dropped, none beyond the record's size)."""
+    res = run.result(f"board{board}")
+    record = res["applied_laws"]
+    assert record["not_kept"] == 0 and res["health"]["swaps_dropped"] == 0, res["health"]
+    assert len(record["laws"]) == res["laws_applied"], (len(record["laws"]), res["laws_applied"])
+    return record["laws"]
+
+
+def law_digest(A_rows: np.ndarray, b_nm: np.ndarray) -> str:
+    """As the board records it: SHA-256 of A_rows then b, little-endian float64, first 16 hex digits."""
+    return hashlib.sha256(np.asarray(A_rows, "<f8").tobytes() + np.asarray(b_nm, "<f8").tobytes()).hexdigest()[:16]
+
+
+class RecordingController:
+    """The run's own controller, recording what it returned: (state tick, x, tau, A) per evaluation."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.rate_hz = inner.rate_hz
+        self.calls: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def evaluate(self, t_s, x):
+        tau, A = self.inner.evaluate(t_s, x)
+        self.calls.append((int(round(t_s / TICK_S)), np.array(x), np.array(tau), np.array(A)))
+        return tau, A
+
+
+def expected_law_digests(calls, joint_index) -> dict[int, dict[int, str]]:
+    """Per board, per state tick: the digest of the law the paper prescribes, tau ~ A x + b with
+    A = dtau/dx (the board's rows, every column) and b = tau_k - A x_k, computed here, not by the linearizer."""
+    out: dict[int, dict[int, str]] = {b: {} for b in range(len(joint_index))}
+    for state_tick, x, tau, A in calls:
+        b_full = tau - A @ x
+        for b, rows in enumerate(joint_index):
+            out[b][state_tick] = law_digest(A[list(rows)], b_full[list(rows)])
+    return out
 
 
 def test_lockstep_fleet_equals_in_process_bit_for_bit(fleet):
     run = fleet(clock="lockstep", duration=0.5, kp=1000.0, mode="interp")
     summary = run.wait()
     assert summary["completed"], summary["events"]
-    reference = InProcessExecutor(RunConfig(kp=1000.0, mode="interp", duration_s=0.5, settle_s=0.125)).run()
+    cfg = RunConfig(kp=1000.0, mode="interp", duration_s=0.5, settle_s=0.125)
+    controller = RecordingController(make_controller(cfg))
+    reference = InProcessExecutor(cfg, controller=controller).run()
     assert summary["trajectory_sha256"] == reference.sha256()
     assert run.result("plant")["log_samples"] == len(reference.t_s)
+    # The law that reached each board is its rows of dtau/dx (off-diagonal terms included) and b = tau - A x,
+    # from the same controller outputs: lockstep equals in-process, so the comparison is exact per state tick.
+    expected = expected_law_digests(controller.calls, cfg.firmware_config().joint_index)
     for b in range(3):
-        assert summary["boards"][f"board{b}"]["laws_applied"] == 250
+        laws = applied(run, b)
+        assert len(laws) == 250 == summary["boards"][f"board{b}"]["laws_applied"]
+        assert {law["sender"] for law in laws} == {"linearizer"}
+        got = {law["state_tick"]: law["digest"] for law in laws}
+        want = {t: expected[b][t] for t in got}
+        assert got == want, f"board {b}: {sum(got[t] != want[t] for t in got)} of {len(got)} laws differ"
+        assert all(law["tick"] == law["state_tick"] + cfg.latency_ticks for law in laws)  # apply tick k + L
 
 
 def test_lockstep_rl_fleet_equals_in_process_bit_for_bit(tmp_path):
+    import os
     import pathlib
 
     from vhfi.nodes.fleet.launcher import fleet_up
@@ -54,52 +111,109 @@ def test_lockstep_rl_fleet_equals_in_process_bit_for_bit(tmp_path):
     fleet_file.write_text(text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{next_port()}")
                           .replace('"policies/circle"', f'"{repo / "policies" / "circle"}"'))  # fmt: skip
     summary = fleet_up(str(fleet_file), duration_s=0.5, run_dir=str(tmp_path / "rl"), quiet=True)
+    # The launcher is this process: its nodes are its children, so an unreaped one is seen, even as a zombie.
+    left = [p for p in leftovers(tmp_path / "rl") if p.ppid == os.getpid() or p.state != "Z"]
+    assert not left, left
     assert summary["completed"], summary["events"]
     cfg = RunConfig(controller="rl", policy_path=str(repo / "policies" / "circle"), controller_rate_hz=200.0,
                     mode="interp", duration_s=0.5, settle_s=0.125)  # fmt: skip
     assert summary["trajectory_sha256"] == InProcessExecutor(cfg).run().sha256()
-    assert not processes_mentioning(str(tmp_path / "rl"))
+
+
+ARMED_BY_TICK = 8000  # 0.2 s of simulated time: armed at tick 40, tracking for 195 ms
 
 
 def test_killed_board_makes_its_peers_latch_stale_peer(fleet):
     run = fleet(clock="realtime", duration=2.0, name="board-fault")
-    run.wait_started()
-    time.sleep(2.0)  # armed and tracking
+    run.wait_sim_tick(ARMED_BY_TICK)
     run.kill("board1")
     summary = run.wait()
     died = run.result("plant")["boards_died"]
     assert [d["board"] for d in died] == [1]
     died_tick = died[0]["tick"]
+    assert died_tick >= ARMED_BY_TICK
     assert any("board1" in e and "killed by signal SIGKILL" in e for e in summary["events"]), summary["events"]
     for b in (0, 2):
         res = run.result(f"board{b}")
         assert res["mode"] == "safe" and res["safe_reason"] == "stale_peer", res
+        # Armed and applying laws before the kill.
+        assert any(law["tick"] < died_tick for law in applied(run, b)), res
         # Within the stale threshold (40 ticks) plus the ring's delay, counted from the last tick board1 ran.
         assert 0 < res["safe_tick"] - died_tick <= 40 + 2 + 2, (res["safe_tick"], died_tick)
     assert summary["completed"], "the plant must keep running without the dead board"
 
 
+class HealthWatch:
+    """The boards' 10 Hz Health messages, as a test subscriber on the fleet's router sees them."""
+
+    def __init__(self, endpoint: str, n_boards: int = 3):
+        import zenoh
+
+        from vhfi.nodes.zenoh_config import make_config
+
+        self.latest: dict[int, object] = {}
+        self.history: dict[int, list] = {b: [] for b in range(n_boards)}
+        self._cond = threading.Condition()
+        self.session = zenoh.open(make_config("peer", connect=[endpoint]))
+        self.sub = self.session.declare_subscriber("vhfi/bolt/board/*/health", self._on)
+
+    def _on(self, sample) -> None:
+        from vhfi.schema import Health, decode
+
+        h = decode(sample.payload.to_bytes(), Health)
+        with self._cond:
+            b = int(h.node.removeprefix("board"))
+            self.latest[b] = h
+            self.history[b].append(h)
+            self._cond.notify_all()
+
+    def wait(self, predicate, what: str, timeout_s: float = 180.0) -> None:
+        """Wait until predicate(self) holds (the timeout is only a safety net)."""
+        with self._cond:
+            if not self._cond.wait_for(lambda: predicate(self), timeout=timeout_s):
+                raise AssertionError(f"not seen within {timeout_s} s: {what}; latest {self.latest}")
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
 def test_killed_controller_trips_law_timeout_and_restart_recovers(fleet):
-    run = fleet(clock="realtime", duration=3.0, controller_restart="on-failure", name="ctrl-fault")
-    run.wait_started()
-    time.sleep(2.0)
-    run.kill("controller")
-    summary = run.wait()
-    assert summary["completed"]
+    # Long enough never to end by itself: the test stops it once the boards track again.
+    run = fleet(clock="realtime", duration=600.0, controller_restart="on-failure", name="ctrl-fault")
+    run.wait_sim_tick(ARMED_BY_TICK)
+    watch = HealthWatch(run.endpoint_for_tests())
+    try:
+        watch.wait(lambda w: len(w.latest) == 3 and all(h.mode == "armed" for h in w.latest.values()), "all armed")
+        run.kill("controller")
+        watch.wait(lambda w: all(h.counters["safe_latches"] >= 1 for h in w.latest.values()), "the law watchdog")
+        # Tracking again: re-armed after the latch, and 100 more laws applied since.
+        since = {b: h.counters["laws_applied"] for b, h in watch.latest.items()}
+        watch.wait(lambda w: all(h.mode == "armed" and h.counters["laws_applied"] >= since[b] + 100
+                                 for b, h in w.latest.items()), "armed and applying laws again")  # fmt: skip
+    finally:
+        watch.close()
+    summary = run.stop()
     assert any("controller" in e and "killed by signal SIGKILL" in e for e in summary["events"]), summary["events"]
     assert any("controller" in e and "restart" in e for e in summary["events"]), summary["events"]
-    for b in range(3):
-        health = run.result(f"board{b}")["health"]
-        assert health["safe_latches"] >= 1, health  # the law watchdog fired
     assert run.result("linearizer")["rearms"] >= 3, "the linearizer re-arms once laws flow again"
-    # After the restart the boards track again.
-    assert all(run.result(f"board{b}")["mode"] == "armed" for b in range(3)), summary["boards"]
+    for b in range(3):
+        res = run.result(f"board{b}")
+        assert res["health"]["safe_latches"] >= 1, res["health"]
+        laws = applied(run, b)
+        safe_tick = res["safe_tick"]  # the latest latch
+        # The watchdog's bound: SAFE exactly law_timeout + 1 ticks after the last law swapped in (the kill's
+        # tick is wall-clock dependent, so safe_tick itself is not fixed). Exact when it latched once.
+        if res["health"]["safe_latches"] == 1:
+            last_swap = max(law["tick"] for law in laws if law["tick"] < safe_tick)
+            assert safe_tick - last_swap == LAW_TIMEOUT_TICKS + 1, (safe_tick, last_swap)
+        assert len([law for law in laws if law["tick"] > safe_tick]) >= 100, "laws applied after the re-arm"
+        assert {law["sender"] for law in laws} == {"linearizer"}
 
 
 def test_lockstep_boards_give_up_on_a_dead_linearizer_once_and_latch_law_timeout(fleet):
     run = fleet(clock="lockstep", duration=1.0, name="lin-gone")
-    run.wait_started()
-    time.sleep(1.5)  # armed and tracking
+    run.wait_sim_tick(ARMED_BY_TICK)
     run.kill("linearizer")
     summary = run.wait(timeout_s=120)
     assert summary["completed"], "one 10 s wait for the missing law, then virtual time runs on"
@@ -107,12 +221,16 @@ def test_lockstep_boards_give_up_on_a_dead_linearizer_once_and_latch_law_timeout
         res = run.result(f"board{b}")
         assert res["health"]["law_waits_given_up"] == 1, res["health"]
         assert res["mode"] == "safe" and res["safe_reason"] == "law_timeout", res
+        # Which law was the last depends on when (in wall time) the kill landed, so safe_tick is not fixed.
+        # The watchdog's bound is: SAFE at the first tick more than law_timeout after the last swap.
+        last_swap = max(law["tick"] for law in applied(run, b))
+        assert last_swap >= ARMED_BY_TICK - 2 * 80
+        assert res["safe_tick"] - last_swap == LAW_TIMEOUT_TICKS + 1, (res["safe_tick"], last_swap)
 
 
 def test_killed_plant_lets_boards_exit_cleanly(fleet):
     run = fleet(clock="realtime", duration=30.0, name="plant-fault")
-    run.wait_started()
-    time.sleep(1.5)
+    run.wait_sim_tick(ARMED_BY_TICK)
     run.kill("plant")
     summary = run.wait(timeout_s=60)
     assert not summary["completed"]
@@ -130,20 +248,21 @@ def _tamper(payload: bytes, **changes) -> bytes:
     return msgpack.packb(wire, use_bin_type=True)
 
 
+INTRUDER_SEQ = 10**15  # the intruder's signature: this seq, sender "intruder", b = 2 Nm, A = 0
+REASONS = ("malformed", "wrong_board", "shape", "non_finite", "version", "stale_seq")
+
+
 def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
-    import numpy as np
     import zenoh
 
     from vhfi.nodes.zenoh_config import make_config
     from vhfi.schema import ArmCommand, FeedbackLaw, Health, board_arm_key, board_health_key, board_law_key, decode, encode
 
     run = fleet(clock="realtime", duration=3.0, name="bad-input")
-    run.wait_started()
-    time.sleep(1.5)
-    endpoint = (run.run_dir / "run.json").read_text().split('"zenoh_connect": [')[1].split('"')[1]
+    run.wait_sim_tick(ARMED_BY_TICK)
 
     def law(board_id=0, **kw):
-        fields = dict(sender="intruder", seq=10**15, tick=1, board_id=board_id, A_rows=np.zeros((2, 12)),
+        fields = dict(sender="intruder", seq=INTRUDER_SEQ, tick=1, board_id=board_id, A_rows=np.zeros((2, 12)),
                       b_nm=np.full(2, 2.0), apply_tick=1, state_tick=0, mode="interp")  # fmt: skip
         fields.update(kw)
         return encode(FeedbackLaw(**fields))
@@ -157,29 +276,43 @@ def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
         "version": _tamper(good, version=99),
         "stale_seq": law(sender="linearizer", seq=1),
     }
-    health = []
-    with zenoh.open(make_config("peer", connect=[endpoint])) as session:
-        sub = session.declare_subscriber(board_health_key("bolt", 0), lambda s: health.append(s.payload.to_bytes()))
+    health: list[Health] = []
+    counted = threading.Event()
+
+    def on_health(sample) -> None:
+        h = decode(sample.payload.to_bytes(), Health)
+        health.append(h)
+        c = h.counters
+        if all(c[f"law_{r}"] >= 1 for r in REASONS) and c["arm_wrong_board"] >= 1 and c["arm_malformed"] >= 1:
+            counted.set()
+
+    with zenoh.open(make_config("peer", connect=[run.endpoint_for_tests()])) as session:
+        sub = session.declare_subscriber(board_health_key("bolt", 0), on_health)
         pub = session.declare_publisher(board_law_key("bolt", 0))
         pub_arm = session.declare_publisher(board_arm_key("bolt", 0))
-        time.sleep(0.5)
-        for payload in bad_payloads.values():
-            pub.put(payload)
-        # A disarm addressed to another board, and garbage, on the arm key.
-        pub_arm.put(encode(ArmCommand(sender="intruder", seq=10**15, tick=0, board_id=2, arm=False)))
-        pub_arm.put(b"\xc1")
-        time.sleep(3.0)
+        # Until the board's own Health counts every one of them: the route from here to the board works.
+        for _ in range(600):
+            for payload in bad_payloads.values():
+                pub.put(payload)
+            # A disarm addressed to another board, and garbage, on the arm key.
+            pub_arm.put(encode(ArmCommand(sender="intruder", seq=INTRUDER_SEQ, tick=0, board_id=2, arm=False)))
+            pub_arm.put(b"\xc1")
+            if counted.wait(0.1):
+                break
         sub.undeclare()
+    assert counted.is_set(), f"the board never counted every bad input; last Health {health[-1:]}"
     summary = run.wait()
     assert summary["completed"]
     counters = run.result("board0")["health"]
-    for reason in ("malformed", "wrong_board", "shape", "non_finite", "version", "stale_seq"):
+    for reason in REASONS:
         assert counters[f"law_{reason}"] >= 1, (reason, counters)
     assert counters["arm_wrong_board"] >= 1 and counters["arm_malformed"] >= 1, counters
-    # Nothing the intruder sent was applied: b = 2 Nm on both motors would have saturated them,
-    # and the disarm would have left the board idle.
+    # Nothing the intruder sent was applied: the board's record of applied laws holds the linearizer's
+    # laws, each with its seq and digest, and none with the intruder's sender, seq or law.
+    laws = applied(run, 0)
+    assert len(laws) > 100 and {law["sender"] for law in laws} == {"linearizer"}, laws[:3]
+    assert all(law["seq"] < INTRUDER_SEQ for law in laws)
+    forged = {law_digest(np.zeros((2, 12)), np.full(2, 2.0)), law_digest(np.zeros((2, 12)), np.array([np.nan, 1.0]))}
+    assert not forged & {law["digest"] for law in laws}
+    # And the disarm would have left the board idle.
     assert run.result("board0")["mode"] == "armed"
-    assert counters["saturated"] == 0, counters
-    # And the counters are visible in the board's Health messages.
-    seen = [decode(p, Health) for p in health]
-    assert seen and max(h.counters["law_non_finite"] for h in seen) >= 1

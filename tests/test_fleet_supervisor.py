@@ -16,7 +16,7 @@ import pytest
 
 from vhfi.nodes.fleet.procs import pid_alive, proc_stat
 from vhfi.nodes.fleet.spec import FleetSpecError, NodeSpec, load_fleet
-from vhfi.nodes.fleet.supervisor import NodeEvent, Supervisor, format_status, read_status
+from vhfi.nodes.fleet.supervisor import REAP_TIMEOUT_S, NodeEvent, Supervisor, format_status, read_status
 from vhfi.schema.errors import VhfiError
 
 FAKES = Path(__file__).parent / "fleet_fakes"
@@ -291,7 +291,9 @@ def test_node_ignoring_sigterm_is_sigkilled_after_the_grace(
     elapsed = time.monotonic() - t0
     ev = next(e for e in events if e.node_id == "stubborn" and e.state == "stopped")
     assert ev.state == "stopped" and ev.signal == "SIGKILL" and "SIGKILL after 0.5 s grace" in ev.detail
-    assert 0.5 <= elapsed < 3.0
+    # At least the grace (wall time by design). At most the supervisor's own bound for its 3 nodes (grace,
+    # then SIGKILL and reap, each) and the final group check: not a guess of this machine's speed.
+    assert 0.5 <= elapsed < 3 * (0.5 + REAP_TIMEOUT_S) + REAP_TIMEOUT_S
     assert ("term-ignored", "stubborn") in [(e, n) for e, n, *_ in read_trace(run_dir)]
     assert not pid_alive(pid)
     # The polite nodes exited on SIGTERM, within the grace.
@@ -457,15 +459,18 @@ def test_router_command_serves_sessions_and_reports_a_bad_endpoint():
     router = subprocess.Popen([sys.executable, "-m", "vhfi.nodes.cli", "router", "--listen", endpoint,
                                "--duration", "20"], stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
-        time.sleep(2.0)
         got = []
         with zenoh.open(make_config("peer", connect=[endpoint])) as a, zenoh.open(make_config("peer", connect=[endpoint])) as b:
             sub = b.declare_subscriber("vhfi/test/**", lambda s: got.append(s.payload.to_bytes()))
-            time.sleep(0.5)
-            a.put("vhfi/test/x", b"hello")
-            time.sleep(0.5)
+            # Until the router is up and the subscription has reached the publisher: put, then look.
+            for n in range(600):
+                a.put("vhfi/test/x", f"hello {n}".encode())
+                time.sleep(0.05)
+                if got:
+                    break
             sub.undeclare()
-        assert got == [b"hello"]
+        assert got and got[0].startswith(b"hello "), got
+        assert router.poll() is None, "the router serves for its --duration"
     finally:
         router.terminate()
         router.wait(timeout=10)

@@ -94,7 +94,6 @@ class LoopbackRouter:
             "connect": {"endpoints": [f"tcp/127.0.0.1:{local_port}"]}, "listen": {"endpoints": ["tcp/127.0.0.1:0"]}})))
         self.sessions.append(self.local)
         self.local.declare_subscriber("vhfi/bolt/**", lambda s: self.seen.append((str(s.key_expr), s.payload.to_bytes())))
-        time.sleep(0.5)
 
     def client(self, files: certs.HostFiles | None, ca: pathlib.Path, endpoint: str | None = None,
                conf: zenoh.Config | None = None) -> zenoh.Session:  # fmt: skip
@@ -102,24 +101,36 @@ class LoopbackRouter:
         self.sessions.append(session)
         return session
 
-    def everyone_puts(self, d: pathlib.Path, host: str, local_key: str, local_payload: bytes) -> list[tuple[str, bytes]]:
-        """`host` and the laptop put ALL_KEYS (payload: their name), a local node puts one key; returns what
-        the laptop received. A session also hears its own puts, hence the payloads."""
+    def everyone_puts(self, d: pathlib.Path, host: str, local_key: str, local_payload: bytes,
+                      expected: set[tuple[str, bytes]], laptop_expected: set[tuple[str, bytes]] = frozenset()
+                      ) -> list[tuple[str, bytes]]:  # fmt: skip
+        """`host` and the laptop put ALL_KEYS (payload: their name), a local node puts one key, round after
+        round until the local node has received `expected` and the laptop `laptop_expected` (the routes that
+        must work: the negative checks mean something only then); returns what the
+        laptop received. The laptop puts first in every round. A session also hears its own puts, hence
+        the payloads."""
         peer = self.client(certs.HostFiles.in_dir(d, host), d / host / "ca.pem")
         laptop = self.client(certs.HostFiles.in_dir(d, "laptop"), d / "laptop" / "ca.pem")
         laptop_got: list[tuple[str, bytes]] = []
         laptop.declare_subscriber("vhfi/bolt/**", lambda s: laptop_got.append((str(s.key_expr), s.payload.to_bytes())))
-        time.sleep(0.5)
-        for key in ALL_KEYS:
-            peer.put(key, host.encode())
-            laptop.put(key, b"laptop")
-        self.local.put(local_key, local_payload)
-        time.sleep(1.0)
+        put_all(lambda: [laptop.put(k, b"laptop") for k in ALL_KEYS] + [peer.put(k, host.encode()) for k in ALL_KEYS]
+                + [self.local.put(local_key, local_payload)],
+                lambda: expected <= set(self.seen) and laptop_expected <= set(laptop_got))  # fmt: skip
         return laptop_got
 
     def close(self) -> None:
         for s in reversed(self.sessions):
             s.close()
+
+
+def put_all(put_round, done, rounds: int = 100, wait_s: float = 0.05) -> None:
+    """Put a round of messages until done() (what must arrive has); fail after `rounds` rounds."""
+    for _ in range(rounds):
+        put_round()
+        time.sleep(wait_s)
+        if done():
+            return
+    raise AssertionError(f"the expected messages never arrived in {rounds} rounds")
 
 
 def _client(endpoint: str, files: certs.HostFiles | None, ca: pathlib.Path) -> zenoh.Session:
@@ -146,7 +157,8 @@ def test_the_robot_routers_access_control(cert_dir):
     d, evil = cert_dir
     router = LoopbackRouter(d, "robot")
     try:
-        laptop_got = router.everyone_puts(d, "pi", STATE_KEY, b"robot")
+        laptop_got = router.everyone_puts(d, "pi", STATE_KEY, b"robot", {(k, b"pi") for k in (*COMMAND_KEYS, LIN_KEY)},
+                                          laptop_expected={(STATE_KEY, b"robot")})  # fmt: skip
 
         # Strangers never get a session: a certificate from another CA (even one claiming "pi"), no
         # certificate at all, and plain TCP on the TLS port. Each trusts the fleet's real (public) CA.
@@ -172,7 +184,8 @@ def test_the_pi_routers_access_control(cert_dir):
     d, _ = cert_dir
     router = LoopbackRouter(d, "pi")
     try:
-        laptop_got = router.everyone_puts(d, "robot", LIN_KEY, b"pi")
+        # The route that works here: the robot's state reaches the Pi's nodes.
+        laptop_got = router.everyone_puts(d, "robot", LIN_KEY, b"pi", {(STATE_KEY, b"robot")})
     finally:
         router.close()
     assert {k for k, v in router.seen if v == b"robot"} == {STATE_KEY}  # state in, no commands, no linearization
@@ -191,11 +204,9 @@ def test_the_laptops_own_config_sends_nothing_but_interest(cert_dir):
         laptop = router.client(None, d, conf=host_config(laptop_spec, "laptop", "client", d))
         got: list[tuple[str, bytes]] = []
         laptop.declare_subscriber("vhfi/bolt/**", lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
-        time.sleep(0.5)
-        for key in ALL_KEYS:
-            laptop.put(key, b"laptop")
-        router.local.put(STATE_KEY, b"robot")
-        time.sleep(1.0)
+        # The laptop puts first in every round; its subscription working shows the route is up.
+        put_all(lambda: [laptop.put(k, b"laptop") for k in ALL_KEYS] + [router.local.put(STATE_KEY, b"robot")],
+                lambda: (STATE_KEY, b"robot") in got)  # fmt: skip
     finally:
         router.close()
     assert not [kv for kv in router.seen if kv[1] == b"laptop"]

@@ -20,7 +20,7 @@ import functools
 import numba
 import numpy as np
 
-from vhfi.boards.state import F_LAW_STATE_TICK, F_N_SWAPS, P_PUBLISH
+from vhfi.boards.state import F_LAW_SEQ, F_LAW_STATE_TICK, F_N_SWAPS, P_PUBLISH
 from vhfi.boards.tick import board_tick
 from vhfi.dynamics.plant import load_mj_step, sense_encoders
 
@@ -131,7 +131,7 @@ def board_run(
         publish(ctr, sleepers, DONE0 + b, k)
         if st[b, F_N_SWAPS] != hot[H_SWAPS_SEEN]:
             hot[H_SWAPS_SEEN] = st[b, F_N_SWAPS]
-            log_swap(mb, swap, st[b, F_LAW_STATE_TICK], timespec)
+            log_swap(mb, swap, st[b, F_LAW_STATE_TICK], st[b, F_LAW_SEQ], k, timespec)
         if k % publish_every == 0:
             status = put_sample(b, realtime, mb, mb_sleepers, sample_i, sample_f, st, pub_x, tau_cmd, timespec,
                                 LAW_WAIT_SLEEPS)  # fmt: skip

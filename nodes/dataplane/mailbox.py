@@ -16,13 +16,14 @@ stores after the slot they announce.
     arm        int64  (LAW_SLOTS, 2)   request (ARM_ARM | ARM_DISARM), at_tick (-1: the next tick)
     sample_i   int64  (SAMPLE_SLOTS, 5) tick, mode, reason, law_seq, monotonic ns
     sample_f   f8     (SAMPLE_SLOTS, 6) q_rad (2), v_rad_s (2), tau_nm (2)
-    swap       int64  (SWAP_SLOTS, 2)  state tick of the law swapped in, monotonic ns
+    swap       int64  (SWAP_SLOTS, 4)  of the law swapped in: state tick, monotonic ns, seq, swap tick
 """
 
 from __future__ import annotations
 
 import ctypes
 import threading
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -53,8 +54,8 @@ from .atomics import (
 
 (
     LAWS_IN, LAWS_TAKEN, ARMS_IN, ARMS_TAKEN, SAMPLES_OUT, SAMPLES_TAKEN, SWAPS_OUT, SWAPS_TAKEN,
-    READY_APPLY, HALT, HOT_EXITED, LAW_WAITS_GIVEN_UP, SAMPLES_DROPPED, LAWS_SUPERSEDED,
-) = range(14)  # fmt: skip
+    READY_APPLY, HALT, HOT_EXITED, LAW_WAITS_GIVEN_UP, SAMPLES_DROPPED, LAWS_SUPERSEDED, SWAPS_DROPPED,
+) = range(15)  # fmt: skip
 N_COUNTERS = 16
 
 LAW_SLOTS = 16  # laws in flight: more than any latency/period ratio we run
@@ -74,6 +75,15 @@ def monotonic_ns(timespec) -> int:
     return timespec[0] * 1_000_000_000 + timespec[1]
 
 
+class Swap(NamedTuple):
+    """One law swap, as the firmware thread logged it."""
+
+    state_tick: int  # the state the law was built from
+    wall_ns: int  # CLOCK_MONOTONIC at the swap
+    seq: int  # the law's seq
+    tick: int  # the tick the law swapped in at
+
+
 class Mailbox:
     """One board's mailbox. The comm-thread side is the methods; the firmware side is compiled (below)."""
 
@@ -87,7 +97,7 @@ class Mailbox:
         self.arm = np.zeros((LAW_SLOTS, 2), dtype=np.int64)
         self.sample_i = np.zeros((SAMPLE_SLOTS, 5), dtype=np.int64)
         self.sample_f = np.zeros((SAMPLE_SLOTS, 6))
-        self.swap = np.zeros((SWAP_SLOTS, 2), dtype=np.int64)
+        self.swap = np.zeros((SWAP_SLOTS, 4), dtype=np.int64)
         self._timespec = np.zeros(2, dtype=np.int64)
         self._lock = threading.Lock()  # Zenoh may call back on more than one thread
         self._newest_apply = -1
@@ -155,14 +165,13 @@ class Mailbox:
             publish(self.ctr, self.sleepers, SAMPLES_TAKEN, taken + 1)
         return tick, mode, reason, law_seq, wall_ns, f[0:2], f[2:4], f[4:6]
 
-    def take_swaps(self) -> list[tuple[int, int]]:
-        """[(state_tick, wall_ns)] of the law swaps since the last call."""
+    def take_swaps(self) -> list[Swap]:
+        """The law swaps since the last call, oldest first."""
         out = []
         taken = int(self.ctr[SWAPS_TAKEN])
         end = int(atomic_load(self.ctr, SWAPS_OUT))
         for n in range(taken, end):
-            st, ns = self.swap[n % SWAP_SLOTS]
-            out.append((int(st), int(ns)))
+            out.append(Swap(*(int(v) for v in self.swap[n % SWAP_SLOTS])))
         atomic_store(self.ctr, SWAPS_TAKEN, end)
         return out
 
@@ -241,11 +250,16 @@ def put_sample(b, realtime, ctr, sleepers, sample_i, sample_f, st, pub_x, tau_cm
 
 
 @numba.njit(nogil=True)
-def log_swap(ctr, swap, state_tick, timespec):
-    """Note a law swap for the latency figures; dropped (never waited for) when the log is full."""
+def log_swap(ctr, swap, state_tick, seq, k, timespec):
+    """Note a law swap (latency figures, record of applied laws); dropped and counted, never waited for,
+    when the log is full."""
     n = ctr[SWAPS_OUT]
     if n - load_acquire(ctr, SWAPS_TAKEN) < SWAP_SLOTS:
         i = n % SWAP_SLOTS
         swap[i, 0] = state_tick
         swap[i, 1] = monotonic_ns(timespec)
+        swap[i, 2] = seq
+        swap[i, 3] = k
         store_seq_cst(ctr, SWAPS_OUT, n + 1)
+    else:
+        ctr[SWAPS_DROPPED] += 1

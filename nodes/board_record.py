@@ -1,0 +1,104 @@
+"""What a board process records about its laws: which ones it applied, and how late.
+
+Pure bookkeeping of the communication thread, fed with what the Zenoh callback
+accepted and the swaps the firmware thread logged (`dataplane/mailbox.py`).
+Every instant is a parameter, so tests drive it with a fake clock.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+from typing import NamedTuple
+
+import numpy as np
+
+APPLIED_LAWS_KEPT = 20_000  # entries in a board's result; more are counted, not kept
+ACCEPTED_KEPT = 256  # accepted laws waiting for their swap; far more than the mailbox's 16 slots
+
+
+def law_digest(A_rows: np.ndarray, b_nm: np.ndarray) -> str:
+    """SHA-256 (16 hex digits) of A_rows then b, as little-endian float64 in C order."""
+    h = hashlib.sha256(np.ascontiguousarray(A_rows, dtype="<f8").tobytes())
+    h.update(np.ascontiguousarray(b_nm, dtype="<f8").tobytes())
+    return h.hexdigest()[:16]
+
+
+class AcceptedLaw(NamedTuple):
+    sender: str
+    state_tick: int
+    digest: str
+
+
+class AppliedLaw(NamedTuple):
+    """One law the firmware swapped in: who sent it, which one, and at which tick."""
+
+    seq: int
+    sender: str | None  # None: the accepted law had been forgotten (should never happen)
+    state_tick: int
+    tick: int  # the swap tick
+    digest: str | None
+
+
+class AppliedLawRecord:
+    """Joins accepted laws (by seq) with the firmware's swaps: the board's record of the laws it applied."""
+
+    def __init__(self, kept: int = APPLIED_LAWS_KEPT):
+        self._kept = kept
+        self._accepted: dict[int, AcceptedLaw] = {}
+        self._lock = threading.Lock()  # accepted on Zenoh's threads, swapped on the comm thread
+        self.applied: list[AppliedLaw] = []
+        self.not_kept = 0
+
+    def note_accepted(self, seq: int, sender: str, state_tick: int, A_rows, b_nm) -> None:
+        with self._lock:
+            self._accepted[int(seq)] = AcceptedLaw(sender, int(state_tick), law_digest(A_rows, b_nm))
+            while len(self._accepted) > ACCEPTED_KEPT:
+                del self._accepted[min(self._accepted)]
+
+    def note_swap(self, seq: int, state_tick: int, tick: int) -> AppliedLaw:
+        with self._lock:
+            law = self._accepted.pop(int(seq), None)
+            # Seqs only grow at a board, so an older accepted law was superseded: it will never swap in.
+            for old in [s for s in self._accepted if s < seq]:
+                del self._accepted[old]
+        entry = AppliedLaw(int(seq), law.sender if law else None, int(state_tick), int(tick),
+                           law.digest if law else None)  # fmt: skip
+        if len(self.applied) < self._kept:
+            self.applied.append(entry)
+        else:
+            self.not_kept += 1
+        return entry
+
+    def to_json(self) -> dict:
+        return {"laws": [e._asdict() for e in self.applied], "not_kept": self.not_kept}
+
+
+class LatencyPairing:
+    """Latency from the firmware's sample of tick k to its swap of the law built from the state of tick k.
+
+    Both instants come from the same clock of the same thread; a swap whose sample was
+    never seen (dropped, or before the run) gives no latency.
+    """
+
+    def __init__(self):
+        self._sample_ns: dict[int, int] = {}
+        self.latency_us: list[float] = []
+
+    def note_sample(self, tick: int, wall_ns: int) -> None:
+        self._sample_ns[tick] = wall_ns
+
+    def note_swap(self, state_tick: int, swap_ns: int) -> float | None:
+        sampled = self._sample_ns.pop(state_tick, None)
+        latency = None
+        if sampled is not None:
+            latency = (swap_ns - sampled) / 1e3
+            self.latency_us.append(latency)
+        # No later law is built from an older state.
+        for old in [t for t in self._sample_ns if t < state_tick]:
+            del self._sample_ns[old]
+        return latency
+
+    @property
+    def pending_samples(self) -> int:
+        return len(self._sample_ns)
