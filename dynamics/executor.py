@@ -10,6 +10,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import hashlib
+import logging
 
 import numpy as np
 
@@ -17,14 +18,17 @@ from vhfi.boards.bank import BoardBank
 from vhfi.boards.state import F_MODE, SAFE
 
 from .controllers.base import TorqueController
+from .controllers.plugin import is_user_controller, make_user_controller
 from .errors import ConfigError, PhysicsError
 from .fused import FusedLoop
-from .linearizer import Linearizer
+from .linearizer import LinearizationRejected, Linearizer, RejectionRecord
 from .parameters import TICK_HZ, TICK_S
 from .plant import Plant
 from .reference import CircleReference
 from .robot import N_JOINTS, pinocchio_model
 from .run_config import RunConfig
+
+log = logging.getLogger("vhfi.executor")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +45,7 @@ class Trajectory:
     abort_time_s: float | None
     laws_applied: int
     controller_evaluations: int
+    rejections: RejectionRecord  # linearizations the linearizer refused: no law was sent for them
 
     def sha256(self) -> str:
         """Fingerprint of the joint-state log, for bit-identity checks across executors."""
@@ -65,6 +70,8 @@ def make_controller(cfg: RunConfig) -> TorqueController:
         reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane,
                                                       model=pinocchio_model(cfg.urdf_path))  # fmt: skip
         return PolicyController(weights, reference, rate_hz=cfg.controller_rate_hz)
+    if is_user_controller(cfg.controller):
+        return make_user_controller(cfg)
     raise ConfigError(f"unknown controller {cfg.controller!r}")
 
 
@@ -104,10 +111,18 @@ class InProcessExecutor:
         return ticks.pop()
 
     def control_step(self, k: int) -> None:
-        """Controller on the state published at tick k, then linearizer, then laws to boards."""
+        """Controller on the state published at tick k, then linearizer, then laws to boards.
+
+        A rejected linearization is counted by the linearizer and sends no law, as in the
+        fleet: the boards' law watchdog decides what happens if laws lapse.
+        """
         state_tick = self.assemble_published_state()
         tau_k, A = self.controller.evaluate(state_tick * TICK_S, self.x_published)
-        laws = self.linearizer.build(self.x_published, tau_k, A, state_tick)
+        try:
+            laws = self.linearizer.build(self.x_published, tau_k, A, state_tick)
+        except LinearizationRejected as exc:
+            log.warning("%s", exc)
+            return
         self.in_flight.append((self._seq, laws))
         self._seq += 1
 
@@ -179,4 +194,5 @@ class InProcessExecutor:
             abort_time_s=abort_time,
             laws_applied=int(sum(self.bank.status(b).laws_applied for b in range(fw.n_boards))),
             controller_evaluations=evaluations,
+            rejections=self.linearizer.rejections,
         )

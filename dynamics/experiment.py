@@ -53,6 +53,7 @@ def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float) -> RunResult:
         "aborted": bool(traj.aborted),
         "abort_reason": traj.abort_reason,
         "abort_time_s": traj.abort_time_s,
+        **traj.rejections.as_dict(),  # rejected linearizations: count, first and last reason
         "duration_s": simulated_s,
         "requested_duration_s": cfg.duration_s,
         "wall_s": wall_s,

@@ -6,11 +6,16 @@
 - ``zoh``: A = 0, so τ = τ_k is held between evaluations (the paper's baseline);
 - ``diag``: only each joint's own ∂τ_j/∂q_j and ∂τ_j/∂v_j, the joint-impedance
   law that stock firmware can run.
+
+A controller output that cannot become a law (wrong shape, NaN or inf, |A| above
+the sanity bound) is rejected: counted, its reason kept, and no law is built.
+Both executors then send nothing and let the boards' law watchdog decide.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -31,6 +36,23 @@ class BoardLaw:
     mode: str
 
 
+@dataclasses.dataclass(frozen=True)
+class RejectionRecord:
+    """How many linearizations were rejected, and why the first and the last one were."""
+
+    count: int = 0
+    first_reason: str = ""
+    last_reason: str = ""
+
+    def added(self, reason: str) -> "RejectionRecord":
+        return RejectionRecord(self.count + 1, self.first_reason or reason, reason)
+
+    def as_dict(self) -> dict:
+        """The keys a run's JSON record and the fleet's summary carry."""
+        return {"rejected_linearizations": self.count, "first_rejection": self.first_reason,
+                "last_rejection": self.last_reason}  # fmt: skip
+
+
 class LinearizationRejected(ConfigError):
     """The controller output cannot become a law; the message says why."""
 
@@ -43,13 +65,20 @@ class Linearizer:
             raise ConfigError(f"unknown linearizer mode {mode!r}; valid modes: {', '.join(MODES)}")
         if isinstance(latency_ticks, bool) or not isinstance(latency_ticks, (int, np.integer)) or latency_ticks < 1:
             raise ConfigError(f"host-link latency L must be an integer >= 1 tick, got {latency_ticks!r}")
+        if isinstance(max_gain, bool) or not isinstance(max_gain, (int, float)) or not (math.isfinite(max_gain) and max_gain > 0):
+            raise ConfigError(f"max_gain must be a finite number > 0 [Nm/rad, Nm.s/rad], got {max_gain!r}")
         self.mode = mode
         self.latency_ticks = int(latency_ticks)
         self.max_gain = float(max_gain)
         self.joint_index = np.asarray(joint_index, dtype=np.int64)
         self.n_joints = int(self.joint_index.size)
         self._diag_mask = self._make_diag_mask(self.n_joints)
-        self.rejected = 0
+        self.rejections = RejectionRecord()
+
+    @property
+    def rejected(self) -> int:
+        """How many linearizations were rejected so far."""
+        return self.rejections.count
 
     @staticmethod
     def _make_diag_mask(n: int) -> np.ndarray:
@@ -66,22 +95,31 @@ class Linearizer:
             return np.zeros_like(A_full)
         return np.where(self._diag_mask, A_full, 0.0)
 
-    def build(self, x_k: np.ndarray, tau_k: np.ndarray, A_full: np.ndarray, state_tick: int) -> list[BoardLaw]:
-        """Validate, form A and b, split per board. Raises LinearizationRejected."""
+    def problem(self, x_k: np.ndarray, tau_k: np.ndarray, A_full: np.ndarray) -> str | None:
+        """Why (x_k, τ_k, A) cannot become a law, or None."""
         n = self.n_joints
-        x_k = np.asarray(x_k, dtype=float)
-        tau_k = np.asarray(tau_k, dtype=float)
-        A_full = np.asarray(A_full, dtype=float)
-        problem = None
         if x_k.shape != (2 * n,) or tau_k.shape != (n,) or A_full.shape != (n, 2 * n):
-            problem = f"expected x ({2 * n},), tau ({n},), A ({n}, {2 * n}); got {x_k.shape}, {tau_k.shape}, {A_full.shape}"
-        elif not (np.all(np.isfinite(x_k)) and np.all(np.isfinite(tau_k)) and np.all(np.isfinite(A_full))):
-            problem = "controller output holds NaN or inf"
-        elif np.max(np.abs(A_full)) > self.max_gain:
-            problem = f"|A| reaches {np.max(np.abs(A_full)):.3g}, above the sanity bound {self.max_gain:.3g}"
+            return f"expected x ({2 * n},), tau ({n},), A ({n}, {2 * n}); got {x_k.shape}, {tau_k.shape}, {A_full.shape}"
+        if not (np.all(np.isfinite(x_k)) and np.all(np.isfinite(tau_k)) and np.all(np.isfinite(A_full))):
+            return "controller output holds NaN or inf"
+        if np.max(np.abs(A_full)) > self.max_gain:
+            return f"|A| reaches {np.max(np.abs(A_full)):.3g}, above the sanity bound {self.max_gain:.3g}"
+        return None
+
+    def build(self, x_k: np.ndarray, tau_k: np.ndarray, A_full: np.ndarray, state_tick: int) -> list[BoardLaw]:
+        """Validate, form A and b, split per board. Raises LinearizationRejected (counted, reason kept)."""
+        try:
+            x_k = np.asarray(x_k, dtype=float)
+            tau_k = np.asarray(tau_k, dtype=float)
+            A_full = np.asarray(A_full, dtype=float)
+        except (TypeError, ValueError) as exc:
+            problem = f"controller output is not numeric arrays: {exc}"
+        else:
+            problem = self.problem(x_k, tau_k, A_full)
         if problem is not None:
-            self.rejected += 1
-            raise LinearizationRejected(f"linearization at tick {state_tick} rejected: {problem}")
+            message = f"linearization at tick {state_tick} rejected: {problem}"
+            self.rejections = self.rejections.added(message)
+            raise LinearizationRejected(message)
         A = self.feedback_matrix(A_full)
         b = tau_k - A @ x_k  # b = τ_k − A·x_k
         apply_tick = int(state_tick) + self.latency_ticks

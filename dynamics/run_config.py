@@ -7,6 +7,7 @@ import math
 
 from vhfi.boards.config import FirmwareConfig
 
+from .controllers.plugin import is_user_controller, load_controller_class
 from .errors import ConfigError
 from .linearizer import MODES
 from .parameters import HOST_LINK_LATENCY_TICKS, RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ, SafetyParams
@@ -21,7 +22,7 @@ KD_RULES = ("paper", "critical")
 class RunConfig:
     """Everything that decides a trajectory. Two equal configs give equal bits."""
 
-    controller: str = "id"
+    controller: str = "id"  # "id", "rl", or a user's "package.module:Class" (controllers/plugin.py)
     kp: float = 500.0  # [1/s^2]
     kd_rule: str = "paper"  # Kd = sqrt(2 Kp) as in the paper, or "critical": 2 sqrt(Kp)
     mode: str = "interp"
@@ -43,8 +44,11 @@ class RunConfig:
     policy_path: str | None = None  # controller "rl": a folder written by `vhfi train rl`
 
     def __post_init__(self) -> None:
-        if self.controller not in CONTROLLERS:
-            raise ConfigError(f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
+        if is_user_controller(self.controller):
+            load_controller_class(self.controller)  # a bad name or class fails here, not at the first tick
+        elif self.controller not in CONTROLLERS:
+            raise ConfigError(f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}, "
+                              "or a user controller 'package.module:Class'")  # fmt: skip
         if not (isinstance(self.kp, (int, float)) and math.isfinite(self.kp) and self.kp > 0):
             raise ConfigError(f"kp must be a finite number > 0 [1/s^2], got {self.kp!r}")
         if self.kd_rule not in KD_RULES:

@@ -98,6 +98,7 @@ def main(ctx: NodeContext) -> int:
                 try:
                     laws = lin.build(msg.x, msg.tau_nm, msg.A, msg.state_tick)
                 except LinearizationRejected as exc:
+                    # Counted by lin; no law goes out, and the boards' law watchdog decides (as in-process).
                     log.warning("%s", exc)
                     return
                 if not armed:
@@ -140,7 +141,7 @@ def main(ctx: NodeContext) -> int:
                 arm_all(False, 0)
         sub.undeclare()
         ctx.write_result({"rearms": rearms, "linearization_transit_us_p50": float(np.median(transit_us)) if transit_us else None,
-                          "laws_sent": laws_sent, "rejected_linearizations": lin.rejected, "rejected": inbox.rejected})
+                          "laws_sent": laws_sent, **lin.rejections.as_dict(), "rejected": inbox.rejected})
         sub_state.undeclare()
         token.undeclare()
     ctx.raise_callback_error()

@@ -174,8 +174,10 @@ def test_kd_rules() -> None:
     assert InverseDynamicsController(200.0, kd_rule="paper").kd == pytest.approx(20.0)
     critical = InverseDynamicsController(200.0, kd_rule="critical").kd
     assert critical == pytest.approx(2.0 * math.sqrt(200.0))
-    assert critical**2 - 4.0 * 200.0 == pytest.approx(0.0, abs=1e-9)  # double root of s^2 + kd s + kp
-    assert kd_from_rule(50.0, "paper") < kd_from_rule(50.0, "critical")  # the paper's rule is underdamped
+    # Damping ratio of the task error e'' + Kd e' + Kp e = 0: zeta = Kd / (2 sqrt(Kp)), whatever Kp.
+    for kp in (50.0, 1000.0):
+        assert kd_from_rule(kp, "critical") / (2.0 * math.sqrt(kp)) == pytest.approx(1.0)
+        assert kd_from_rule(kp, "paper") / (2.0 * math.sqrt(kp)) == pytest.approx(math.sqrt(0.5))  # underdamped
 
 
 # -- reference --------------------------------------------------------------------

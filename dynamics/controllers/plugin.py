@@ -1,0 +1,63 @@
+"""A user's controller, named "package.module:Class" in RunConfig.controller.
+
+The class is imported when the RunConfig is built (a bad name fails there, not at
+the first tick) and constructed as ``Class(cfg)`` by make_controller, in-process
+and in the fleet's controller node alike. The instance must fit TorqueController:
+``name``, ``rate_hz`` equal to cfg.controller_rate_hz, and ``evaluate(t_s, x) ->
+(τ, A)``. What it returns is the linearizer's to validate, like any controller's.
+"""
+
+from __future__ import annotations
+
+import importlib
+import re
+
+from ..errors import ConfigError
+from .base import TorqueController
+
+# package.module:Class, each part a Python identifier.
+_REFERENCE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*")
+API = "name (str), rate_hz (float) and evaluate(t_s, x) -> (tau (n,), A (n, 2n))"
+
+
+def is_user_controller(name: str) -> bool:
+    """True for a "package.module:Class" name (the built-in ones have no colon)."""
+    return isinstance(name, str) and ":" in name
+
+
+def load_controller_class(reference: str) -> type:
+    """Import the class a "package.module:Class" name points to; ConfigError says what is wrong."""
+    if not (isinstance(reference, str) and _REFERENCE.fullmatch(reference)):
+        raise ConfigError(f"controller {reference!r}: a user controller is named 'package.module:Class'")
+    module_name, class_name = reference.split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # noqa: BLE001 - any failure to import is the user's to fix, named here
+        raise ConfigError(f"controller {reference!r}: cannot import module {module_name!r}: "
+                          f"{type(exc).__name__}: {exc} (is its folder on PYTHONPATH?)") from exc  # fmt: skip
+    cls = getattr(module, class_name, None)
+    if not isinstance(cls, type):
+        raise ConfigError(f"controller {reference!r}: module {module_name!r} has no class {class_name!r}")
+    if not callable(getattr(cls, "evaluate", None)):
+        raise ConfigError(f"controller {reference!r}: class {class_name} has no evaluate method; "
+                          f"a controller needs {API}")  # fmt: skip
+    return cls
+
+
+def make_user_controller(cfg) -> TorqueController:
+    """``Class(cfg)`` for cfg.controller = "package.module:Class", checked against the TorqueController API."""
+    cls = load_controller_class(cfg.controller)
+    try:
+        controller = cls(cfg)
+    except ConfigError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a constructor's failure, named with the class
+        raise ConfigError(f"controller {cfg.controller!r}: {cls.__name__}(cfg) failed: {type(exc).__name__}: {exc}") from exc
+    if not isinstance(controller, TorqueController) or not isinstance(controller.name, str):
+        raise ConfigError(f"controller {cfg.controller!r}: {cls.__name__}(cfg) does not fit the controller API; "
+                          f"it needs {API}")  # fmt: skip
+    if controller.rate_hz != cfg.controller_rate_hz:
+        # The fleet schedules evaluations from the RunConfig, the in-process executor from the controller.
+        raise ConfigError(f"controller {cfg.controller!r}: rate_hz is {controller.rate_hz!r} but the run's "
+                          f"controller_rate_hz is {cfg.controller_rate_hz!r}; they must be equal")  # fmt: skip
+    return controller
