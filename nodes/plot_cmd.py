@@ -4,48 +4,50 @@ from __future__ import annotations
 
 import json
 import pathlib
+from typing import NamedTuple
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
 
 from vhfi.dynamics.parameters import TICK_S
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.dynamics.run_plots import MODE_CODES, RunLog, write_run_figures
 from vhfi.schema.errors import VhfiError
 
+from .monitor.recording_reader import ReadStatus, iter_recorded_messages
+
 
 class PlotError(VhfiError):
     """The recording cannot be plotted; the message says why and what was expected."""
 
 
-def read_recording(path: pathlib.Path) -> tuple[dict[int, dict[int, dict]], dict | None]:
-    """BoardState contents by tick and board, and the fleet's run.json (if recorded)."""
+class Recording(NamedTuple):
+    states: dict[int, dict[int, dict]]  # BoardState contents by tick and board
+    config: dict | None  # the fleet's run.json, if the monitor got it
+    complete: bool  # False: the file was cut short (read up to the cut)
+    messages: int  # every message read, of any kind
+
+
+def read_recording(path: pathlib.Path) -> Recording:
+    """The BoardStates and run.json of a recording, finalized or cut short."""
     if not path.is_file():
         raise PlotError(f"{path}: no such file; expected an MCAP recording from `vhfi monitor --record`")
     states: dict[int, dict[int, dict]] = {}
-    config = None
+    status = ReadStatus()
     try:
         with open(path, "rb") as fh:
-            reader = make_reader(fh)
-            for _schema, channel, message in reader.iter_messages():
-                if channel.metadata.get("kind") != "board_state":
-                    continue
-                msg = json.loads(message.data)
-                states.setdefault(int(msg["tick"]), {})[int(msg["board_id"])] = msg
-            fh.seek(0)
-            try:
-                for record in make_reader(fh).iter_metadata():
-                    if record.name == "vhfi.run":
-                        config = {k: _maybe_json(v) for k, v in record.metadata.items()}
-            except (McapError, EOFError, ValueError):
-                config = None  # a truncated file has no summary: plot without the reference
-    except (McapError, EOFError, ValueError, KeyError, TypeError, OSError) as exc:
+            for message in iter_recorded_messages(fh, status):
+                if message.kind == "board_state":
+                    msg = json.loads(message.data)
+                    states.setdefault(int(msg["tick"]), {})[int(msg["board_id"])] = msg
+    except (McapError, ValueError, KeyError, TypeError, OSError) as exc:
         raise PlotError(f"{path}: not a readable MCAP recording ({type(exc).__name__}: {exc}); expected a file "
                         "written by `vhfi monitor --record` (a recording cut short is read up to the cut)") from None  # fmt: skip
     except Exception as exc:  # noqa: BLE001 - the mcap reader raises struct/lz4/zstd errors on corrupt bytes
         raise PlotError(f"{path}: corrupt MCAP data ({type(exc).__name__}: {exc})") from None
-    return states, config
+    run = status.metadata.get("vhfi.run")
+    config = {k: _maybe_json(v) for k, v in run.items()} if run is not None else None
+    return Recording(states, config, status.complete, status.messages)
 
 
 def _maybe_json(value: str):
@@ -79,7 +81,7 @@ def cmd_plot(args) -> int:
     from vhfi.dynamics.reference import CircleReference
 
     path = pathlib.Path(args.mcap_file)
-    states, config = read_recording(path)
+    states, config, complete, messages = read_recording(path)
     reference = None
     title = path.stem
     if config is not None:
@@ -89,6 +91,8 @@ def cmd_plot(args) -> int:
         title = f"{config.get('fleet', path.stem)}, {config.get('clock', '')}, Kp {run.get('kp', '?')}, {run.get('mode', '?')}"
     paths = write_run_figures(run_log_from_states(states, reference, title), pathlib.Path(args.out))
     console = Console(stderr=True)
+    if not complete:
+        console.print(f"[yellow]the recording was cut short (no summary): read its {messages} messages up to the cut")
     if reference is None:
         console.print("[yellow]no fleet configuration in the recording: foot figures skipped")
     for p in paths:

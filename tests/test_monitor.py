@@ -1,7 +1,8 @@
-"""The monitor: JSON wire form, MCAP recording, seq gaps, read-only session, plots, and a live late join."""
+"""The monitor: JSON wire form, MCAP recording (and a cut one), seq gaps, read-only session, plots, a live late join."""
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import os
@@ -9,20 +10,27 @@ import signal
 import subprocess
 import sys
 import time
+import types
 
 import numpy as np
 import pytest
+import zenoh
 from mcap.reader import make_reader
 
 from vhfi.nodes.monitor.jsonwire import WireRejected, json_schema, wire_to_json_dict
 from vhfi.nodes.monitor.monitor import Monitor
 from vhfi.nodes.monitor.readonly import ReadOnlySession, ReadOnlyViolation
-from vhfi.nodes.monitor.recorder import McapRecorder
+from vhfi.nodes.monitor.recorder import FLUSH_PERIOD_S, McapRecorder, stream_of
+from vhfi.nodes.monitor.recording_reader import ReadStatus, iter_recorded_messages
+from vhfi.nodes.monitor.seqgaps import EPOCH_JUMP, SeqTracker
 from vhfi.nodes.plot_cmd import PlotError, read_recording
-from vhfi.schema import BoardState, FeedbackLaw, decode, encode
+from vhfi.nodes.zenoh_config import make_config
+from vhfi.schema import (BoardState, FeedbackLaw, board_arm_key, board_health_key, board_law_key, board_state_key,
+                         decode, encode, fleet_config_key, health_key, linearization_key, liveliness_key,
+                         telemetry_key)  # fmt: skip
 from vhfi.schema.messages import MESSAGE_TYPES
 
-from .fleet_helpers import FleetRun, processes_mentioning, write_fleet
+from .fleet_helpers import FleetRun, leftovers, next_port, write_fleet
 
 Q = np.array([0.1, -0.2])
 
@@ -56,23 +64,45 @@ def test_each_kind_has_a_json_schema_naming_every_field():
         assert set(schema["required"]) == fields and set(schema["properties"]) == fields, cls
 
 
-@pytest.mark.parametrize("payload,reason", [
-    (b"\xc1garbage", "malformed"),
-    (b"\x93\x01\x02\x03", "malformed"),
-    (None, "version"),
-    ("kind", "unknown_kind"),
-])  # fmt: skip
-def test_bad_payloads_are_rejected_with_a_reason(payload, reason):
+def _packed(edit):
     import msgpack
 
     good = msgpack.unpackb(encode(board_state(0, 1, 40)), raw=False)
-    if payload is None:
-        payload = msgpack.packb({**good, "version": 99}, use_bin_type=True)
-    elif payload == "kind":
-        payload = msgpack.packb({**good, "kind": "nope"}, use_bin_type=True)
+    return msgpack.packb(edit(good), use_bin_type=True)
+
+
+BAD_PAYLOADS = {
+    "not msgpack": (lambda: b"\xc1garbage", "malformed"),
+    "not a map": (lambda: b"\x93\x01\x02\x03", "malformed"),
+    "another version": (lambda: _packed(lambda m: {**m, "version": 99}), "version"),
+    "unknown kind": (lambda: _packed(lambda m: {**m, "kind": "nope"}), "unknown_kind"),
+    "a field missing": (lambda: _packed(lambda m: {k: v for k, v in m.items() if k != "tick"}), "malformed"),
+    "an extra field": (lambda: _packed(lambda m: {**m, "extra": 1}), "malformed"),
+    "seq not an int": (lambda: _packed(lambda m: {**m, "seq": "7"}), "malformed"),
+    "tick negative": (lambda: _packed(lambda m: {**m, "tick": -1}), "malformed"),
+    "array bytes cut": (lambda: _packed(lambda m: {**m, "q_rad": {**m["q_rad"], "data": m["q_rad"]["data"][:-3]}}),
+                        "malformed"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", sorted(BAD_PAYLOADS))
+def test_bad_payloads_are_rejected_with_a_reason(case):
+    payload, reason = BAD_PAYLOADS[case]
     with pytest.raises(WireRejected) as exc:
-        wire_to_json_dict(payload)
-    assert exc.value.reason == reason
+        wire_to_json_dict(payload())
+    assert exc.value.reason == reason, exc.value
+
+
+def test_the_recorder_checks_the_envelope_not_the_values(tmp_path):
+    rec = McapRecorder(tmp_path / "r.mcap")
+    key = board_state_key("bolt", 0)
+    odd = _packed(lambda m: {**m, "mode": "no-such-mode", "law_seq": 10**12})  # a board would refuse; recorded
+    nan = encode(board_state(0, 2, 80)).replace(np.float64(Q[0] + 2e-3).tobytes(), np.float64(np.nan).tobytes())
+    assert nan != encode(board_state(0, 2, 80))
+    assert rec.record(key, odd, time.time_ns())["mode"] == "no-such-mode"
+    assert rec.record(key, nan, time.time_ns()) is None  # JSON holds no NaN: counted, not written
+    report = rec.close()
+    assert report["messages"] == 1 and report["rejected"] == {f"{key}:non_finite": 1}
 
 
 def test_recorder_writes_a_channel_per_key_with_schema_source_time_and_counts_gaps(tmp_path):
@@ -86,6 +116,7 @@ def test_recorder_writes_a_channel_per_key_with_schema_source_time_and_counts_ga
     assert rec.record("vhfi/bolt/board/0/state", b"\xc1", time.time_ns()) is None
     report = rec.close()
     assert report["seq"]["vhfi/bolt/board/0/state"]["missing"] == 3
+    assert report["missing_total"] == 3
     assert report["rejected"] == {"vhfi/bolt/board/0/state:malformed": 1}
     msgs = read_mcap(path)
     assert len(msgs) == 6
@@ -97,14 +128,131 @@ def test_recorder_writes_a_channel_per_key_with_schema_source_time_and_counts_ga
         assert obj["q_rad"] == sent[obj["seq"]].q_rad.tolist()
 
 
+# --- sequence accounting ---------------------------------------------------------------------------------------------
+
+
+def arrivals(counts: dict) -> dict:
+    return {k: counts[k] for k in ("received", "missing", "reordered", "duplicate")}
+
+
+def seq_counts(seqs, stream="s") -> dict:
+    tracker = SeqTracker()
+    for seq in seqs:
+        tracker.see(stream, seq)
+    return tracker.report()[stream]
+
+
+@pytest.mark.parametrize("seqs,expected", [
+    # the issue's case: 4 arrives late (fills its gap), 6 twice (one duplicate, received once)
+    ((1, 2, 3, 5, 4, 6, 6), dict(received=6, missing=0, reordered=1, duplicate=1, first_seq=1, last_seq=6)),
+    ((1, 2, 5, 3), dict(received=4, missing=1, reordered=1, duplicate=0, first_seq=1, last_seq=5)),  # 4 never came
+    ((10, 12, 11, 11, 15), dict(received=4, missing=2, reordered=1, duplicate=1, first_seq=10, last_seq=15)),
+    ((1, 2, 2, 2, 3), dict(received=3, missing=0, reordered=0, duplicate=2, first_seq=1, last_seq=3)),
+    ((7, 5, 6), dict(received=3, missing=0, reordered=2, duplicate=0, first_seq=5, last_seq=7)),  # joined on a late one
+    ((7, 4), dict(received=2, missing=2, reordered=1, duplicate=0, first_seq=4, last_seq=7)),  # 5, 6 never came
+    ((3, 9, 9, 3), dict(received=2, missing=5, reordered=0, duplicate=2, first_seq=3, last_seq=9)),
+])  # fmt: skip
+def test_seq_counts_reordering_and_duplicates(seqs, expected):
+    counts = seq_counts(seqs)
+    assert {k: counts[k] for k in expected} == expected, counts
+    assert counts["restarts"] == 0 and counts["received"] + counts["missing"] == counts["span"]
+
+
+def test_seq_counts_match_a_brute_force_count_on_shuffled_lossy_streams():
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        kept = [s for s in range(1000, 1300) if rng.random() > 0.1]  # 10 % lost
+        dup = rng.choice(kept, size=15)
+        seqs = np.array(kept + list(dup))
+        order = np.argsort(np.arange(len(seqs)) + rng.normal(0, 8, size=len(seqs)))  # local reordering
+        seqs = [int(s) for s in seqs[order]]
+        distinct = set(seqs)
+        expected_reordered, top, seen = 0, None, set()
+        for s in seqs:
+            if s not in seen and top is not None and s < top:
+                expected_reordered += 1
+            seen.add(s)
+            top = s if top is None else max(top, s)
+        counts = seq_counts(seqs)
+        assert counts["received"] == len(distinct)
+        assert counts["duplicate"] == len(seqs) - len(distinct)
+        assert counts["missing"] == max(seqs) - min(seqs) + 1 - len(distinct)
+        assert counts["reordered"] == expected_reordered
+        assert (counts["first_seq"], counts["last_seq"], counts["restarts"]) == (min(seqs), max(seqs), 0)
+
+
+def test_seq_streams_are_counted_per_sender():
+    tracker = SeqTracker()
+    law = {"kind": "feedback_law", "sender": "linearizer"}
+    arm = {"kind": "arm_command", "sender": "linearizer"}
+    other = {"kind": "feedback_law", "sender": "linearizer-b"}
+    # laws and arm commands of one sender share its counter; another sender's seqs are its own
+    for key, msg, seq in [(board_law_key("bolt", 0), law, 1), (board_arm_key("bolt", 1), arm, 2),
+                          (board_law_key("bolt", 0), other, 1), (board_law_key("bolt", 2), law, 4),
+                          (board_law_key("bolt", 1), other, 2), (board_law_key("bolt", 1), law, 3),
+                          (board_law_key("bolt", 2), other, 2)]:  # fmt: skip
+        tracker.see(stream_of(key, msg), seq)
+    report = tracker.report()
+    assert set(report) == {"sender:linearizer", "sender:linearizer-b"}
+    assert arrivals(report["sender:linearizer"]) == {"received": 4, "missing": 0, "reordered": 1, "duplicate": 0}
+    assert arrivals(report["sender:linearizer-b"]) == {"received": 2, "missing": 0, "reordered": 0, "duplicate": 1}
+    # BoardState and Linearization are per key; Health and Telemetry are not tracked
+    state_key = board_state_key("bolt", 1)
+    assert stream_of(state_key, {"kind": "board_state", "sender": "board1"}) == state_key
+    assert stream_of(board_health_key("bolt", 1), {"kind": "health", "sender": "board1"}) is None
+
+
+def test_a_restarted_sender_starts_a_new_epoch_not_a_gap():
+    # Seqs start at wall-clock µs (nodes/runtime.first_seq): a restart 0.5 s later jumps ~500 000 ahead.
+    first = 1_700_000_000_000_000
+    before = [first + i for i in range(100) if i != 40]  # one lost before the restart
+    after = [first + 500_000 + i for i in range(20)]
+    counts = seq_counts(before + after)
+    assert counts["restarts"] == 1
+    assert counts["missing"] == 1  # the lost one stays missing; the jump itself is not counted
+    assert counts["received"] == 119 and counts["span"] == 120
+    assert (counts["first_seq"], counts["last_seq"]) == (after[0], after[-1])
+    # a jump of EPOCH_JUMP is still a gap; one more is a restart
+    assert seq_counts([1, 1 + EPOCH_JUMP])["missing"] == EPOCH_JUMP - 1
+    assert seq_counts([1, 2 + EPOCH_JUMP])["restarts"] == 1
+    # backwards (a sender restarted with a lower seq, e.g. the clock stepped back): also a new epoch
+    back = seq_counts([50_000, 50_001, 3, 4])
+    assert (back["restarts"], back["missing"], back["duplicate"], back["first_seq"]) == (1, 0, 0, 3)
+
+
+def test_a_gap_older_than_the_epoch_jump_is_final():
+    # What the tracker does with an arrival more than EPOCH_JUMP late: it cannot tell it from a restart.
+    seqs = [1, 3, 3 + EPOCH_JUMP // 2, 3 + EPOCH_JUMP, 3 + EPOCH_JUMP + EPOCH_JUMP // 2]
+    counts = seq_counts(seqs)
+    assert counts["missing"] == counts["span"] - len(seqs) and counts["restarts"] == 0
+    late = seq_counts(seqs + [2])
+    assert late["restarts"] == 1 and late["missing"] == counts["missing"]  # 2 stays missing in the old epoch
+
+
+def test_recorder_reports_the_reordered_and_duplicate_counts(tmp_path):
+    rec = McapRecorder(tmp_path / "r.mcap")
+    key = board_state_key("bolt", 0)
+    for seq in (1, 2, 3, 5, 4, 6, 6):
+        rec.record(key, encode(board_state(0, seq, 40 * seq)), time.time_ns())
+    report = rec.close()
+    assert report["missing_total"] == 0
+    assert arrivals(report["seq"][key]) == {"received": 6, "missing": 0, "reordered": 1, "duplicate": 1}
+    assert report["messages"] == 7  # the file keeps every arrival, the duplicate too
+
+
+# --- the session: read-only, and subscribed to everything the fleet publishes ----------------------------------------
+
+
 class RecordingSession:
-    """A stand-in Zenoh session that notes every call the monitor makes."""
+    """A stand-in Zenoh session that notes every call the monitor makes, and keeps the handlers it is given."""
 
     def __init__(self):
         self.calls = []
+        self.handlers = {}
 
     def declare_subscriber(self, key, handler):
         self.calls.append(("declare_subscriber", key))
+        self.handlers[("data", key)] = handler
         return _Undeclarable()
 
     def liveliness(self):
@@ -112,7 +260,8 @@ class RecordingSession:
 
         class Liveliness:
             def declare_subscriber(self, key, handler, history=False):
-                session.calls.append(("liveliness.declare_subscriber", key))
+                session.calls.append(("liveliness.declare_subscriber", key, history))
+                session.handlers[("alive", key)] = handler
                 return _Undeclarable()
 
         return Liveliness()
@@ -131,18 +280,249 @@ class _Undeclarable:
         pass
 
 
-def test_the_monitor_cannot_command_anything(tmp_path):
+def fleet_keys(robot: str = "bolt", n_boards: int = 3) -> list[str]:
+    """Every key a running fleet publishes on (schema/keys.py)."""
+    keys = [linearization_key(robot), telemetry_key(robot, "linearizer", 0)]
+    for b in range(n_boards):
+        keys += [make(robot, b) for make in (board_state_key, board_law_key, board_arm_key, board_health_key)]
+    for kind in ("plant", "controller", "linearizer", "monitor"):
+        keys += [health_key(robot, kind, 0), telemetry_key(robot, kind, 0)]
+    return keys
+
+
+def test_the_monitor_subscribes_to_every_fleet_key_and_cannot_command_anything(tmp_path):
     raw = RecordingSession()
     session = ReadOnlySession(raw)
     mon = Monitor(session, record=str(tmp_path / "x.mcap"))
-    mon.close()
+    data = [c[1] for c in raw.calls if c[0] == "declare_subscriber"]
+    alive = [c for c in raw.calls if c[0] == "liveliness.declare_subscriber"]
+    assert data and alive, raw.calls  # it subscribed at all
+    assert ("get", fleet_config_key("bolt")) in raw.calls
+    for key in fleet_keys():
+        assert any(zenoh.KeyExpr(p).includes(zenoh.KeyExpr(key)) for p in data), f"{key} not subscribed: {data}"
+    for node in ("board/0", "plant/0", "controller/0", "linearizer/0"):
+        kind, nid = node.split("/")
+        token = liveliness_key("bolt", kind, nid)
+        assert any(zenoh.KeyExpr(c[1]).includes(zenoh.KeyExpr(token)) and c[2] for c in alive), (token, alive)
+    # The handlers it gave Zenoh feed the view: a sample and a token arrive, and the monitor handles both.
+    payload = types.SimpleNamespace(to_bytes=lambda: encode(board_state(1, 3, 120)))
+    sample = types.SimpleNamespace(key_expr=board_state_key("bolt", 1), payload=payload)
+    token = types.SimpleNamespace(key_expr=liveliness_key("bolt", "plant", 0), kind=zenoh.SampleKind.PUT)
+    for (what, _key), handler in raw.handlers.items():
+        handler(sample if what == "data" else token)
+    handled = 0
+    while n := mon.pump(0.0):  # a zero budget handles at least one arrival per call
+        handled += n
+    assert handled == 2
+    assert mon.view.messages == 1 and mon.view.boards[1]["tick"] == 120 and mon.view.nodes["plant0"].alive
+    report = mon.close()
+    assert report["recording"]["messages"] == 1
     kinds = {c[0] for c in raw.calls}
-    assert kinds <= {"declare_subscriber", "liveliness.declare_subscriber", "get"}, raw.calls
+    assert kinds == {"declare_subscriber", "liveliness.declare_subscriber", "get"}, raw.calls
     for write in ("declare_publisher", "put", "delete", "declare_queryable"):
         with pytest.raises(ReadOnlyViolation):
             getattr(session, write)("vhfi/bolt/board/0/law")
     with pytest.raises(ReadOnlyViolation):
         session.liveliness().declare_token("vhfi/bolt/monitor/0/alive")
+
+
+# --- the view and the dashboard -------------------------------------------------------------------------------------
+
+
+def feed(view, msg, key, now_ns):
+    view.add(key, wire_to_json_dict(encode(msg)), now_ns)
+
+
+def home_states(tick: int, modes=("armed", "armed", "armed")) -> list[BoardState]:
+    from vhfi.dynamics.robot import Q_HOME_RAD
+
+    return [BoardState(sender=f"board{b}", seq=tick, tick=tick, board_id=b, joint_index=(b, b + 3),
+                       q_rad=Q_HOME_RAD[[b, b + 3]], v_rad_s=np.zeros(2), tau_nm=np.array([0.5 * b, -0.25]),
+                       mode=modes[b], safe_reason="law_timeout" if modes[b] == "safe" else "", law_seq=1)
+            for b in range(3)]  # fmt: skip
+
+
+def table_rows(table) -> list[list[str]]:
+    """A rich table as text cells, row by row (the first line of each row)."""
+    from rich.console import Console
+
+    console = Console(record=True, width=400, color_system=None)
+    console.print(table)
+    rows = []
+    for line in console.export_text().splitlines():
+        if line.startswith("│") or line.startswith("┃"):
+            rows.append([c.strip() for c in line.strip("│┃").split("│" if line.startswith("│") else "┃")])
+    return rows
+
+
+def test_the_dashboard_shows_modes_rejections_ring_latencies_rates_and_liveliness():
+    from vhfi.nodes.monitor.dashboard import render
+    from vhfi.nodes.monitor.view import FleetView
+    from vhfi.schema import Health, Linearization
+
+    view = FleetView()
+    t0 = 1_000_000_000_000
+    for msg in home_states(400, modes=("armed", "armed", "safe")):
+        feed(view, msg, board_state_key("bolt", msg.board_id), t0)
+    counters = {"law_stale_seq": 2, "arm_malformed": 1, "firmware_limit": 3, "law_waits_given_up": 50,
+                "laws_applied": 99, "ring_stale_ticks": 2, "latency_p50_us": 1100, "latency_p99_us": 2300}
+    feed(view, Health(sender="board0", seq=1, tick=400, node="board0", status="ok", counters=counters),
+         board_health_key("bolt", 0), t0)  # fmt: skip
+    feed(view, Health(sender="board1", seq=1, tick=400, node="board1", status="ok",
+                      counters={"ring_stale_ticks": 2, "latency_p50_us": 900, "latency_p99_us": 4100}),
+         board_health_key("bolt", 1), t0)  # fmt: skip
+    x, A = np.zeros(12), np.zeros((6, 12))
+    for i in range(600):  # 600 linearizations in the last 1.2 s, at 500 Hz, each 150 µs of compute
+        tick = 80 * i
+        lin = Linearization(sender="controller", seq=i + 1, tick=tick, state_tick=tick, x=x, tau_nm=np.zeros(6), A=A,
+                            controller="id", compute_us=150.0, wall_ns=t0 + i * 2_000_000)  # fmt: skip
+        feed(view, lin, linearization_key("bolt"), t0 + i * 2_000_000)
+        law = FeedbackLaw(sender="linearizer", seq=i + 1, tick=tick, board_id=0, A_rows=A[:2], b_nm=np.zeros(2),
+                          apply_tick=tick + 40, state_tick=tick, mode="interp",
+                          wall_ns=lin.wall_ns + 300_000)  # fmt: skip
+        feed(view, law, board_law_key("bolt", 0), t0 + i * 2_000_000 + 300_000)
+    view.liveliness(liveliness_key("bolt", "plant", 0), alive=True)
+    view.liveliness(liveliness_key("bolt", "controller", 0), alive=False)
+    now = t0 + 1_200_000_000
+    nodes, boards, path = render(view, now).renderables
+    by_node = {r[0]: r for r in table_rows(nodes)}
+    assert by_node["plant0"][1] == "yes" and by_node["controller0"][1] == "gone" and by_node["board2"][1] == "?"
+    assert "linearization 300" in by_node["controller0"][2]  # 600 arrivals in the 2 s window
+    assert "law 300" in by_node["linearizer0"][2] and "law in 300" in by_node["board0"][2]
+    by_board = {r[0]: r for r in table_rows(boards)}
+    # board, mode, latched, tick, rejected (law_*, arm_*, firmware_* but not law_waits_given_up), ring, latency
+    assert by_board["0"][1:7] == ["armed", "–", "400", "6", "2", "1100 / 2300"], by_board["0"]
+    assert by_board["1"][1:7] == ["armed", "–", "400", "0", "2", "900 / 4100"], by_board["1"]
+    assert by_board["2"][1:7] == ["safe", "law_timeout", "400", "0", "–", "–"], by_board["2"]
+    figures = {r[0]: r[1] for r in table_rows(path)}
+    assert figures["controller rate"] == "300 Hz"
+    assert figures["controller compute p50 / p99"] == "150 / 150 µs"
+    assert figures["linearizer latency p50 / p99"] == "300 / 300 µs"
+    assert figures["end to end (state → law active), worst board p99"] == "4100 µs"
+    assert figures["messages / undecodable"] == "1205 / 0"
+
+
+class CountingTracker:
+    """A foot tracker that counts its calls (the forward kinematics the view must not run per message)."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self, t_s, q_rad):
+        self.calls += 1
+        return 0.0
+
+
+def test_the_view_runs_forward_kinematics_once_per_redraw_not_per_message():
+    from vhfi.nodes.monitor.view import FleetView
+
+    tracker = CountingTracker()
+    view = FleetView(foot_tracker=tracker)
+    for tick in range(40, 4040, 40):
+        for msg in home_states(tick):
+            feed(view, msg, board_state_key("bolt", msg.board_id), tick)
+    assert tracker.calls == 0 and view.newest_full[0] == 4000
+    view.sample_for_display()
+    assert tracker.calls == 1 and len(view.torque_history[0]) == 1
+
+
+def test_the_foot_error_is_the_distance_to_the_reference_at_the_state_tick():
+    from vhfi.dynamics.parameters import TICK_S
+    from vhfi.nodes.monitor.view import FleetView, FootTracker
+
+    view = FleetView(foot_tracker=FootTracker({"radius_m": 0.04, "frequency_hz": 1.0}))
+    for tick, expected_mm in ((0, 0.0), (round(0.25 / TICK_S), 40.0 * np.sqrt(2))):  # home foot vs p*(t)
+        for msg in home_states(tick):
+            feed(view, msg, board_state_key("bolt", msg.board_id), 1)
+        view.sample_for_display()
+        assert view.foot_error_mm == pytest.approx(expected_mm, abs=1e-6), tick
+
+
+def test_plot_uses_only_the_ticks_every_board_reported():
+    from vhfi.nodes.plot_cmd import run_log_from_states
+
+    states = {}
+    for tick in (40, 80, 120):
+        for msg in home_states(tick):
+            if not (tick == 80 and msg.board_id == 2):  # board 2's state of tick 80 lost
+                states.setdefault(tick, {})[msg.board_id] = wire_to_json_dict(encode(msg))
+    log = run_log_from_states(states, None, "t")
+    assert list(np.round(log.t_s / 25e-6).astype(int)) == [40, 120]
+    assert np.array_equal(log.tau_nm[:, [2, 5]], [[1.0, -0.25], [1.0, -0.25]])  # board 2: its own rows
+    assert log.source == "board estimates"
+
+
+def test_the_monitor_joins_as_a_client_and_says_where_it_could_not_connect(monkeypatch):
+    from vhfi.nodes.monitor import monitor as monitor_module
+
+    opened = []
+    monkeypatch.setattr(monitor_module.zenoh, "open", lambda conf: opened.append(conf) or RecordingSession())
+    monitor_module.open_monitor_session(["tcp/10.0.0.5:7447"])
+    assert json.loads(opened[0].get_json("mode")) == "client"  # no peer mesh: the router forwards to it
+    assert json.loads(opened[0].get_json("connect/endpoints")) == ["tcp/10.0.0.5:7447"]
+
+    def refuse(conf):
+        raise zenoh.ZError("connection refused")
+
+    monkeypatch.setattr(monitor_module.zenoh, "open", refuse)
+    with pytest.raises(monitor_module.MonitorError, match="tcp/10.0.0.5:7447.*--connect"):
+        monitor_module.open_monitor_session(["tcp/10.0.0.5:7447"])
+
+
+def test_a_monitor_started_late_is_told_which_nodes_are_alive(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{next_port()}"
+    fleet = zenoh.open(make_config("peer", listen=[endpoint]))
+    try:
+        token = fleet.liveliness().declare_token(liveliness_key("bolt", "plant", 0))
+        session = ReadOnlySession(zenoh.open(make_config("client", connect=[endpoint])))
+        try:
+            mon = Monitor(session)  # after the token: only liveliness history can tell it
+            wait_for(lambda: mon.pump(0.05) >= 0 and "plant0" in mon.view.nodes and mon.view.nodes["plant0"].alive,
+                     30, "the late monitor seeing the plant alive")  # fmt: skip
+            token.undeclare()
+            wait_for(lambda: mon.pump(0.05) >= 0 and mon.view.nodes["plant0"].alive is False, 30,
+                     "the monitor seeing the plant gone")  # fmt: skip
+            mon.close()
+        finally:
+            session.close()
+    finally:
+        fleet.close()
+
+
+def test_monitor_without_a_terminal_prints_its_report_and_saves_a_screenshot(tmp_path, capsys):
+    import threading
+
+    from vhfi.nodes.cli import build_parser
+    from vhfi.nodes.monitor.cli_cmd import cmd_monitor
+
+    endpoint = f"tcp/127.0.0.1:{next_port()}"
+    fleet = zenoh.open(make_config("peer", listen=[endpoint]))
+    stop = threading.Event()
+    try:
+        boards = StatePublisher(fleet)
+
+        def publish():
+            while not stop.is_set():
+                boards.round()
+                time.sleep(0.002)  # pacing the stand-in boards, not a wait
+
+        publisher = threading.Thread(target=publish, daemon=True)
+        publisher.start()
+        args = build_parser().parse_args(["monitor", "--connect", endpoint, "--record", str(tmp_path / "m.mcap"),
+                                          "--duration", "3", "--screenshot", str(tmp_path / "d.png")])  # fmt: skip
+        assert cmd_monitor(args) == 0
+    finally:
+        stop.set()
+        fleet.close()
+    report = json.loads(capsys.readouterr().out)  # not a terminal: the report on stdout, as JSON
+    rec = report["recording"]
+    assert rec["messages"] == report["messages"] > 0 and rec["missing_total"] == 0, report
+    msgs, status = recorded(tmp_path / "m.mcap")
+    assert status.complete and len(msgs) == rec["messages"]
+    assert (tmp_path / "d.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# --- plots, and a recording cut short -------------------------------------------------------------------------------
 
 
 def test_plot_rejects_corrupt_and_missing_files_with_clear_errors(tmp_path):
@@ -157,28 +537,71 @@ def test_plot_rejects_corrupt_and_missing_files_with_clear_errors(tmp_path):
     assert out.returncode == 2 and "vhfi: error:" in out.stderr and "Traceback" not in out.stderr, out.stderr
 
 
-def test_plot_of_a_truncated_recording_reads_up_to_the_cut_or_says_why(tmp_path):
-    path = tmp_path / "r.mcap"
-    rec = McapRecorder(path)
-    for seq in range(1, 400):
+def recorded(path) -> tuple[list, ReadStatus]:
+    """Every message of a recording, finalized or cut, read front to back, and what the reading found."""
+    status = ReadStatus()
+    with open(path, "rb") as fh:
+        return list(iter_recorded_messages(fh, status)), status
+
+
+def write_board_states(path, rounds: int) -> tuple[list[int], list[bytes]]:
+    """A 3-board recording flushed after every message: the file's size once each message is complete, and the
+    JSON of each message, in order."""
+    rec = McapRecorder(path, metadata={"fleet": "cut", "run": {"kp": 1000.0}})
+    ends, datas = [], []
+    for seq in range(1, rounds + 1):
         for b in range(3):
-            rec.record(f"vhfi/bolt/board/{b}/state", encode(board_state(b, seq, 40 * seq)), time.time_ns())
+            msg = rec.record(board_state_key("bolt", b), encode(board_state(b, seq, 40 * seq)), time.time_ns())
+            rec.flush()
+            ends.append(path.stat().st_size)
+            datas.append(json.dumps(msg).encode())
     rec.close()
+    return ends, datas
+
+
+def test_a_recording_cut_anywhere_reads_every_message_complete_before_the_cut(tmp_path):
+    path = tmp_path / "r.mcap"
+    ends, datas = write_board_states(path, 40)
+    whole = path.read_bytes()
+    header_end = ends[0] - 1  # inside the first message (header, metadata, schema, channel before it)
+    cuts = sorted({header_end, ends[0], ends[0] + 1, ends[7] - 1, ends[7], ends[7] + 5, (ends[30] + ends[31]) // 2,
+                   ends[-1], ends[-1] + 1, len(whole) - 8, len(whole) - 1})  # fmt: skip
+    cut_path = tmp_path / "cut.mcap"
+    for cut in cuts:
+        cut_path.write_bytes(whole[:cut])
+        msgs, status = recorded(cut_path)
+        n_complete = sum(end <= cut for end in ends)
+        assert len(msgs) == n_complete == status.messages, cut
+        assert [json.loads(m.data) for m in msgs] == [json.loads(d) for d in datas[:n_complete]], cut
+        assert not status.complete, cut
+        assert status.metadata["vhfi.run"]["fleet"] == "cut"  # written at the start: a cut file keeps it
+        rec = read_recording(cut_path)
+        assert rec.messages == n_complete and not rec.complete
+        assert sum(len(s) for s in rec.states.values()) == n_complete and rec.config["run"] == {"kp": 1000.0}
+    msgs, status = recorded(path)
+    assert status.complete and len(msgs) == len(datas)
+    for cut in (4, 8, 20):  # inside the magic or the header: not a recording at all
+        cut_path.write_bytes(whole[:cut])
+        with pytest.raises(PlotError, match="MCAP"):
+            read_recording(cut_path)
+
+
+def test_vhfi_plot_draws_a_cut_recording_and_says_it_was_cut(tmp_path):
+    path = tmp_path / "r.mcap"
+    ends, _ = write_board_states(path, 300)
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
-    try:
-        states, _ = read_recording(cut)
-    except PlotError as exc:
-        assert "MCAP" in str(exc)
-    else:
-        assert 0 < len(states) < 399
+    cut.write_bytes(path.read_bytes()[: (ends[449] + ends[450]) // 2])  # 150 complete rounds and a torn record
     out = subprocess.run([sys.executable, "-m", "vhfi.nodes.cli", "plot", str(cut), "--out", str(tmp_path / "o")],
-                         capture_output=True, text=True)  # fmt: skip
-    assert "Traceback" not in out.stderr, out.stderr
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "cut short" in out.stderr and "450 messages" in out.stderr, out.stderr
+    assert sorted(p.name for p in (tmp_path / "o").glob("*.png")) == [
+        "board_states.png", "foot_trajectory.png", "joint_velocities.png", "torques.png", "tracking_error.png"]
 
 
 @pytest.fixture
 def fleet_run(tmp_path):
+    """Fleet runs that are always cleaned up; the leftovers check is the test's, before this cleanup."""
     runs = []
 
     def start(**kw) -> FleetRun:
@@ -190,17 +613,38 @@ def fleet_run(tmp_path):
     yield start
     for run in runs:
         run.close()
-        time.sleep(0.2)
-        assert not processes_mentioning(str(run.run_dir)), "processes left behind"
+
+
+def wait_for(condition, timeout_s: float, what: str, poll_s: float = 0.05):
+    """Poll condition() until it returns something truthy; fail naming what did not happen."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} did not happen within {timeout_s} s")
+        time.sleep(poll_s)
+
+
+def states_per_board(path) -> collections.Counter:
+    """BoardStates on disk per key, in a recording that is still being written."""
+    if not path.is_file() or path.stat().st_size == 0:
+        return collections.Counter()
+    try:
+        msgs, _ = recorded(path)
+    except Exception:  # noqa: BLE001 - the header may not be on disk yet
+        return collections.Counter()
+    return collections.Counter(m.topic for m in msgs if m.kind == "board_state")
 
 
 def test_a_late_monitor_records_the_fleet_at_full_rate(fleet_run, tmp_path):
-    import zenoh
-
-    from vhfi.nodes.zenoh_config import make_config
-
     run = fleet_run(clock="realtime", duration=9.0, name="monitored")
     run.wait_started()
+    # While the fleet runs, the leftovers check finds its nodes: it is able to fail.
+    running = leftovers(run.run_dir, sessions={run.proc.pid})
+    assert {"plant", "board0", "board1", "board2", "controller", "linearizer"} <= {
+        p.cmdline.rsplit("--node ", 1)[-1].strip() for p in running}, running
     endpoint = run.endpoint
     # An independent subscriber keeps the raw bytes the boards published, to compare with the file.
     raw = {}
@@ -208,14 +652,17 @@ def test_a_late_monitor_records_the_fleet_at_full_rate(fleet_run, tmp_path):
     probe_sub = probe.declare_subscriber("vhfi/bolt/board/*/state",
                                          lambda s: raw.setdefault((str(s.key_expr), decode(s.payload.to_bytes()).seq),
                                                                   s.payload.to_bytes()))  # fmt: skip
-    time.sleep(1.0)
+    wait_for(lambda: {k for k, _ in list(raw)} == {board_state_key("bolt", b) for b in range(3)}, 60,
+             "the probe receiving every board's state")  # fmt: skip
     record = tmp_path / "late.mcap"
     report_path = tmp_path / "monitor.json"
     mon = subprocess.Popen([sys.executable, "-m", "vhfi.nodes.cli", "monitor", "--connect", endpoint, "--record",
                             str(record), "--json", str(report_path), "--no-dashboard"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
-        time.sleep(6.5)  # its imports, then at least 5 s of recording
+        # the recording (flushed as it goes) holds 1000 states of every board: over 1 s of the fleet's 1 kHz
+        wait_for(lambda: len(c := states_per_board(record)) == 3 and min(c.values()) >= 1000, 120,
+                 "1000 recorded states per board", poll_s=0.5)  # fmt: skip
         mon.send_signal(signal.SIGTERM)  # the file must come out finalized
         _, err = mon.communicate(timeout=60)
     finally:
@@ -227,14 +674,14 @@ def test_a_late_monitor_records_the_fleet_at_full_rate(fleet_run, tmp_path):
         assert make_reader(fh).get_summary() is not None, "SIGTERM left the recording without its summary"
     probe_sub.undeclare()
     probe.close()
-    run.wait()
+    run.wait()  # the launcher exits by itself; what it left is noted before any cleanup
+    assert run.leftovers == [], run.leftovers
     report = json.loads(report_path.read_text())
     seq = report["recording"]["seq"]
     for b in range(3):
-        s = seq[f"vhfi/bolt/board/{b}/state"]
-        published = s["last_seq"] - s["first_seq"] + 1
-        assert published > 500, s  # about 5 s of 1 kHz states, however slow the fleet ran
-        assert s["received"] / published >= 0.999, s
+        s = seq[board_state_key("bolt", b)]
+        assert s["span"] >= 1000 and s["restarts"] == 0, s
+        assert s["received"] / s["span"] >= 0.999 and s["duplicate"] == 0, s
     last_time: dict[str, int] = {}
     compared = 0
     for _schema, channel, message in read_mcap(record):
@@ -251,10 +698,95 @@ def test_a_late_monitor_records_the_fleet_at_full_rate(fleet_run, tmp_path):
     assert compared > 1000, compared
 
 
+class StatePublisher:
+    """The test's own boards: BoardStates of 3 boards per round, each round's publish wall time noted."""
+
+    def __init__(self, session):
+        self.pubs = [session.declare_publisher(board_state_key("bolt", b)) for b in range(3)]
+        self.sent: dict[int, list[bytes]] = {}
+        self.wall_ns: dict[int, int] = {}
+
+    def round(self) -> int:
+        seq = len(self.sent) + 1
+        self.wall_ns[seq] = time.time_ns()
+        self.sent[seq] = [encode(board_state(b, seq, 40 * seq)) for b in range(3)]
+        for pub, payload in zip(self.pubs, self.sent[seq]):
+            pub.put(payload)
+        return seq
+
+
+def test_a_monitor_killed_mid_run_leaves_a_recording_read_up_to_the_kill(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{next_port()}"
+    record = tmp_path / "killed.mcap"
+    session = zenoh.open(make_config("peer", listen=[endpoint]))
+    mon = None
+    try:
+        boards = StatePublisher(session)
+        t_start_ns = time.time_ns()
+        mon = subprocess.Popen([sys.executable, "-m", "vhfi.nodes.cli", "monitor", "--connect", endpoint, "--record",
+                                str(record), "--no-dashboard"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)  # fmt: skip
+
+        def publish_until(done, what, timeout_s):
+            deadline = time.monotonic() + timeout_s
+            while not done():
+                for _ in range(50):
+                    boards.round()
+                    time.sleep(0.001)  # ~1 kHz per board, as a fleet's BoardStates (pacing, not a wait)
+                assert mon.poll() is None, mon.stderr.read().decode()
+                assert time.monotonic() < deadline, f"{what} did not happen within {timeout_s} s"
+
+        publish_until(lambda: states_per_board(record), "the monitor recording a first state", 180)
+        # Idle: a short burst, then nothing. The recording must reach the file on time with no traffic behind it.
+        burst_end = [boards.round() for _ in range(3)][-1]
+        wait_for(lambda: max((json.loads(m.data)["seq"] for m in recorded(record)[0]), default=0) >= burst_end, 30,
+                 "the idle monitor flushing its last messages")  # fmt: skip
+        # Then traffic again, until more than a second of it is on disk, and a SIGKILL in the middle of it.
+        def one_second_on_disk():
+            msgs, _ = recorded(record)
+            return msgs and msgs[-1].log_time_ns - msgs[0].log_time_ns > 1_000_000_000 and len(msgs)
+
+        on_disk = []
+        publish_until(lambda: on_disk.append(one_second_on_disk()) or on_disk[-1], "a second on disk", 120)
+        os.kill(mon.pid, signal.SIGKILL)
+        t_kill_ns = time.time_ns()
+        assert mon.wait(timeout=30) == -signal.SIGKILL
+        published = len(boards.sent)
+    finally:
+        if mon is not None and mon.poll() is None:
+            mon.kill()
+            mon.wait()
+        session.close()
+    msgs, status = recorded(record)
+    assert not status.complete, "the kill left a finalized file: the cut was not tested"
+    assert len(msgs) >= on_disk[-1] > 0  # what was on disk before the kill stays readable
+    by_board = collections.defaultdict(list)
+    for m in msgs:
+        obj = json.loads(m.data)
+        by_board[m.topic].append(obj["seq"])
+        assert decode(boards.sent[obj["seq"]][obj["board_id"]]).q_rad.tolist() == obj["q_rad"]  # whole, exact
+        assert t_start_ns <= m.log_time_ns <= t_kill_ns
+    assert set(by_board) == {board_state_key("bolt", b) for b in range(3)}
+    for key, seqs in by_board.items():
+        # the file is a prefix of what the monitor handled: every seq from its first to its last, once, in order
+        assert seqs == list(range(seqs[0], seqs[-1] + 1)), key
+        assert seqs[-1] <= published
+    span_s = (msgs[-1].log_time_ns - msgs[0].log_time_ns) / 1e9
+    ran_s = (t_kill_ns - t_start_ns) / 1e9
+    assert 1.0 < span_s < ran_s
+    # what the kill lost: the flush period, plus what the monitor had not yet handled (its queue, under load)
+    last_seq = max(s[-1] for s in by_board.values())
+    lost_s = (t_kill_ns - boards.wall_ns[last_seq]) / 1e9
+    print(f"killed after {ran_s:.1f} s: {len(msgs)} messages over {span_s:.2f} s on disk; the last "
+          f"{published - last_seq} rounds ({lost_s:.2f} s) lost")  # fmt: skip
+    assert lost_s < FLUSH_PERIOD_S + 2.0, lost_s
+
+
 def test_fleet_up_record_runs_a_monitor_node_and_plot_draws_its_file(fleet_run, tmp_path):
     record = tmp_path / "fleet.mcap"
     run = fleet_run(clock="lockstep", duration=0.5, name="recorded", extra=("--record", str(record)))
-    summary = run.wait()
+    summary = run.wait()  # the launcher exits by itself; what it left is noted before any cleanup
+    assert run.leftovers == [], run.leftovers
     assert summary["completed"], summary["events"]
     rec = summary["recording"]
     assert rec["missing_total"] == 0 and rec["messages"] > 1500, rec

@@ -88,7 +88,13 @@ class Monitor:
         self.arrivals.put((ALIVE if sample.kind == zenoh.SampleKind.PUT else GONE, str(sample.key_expr), b"", 0))
 
     def pump(self, budget_s: float) -> int:
-        """Handle arrivals for at most budget_s; returns how many."""
+        """Handle arrivals for at most budget_s; returns how many. The recording is flushed on time even when idle."""
+        n = self._handle_arrivals(budget_s)
+        if self.recorder is not None:
+            self.recorder.flush_if_due()
+        return n
+
+    def _handle_arrivals(self, budget_s: float) -> int:
         deadline = time.monotonic() + budget_s
         n = 0
         while True:

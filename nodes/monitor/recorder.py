@@ -2,7 +2,15 @@
 
 log_time is when the monitor received the sample; publish_time is the
 sender's wall_ns (the source timestamp). Sequence gaps are counted per
-stream: a stream is what one sender numbers consecutively.
+stream: a stream is what one sender numbers consecutively (seqgaps.py).
+
+The file survives a kill: messages are written unchunked, each a complete
+record as it arrives, and handed to the OS at least every FLUSH_PERIOD_S, so a
+monitor killed mid-run (SIGKILL, a crash) leaves a file whose messages up to
+the cut a stream reader reads (plot_cmd.read_recording). What a kill loses is
+what the process still held: up to FLUSH_PERIOD_S of written messages, the
+arrivals not yet handled, and the summary and index that close() writes. There
+is no fsync: a machine crash may lose what the OS had not yet written.
 """
 
 from __future__ import annotations
@@ -10,46 +18,22 @@ from __future__ import annotations
 import collections
 import json
 import pathlib
+import time
 
 from mcap.writer import CompressionType, Writer
 
 from vhfi.schema.codec import KINDS
 
 from .jsonwire import WireRejected, json_bytes, json_schema, wire_to_json_dict
+from .seqgaps import SeqTracker
+
+FLUSH_PERIOD_S = 0.2  # the most recorded time a kill can lose (plus the arrivals not yet handled)
 
 # Kinds whose seq a sender advances by one per message: each key a stream of
 # its own, or, for the linearizer (laws and arm commands share one counter),
 # each sender. Health and Telemetry borrow their sender's counter: untracked.
 PER_KEY_STREAMS = ("board_state", "linearization")
 PER_SENDER_STREAMS = ("feedback_law", "arm_command")
-
-
-class SeqTracker:
-    """Sequence gaps per stream, from the first message seen (a late joiner owes nothing before that)."""
-
-    def __init__(self):
-        self.last: dict[str, int] = {}
-        self.first: dict[str, int] = {}
-        self.count: collections.Counter = collections.Counter()
-        self.gaps: collections.Counter = collections.Counter()
-        self.out_of_order: collections.Counter = collections.Counter()
-
-    def see(self, stream: str, seq: int) -> None:
-        self.count[stream] += 1
-        last = self.last.get(stream)
-        if last is None:
-            self.first[stream] = seq
-        elif seq <= last:
-            self.out_of_order[stream] += 1
-            return
-        elif seq > last + 1:
-            self.gaps[stream] += seq - last - 1
-        self.last[stream] = seq
-
-    def report(self) -> dict:
-        return {s: {"received": self.count[s], "first_seq": self.first[s], "last_seq": self.last[s],
-                    "missing": self.gaps[s], "out_of_order": self.out_of_order[s]}
-                for s in sorted(self.last)}  # fmt: skip
 
 
 def stream_of(key: str, msg: dict) -> str | None:
@@ -62,13 +46,15 @@ def stream_of(key: str, msg: dict) -> str | None:
 
 
 class McapRecorder:
-    """Write decoded messages to an MCAP file; close() finalizes it (summary, index)."""
+    """Write decoded messages to an MCAP file, readable up to a cut; close() finalizes it (summary, index)."""
 
     def __init__(self, path: str | pathlib.Path, metadata: dict | None = None):
         self.path = pathlib.Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, "wb")
-        self._writer = Writer(self._fh, compression=CompressionType.NONE)
+        # Unchunked: a chunk reaches the file only when complete, so a kill would lose the whole open chunk.
+        self._writer = Writer(self._fh, compression=CompressionType.NONE, use_chunking=False)
+        self._flushed_at = time.monotonic()
         self._writer.start(profile="", library="vhfi")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -110,7 +96,17 @@ class McapRecorder:
         if stream is not None:
             self.seq.see(stream, int(msg["seq"]))
         self.written += 1
+        self.flush_if_due()
         return msg
+
+    def flush_if_due(self) -> None:
+        """Hand what was written to the OS if FLUSH_PERIOD_S has passed; call it also when no message comes."""
+        if not self.closed and time.monotonic() - self._flushed_at >= FLUSH_PERIOD_S:
+            self.flush()
+
+    def flush(self) -> None:
+        self._fh.flush()
+        self._flushed_at = time.monotonic()
 
     def close(self) -> dict:
         """Finalize (idempotent); returns the recording's report."""
@@ -120,5 +116,5 @@ class McapRecorder:
             self._fh.close()
             self.closed = True
         return {"path": str(self.path), "messages": self.written, "channels": len(self._channels),
-                "seq": self.seq.report(), "missing_total": sum(self.seq.gaps.values()),
+                "seq": self.seq.report(), "missing_total": self.seq.missing_total(),
                 "rejected": dict(self.rejected)}  # fmt: skip
