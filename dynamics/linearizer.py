@@ -38,19 +38,59 @@ class BoardLaw:
 
 @dataclasses.dataclass(frozen=True)
 class RejectionRecord:
-    """How many linearizations were rejected, and why the first and the last one were."""
+    """How many linearizations were rejected, and why the first and the last one were (with their state ticks)."""
 
     count: int = 0
+    first_tick: int = -1
     first_reason: str = ""
+    last_tick: int = -1
     last_reason: str = ""
 
-    def added(self, reason: str) -> "RejectionRecord":
-        return RejectionRecord(self.count + 1, self.first_reason or reason, reason)
+    def added(self, state_tick: int, problem: str) -> "RejectionRecord":
+        reason = f"linearization at tick {state_tick} rejected: {problem}"
+        if self.count == 0:
+            return RejectionRecord(1, int(state_tick), reason, int(state_tick), reason)
+        return RejectionRecord(self.count + 1, self.first_tick, self.first_reason, int(state_tick), reason)
+
+    def merged(self, other: "RejectionRecord") -> "RejectionRecord":
+        """Both records as one, first and last by state tick (the fleet counts in two nodes)."""
+        if other.count == 0 or self.count == 0:
+            return other if self.count == 0 else self
+        first = self if self.first_tick <= other.first_tick else other
+        last = self if self.last_tick >= other.last_tick else other
+        return RejectionRecord(self.count + other.count, first.first_tick, first.first_reason, last.last_tick,
+                               last.last_reason)  # fmt: skip
 
     def as_dict(self) -> dict:
-        """The keys a run's JSON record and the fleet's summary carry."""
+        """The keys a run's JSON record, the fleet nodes' results and the fleet's summary carry."""
         return {"rejected_linearizations": self.count, "first_rejection": self.first_reason,
-                "last_rejection": self.last_reason}  # fmt: skip
+                "first_rejection_tick": self.first_tick, "last_rejection": self.last_reason,
+                "last_rejection_tick": self.last_tick}  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RejectionRecord":
+        """Inverse of as_dict; a dict without the keys (a node that did not report) is no rejection."""
+        if not d.get("rejected_linearizations"):
+            return cls()
+        return cls(int(d["rejected_linearizations"]), int(d["first_rejection_tick"]), str(d["first_rejection"]),
+                   int(d["last_rejection_tick"]), str(d["last_rejection"]))  # fmt: skip
+
+
+def output_problem(x_k, tau_k, A_full, n_joints: int) -> str | None:
+    """Why a controller output is not (x (2n,), τ (n,), A (n, 2n)) of finite numbers, or None.
+
+    The wire cannot carry such an output either: the fleet's controller node checks this before sending.
+    """
+    try:
+        x_k, tau_k, A_full = (np.asarray(a, dtype=float) for a in (x_k, tau_k, A_full))
+    except (TypeError, ValueError) as exc:
+        return f"controller output is not numeric arrays: {exc}"
+    n = n_joints
+    if x_k.shape != (2 * n,) or tau_k.shape != (n,) or A_full.shape != (n, 2 * n):
+        return f"expected x ({2 * n},), tau ({n},), A ({n}, {2 * n}); got {x_k.shape}, {tau_k.shape}, {A_full.shape}"
+    if not (np.all(np.isfinite(x_k)) and np.all(np.isfinite(tau_k)) and np.all(np.isfinite(A_full))):
+        return "controller output holds NaN or inf"
+    return None
 
 
 class LinearizationRejected(ConfigError):
@@ -95,31 +135,22 @@ class Linearizer:
             return np.zeros_like(A_full)
         return np.where(self._diag_mask, A_full, 0.0)
 
-    def problem(self, x_k: np.ndarray, tau_k: np.ndarray, A_full: np.ndarray) -> str | None:
+    def problem(self, x_k, tau_k, A_full) -> str | None:
         """Why (x_k, τ_k, A) cannot become a law, or None."""
-        n = self.n_joints
-        if x_k.shape != (2 * n,) or tau_k.shape != (n,) or A_full.shape != (n, 2 * n):
-            return f"expected x ({2 * n},), tau ({n},), A ({n}, {2 * n}); got {x_k.shape}, {tau_k.shape}, {A_full.shape}"
-        if not (np.all(np.isfinite(x_k)) and np.all(np.isfinite(tau_k)) and np.all(np.isfinite(A_full))):
-            return "controller output holds NaN or inf"
-        if np.max(np.abs(A_full)) > self.max_gain:
-            return f"|A| reaches {np.max(np.abs(A_full)):.3g}, above the sanity bound {self.max_gain:.3g}"
-        return None
+        problem = output_problem(x_k, tau_k, A_full, self.n_joints)
+        if problem is None and np.max(np.abs(A_full)) > self.max_gain:
+            problem = f"|A| reaches {np.max(np.abs(A_full)):.3g}, above the sanity bound {self.max_gain:.3g}"
+        return problem
 
     def build(self, x_k: np.ndarray, tau_k: np.ndarray, A_full: np.ndarray, state_tick: int) -> list[BoardLaw]:
         """Validate, form A and b, split per board. Raises LinearizationRejected (counted, reason kept)."""
-        try:
-            x_k = np.asarray(x_k, dtype=float)
-            tau_k = np.asarray(tau_k, dtype=float)
-            A_full = np.asarray(A_full, dtype=float)
-        except (TypeError, ValueError) as exc:
-            problem = f"controller output is not numeric arrays: {exc}"
-        else:
-            problem = self.problem(x_k, tau_k, A_full)
+        problem = self.problem(x_k, tau_k, A_full)
         if problem is not None:
-            message = f"linearization at tick {state_tick} rejected: {problem}"
-            self.rejections = self.rejections.added(message)
-            raise LinearizationRejected(message)
+            self.rejections = self.rejections.added(state_tick, problem)
+            raise LinearizationRejected(self.rejections.last_reason)
+        x_k = np.asarray(x_k, dtype=float)
+        tau_k = np.asarray(tau_k, dtype=float)
+        A_full = np.asarray(A_full, dtype=float)
         A = self.feedback_matrix(A_full)
         b = tau_k - A @ x_k  # b = τ_k − A·x_k
         apply_tick = int(state_tick) + self.latency_ticks

@@ -11,6 +11,7 @@ import msgpack
 import numpy as np
 
 from vhfi.dynamics.executor import make_controller
+from vhfi.dynamics.linearizer import RejectionRecord, output_problem
 from vhfi.dynamics.parameters import TICK_S
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import BoardState, Inbox, Linearization, encode, linearization_key, liveliness_key, topic_pattern
@@ -52,6 +53,7 @@ class ControllerLoop:
         self.seq, self.evaluated, self.compute_us, self.transit_us = first_seq(), 0, [], []
         self.cpu = {"decode": 0.0, "evaluate": 0.0}
         self.last_tick = -1
+        self.rejections = RejectionRecord()  # outputs the wire cannot carry (NaN, shape): never sent
         self.lock = threading.Lock()
         self.running = False  # set at the go: before it, states are dropped unread
 
@@ -90,11 +92,17 @@ class ControllerLoop:
         dt_us = (time.perf_counter() - t0) * 1e6
         self.cpu["evaluate"] += time.thread_time() - c2
         self.compute_us.append(dt_us)
+        self.evaluated += 1
+        self.last_tick = k
+        problem = output_problem(x, tau, A, N_JOINTS)
+        if problem is not None:
+            # The linearizer would reject it (in-process it does): counted here, no law, the boards' watchdog decides.
+            self.rejections = self.rejections.added(k, problem)
+            log.warning("%s", self.rejections.last_reason)
+            return
         self.pub.put(encode(Linearization(sender="controller", seq=self.seq, tick=k, state_tick=k, x=x, tau_nm=tau,
                                           A=A, controller=self.cfg.controller, compute_us=dt_us)))  # fmt: skip
         self.seq += 1
-        self.evaluated += 1
-        self.last_tick = k
 
     def result(self) -> dict:
         with self.lock:
@@ -102,7 +110,7 @@ class ControllerLoop:
                     "compute_us_p50": float(np.median(self.compute_us)) if self.compute_us else None,
                     "callback_cpu_s": dict(self.cpu),
                     "state_transit_us_p50": float(np.median(self.transit_us)) if self.transit_us else None,
-                    "rejected": self.inbox.rejected}  # fmt: skip
+                    **self.rejections.as_dict(), "rejected": self.inbox.rejected}  # fmt: skip
 
 
 def main(ctx: NodeContext) -> int:

@@ -127,7 +127,7 @@ def test_bad_max_gain_is_a_config_error(max_gain):
 def test_rejections_are_counted_with_first_and_last_reason():
     x, tau, A = controller_output()
     lin = Linearizer(BOARD_MAP, "interp", 40)
-    assert lin.rejections == RejectionRecord(0, "", "")
+    assert lin.rejections == RejectionRecord()
     bad = [(np.full(12, np.nan), tau, A, "NaN or inf"), (x, tau, np.ones((6, 11)), r"expected x \(12,\)"),
            (x, tau, A * 1e5, "above the sanity bound"), (x, [[1.0], [1.0, 2.0]], A, "not numeric arrays")]  # fmt: skip
     for tick, (x_bad, tau_bad, A_bad, reason) in enumerate(bad):
@@ -138,8 +138,19 @@ def test_rejections_are_counted_with_first_and_last_reason():
     assert rec.count == lin.rejected == 4
     assert rec.first_reason == "linearization at tick 0 rejected: controller output holds NaN or inf"
     assert rec.last_reason.startswith("linearization at tick 240 rejected: controller output is not numeric arrays")
-    assert rec.as_dict() == {"rejected_linearizations": 4, "first_rejection": rec.first_reason,
-                             "last_rejection": rec.last_reason}  # fmt: skip
+    assert (rec.first_tick, rec.last_tick) == (0, 240)
+    assert RejectionRecord.from_dict(rec.as_dict()) == rec
+    assert RejectionRecord.from_dict({}) == RejectionRecord()
+
+
+def test_records_of_two_counters_merge_by_state_tick():
+    # The fleet counts in two nodes (controller: what the wire cannot carry; linearizer: the rest).
+    a = RejectionRecord().added(800, "bound").added(880, "bound")
+    b = RejectionRecord().added(1600, "nan").added(4000, "nan")
+    for merged in (a.merged(b), b.merged(a)):
+        assert merged == RejectionRecord(4, 800, "linearization at tick 800 rejected: bound", 4000,
+                                         "linearization at tick 4000 rejected: nan")  # fmt: skip
+    assert a.merged(RejectionRecord()) == RejectionRecord().merged(a) == a
 
 
 def test_laws_are_read_only_copies():

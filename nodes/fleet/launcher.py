@@ -13,6 +13,7 @@ import numpy as np
 import zenoh
 from rich.console import Console
 
+from vhfi.dynamics.linearizer import RejectionRecord
 from vhfi.schema import fleet_config_key
 from vhfi.schema.errors import VhfiError
 
@@ -261,8 +262,9 @@ def summarize(rd: pathlib.Path, spec: FleetSpec, events: list[str], run_wall_s: 
         "time_dilation": plant.get("time_dilation"),
         "cpu_s": {k: v.get("cpu_s") for k, v in results.items()},
         "recording": results.get("monitor", {}).get("recording"),
-        # Linearizations the linearizer refused (no law sent for them): count, first and last reason.
-        **{f: results.get("linearizer", {}).get(f) for f in ("rejected_linearizations", "first_rejection", "last_rejection")},
+        # Linearizations refused (no law sent): by the controller (what the wire cannot carry) or the linearizer.
+        **RejectionRecord.from_dict(results.get("controller", {})).merged(
+            RejectionRecord.from_dict(results.get("linearizer", {}))).as_dict(),
         "boards": {k: {f: v.get(f) for f in ("mode", "safe_reason", "safe_tick", "laws_applied", "exit_reason", "health")}
                    for k, v in boards.items()},  # fmt: skip
         "events": events,
