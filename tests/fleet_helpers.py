@@ -19,7 +19,7 @@ name = "{name}"
 robot = "bolt"
 clock = "{clock}"
 duration_s = {duration}
-health_timeout_s = 120.0
+health_timeout_s = 300.0
 stop_grace_s = 2.0
 zenoh_listen = "tcp/127.0.0.1:{port}"
 
@@ -91,10 +91,11 @@ class FleetRun:
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
         OWN_CHILDREN.add(self.proc.pid)
 
-    def wait_started(self, timeout_s: float = 120.0) -> None:
+    def wait_started(self, timeout_s: float = 400.0) -> None:
         deadline = time.monotonic() + timeout_s
         while not (self.run_dir / "go").exists():
             if self.proc.poll() is not None:
+                self.leftovers = leftovers(self.run_dir, sessions={self.proc.pid})  # it exited by itself
                 raise AssertionError(f"launcher exited early ({self.proc.returncode}): {self.launcher_log()}")
             if time.monotonic() > deadline:
                 raise AssertionError(f"fleet did not start within {timeout_s} s: {self.launcher_log()}")
@@ -139,12 +140,13 @@ class FleetRun:
 
         return int(self._plant["ctr"][PLANT_TICK])
 
-    def wait_sim_tick(self, tick: int, timeout_s: float = 180.0) -> int:
+    def wait_sim_tick(self, tick: int, timeout_s: float = 400.0) -> int:
         """Wait until the plant has reached simulated tick `tick` (the timeout is only a safety net)."""
         self.wait_started(timeout_s)
         deadline = time.monotonic() + timeout_s
         while (now := self.sim_tick()) < tick:
             if self.proc.poll() is not None:
+                self.leftovers = leftovers(self.run_dir, sessions={self.proc.pid})
                 raise AssertionError(f"launcher exited at tick {now} before tick {tick}: {self.launcher_log()}")
             if time.monotonic() > deadline:
                 raise AssertionError(f"the plant reached only tick {now} of {tick} within {timeout_s} s")

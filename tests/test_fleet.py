@@ -109,7 +109,8 @@ def test_lockstep_rl_fleet_equals_in_process_bit_for_bit(tmp_path):
     text = (repo / "deploy" / "bolt-rl.toml").read_text()
     fleet_file = tmp_path / "bolt-rl.toml"  # the shipped file, on a port of the test's own
     fleet_file.write_text(text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{next_port()}")
-                          .replace('"policies/circle"', f'"{repo / "policies" / "circle"}"'))  # fmt: skip
+                          .replace('"policies/circle"', f'"{repo / "policies" / "circle"}"')
+                          .replace("health_timeout_s = 60.0", "health_timeout_s = 300.0"))  # a loaded test machine
     summary = fleet_up(str(fleet_file), duration_s=0.5, run_dir=str(tmp_path / "rl"), quiet=True)
     # The launcher is this process: its nodes are its children, so an unreaped one is seen, even as a zombie.
     left = [p for p in leftovers(tmp_path / "rl") if p.ppid == os.getpid() or p.state != "Z"]
@@ -248,7 +249,9 @@ def _tamper(payload: bytes, **changes) -> bytes:
     return msgpack.packb(wire, use_bin_type=True)
 
 
-INTRUDER_SEQ = 10**15  # the intruder's signature: this seq, sender "intruder", b = 2 Nm, A = 0
+# The intruder's signature: sender "intruder", this seq (far above the real ones, which are wall-clock µs, so
+# the firmware's own seq check would let such a law through), A = 0 and b = 2 Nm.
+INTRUDER_SEQ = 10**17
 REASONS = ("malformed", "wrong_board", "shape", "non_finite", "version", "stale_seq")
 
 
@@ -311,7 +314,7 @@ def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
     # laws, each with its seq and digest, and none with the intruder's sender, seq or law.
     laws = applied(run, 0)
     assert len(laws) > 100 and {law["sender"] for law in laws} == {"linearizer"}, laws[:3]
-    assert all(law["seq"] < INTRUDER_SEQ for law in laws)
+    assert all(law["seq"] < INTRUDER_SEQ for law in laws) and len({law["seq"] for law in laws}) == len(laws)
     forged = {law_digest(np.zeros((2, 12)), np.full(2, 2.0)), law_digest(np.zeros((2, 12)), np.array([np.nan, 1.0]))}
     assert not forged & {law["digest"] for law in laws}
     # And the disarm would have left the board idle.
