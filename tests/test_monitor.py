@@ -383,23 +383,27 @@ def test_the_dashboard_shows_modes_rejections_ring_latencies_rates_and_livelines
         feed(view, law, board_law_key("bolt", 0), t0 + i * 2_000_000 + 300_000)
     view.liveliness(liveliness_key("bolt", "plant", 0), alive=True)
     view.liveliness(liveliness_key("bolt", "controller", 0), alive=False)
+    view.sample_for_display()  # one redraw's torque sample per joint
     now = t0 + 1_200_000_000
     nodes, boards, path = render(view, now).renderables
     by_node = {r[0]: r for r in table_rows(nodes)}
     assert by_node["plant0"][1] == "yes" and by_node["controller0"][1] == "gone" and by_node["board2"][1] == "?"
     assert "linearization 300" in by_node["controller0"][2]  # 600 arrivals in the 2 s window
     assert "law 300" in by_node["linearizer0"][2] and "law in 300" in by_node["board0"][2]
+    assert by_node["board1"][3] == "1200 ms" and by_node["plant0"][3] == "–"  # age of the last message
     by_board = {r[0]: r for r in table_rows(boards)}
     # board, mode, latched, tick, rejected (law_*, arm_*, firmware_* but not law_waits_given_up), ring, latency
     assert by_board["0"][1:7] == ["armed", "–", "400", "6", "2", "1100 / 2300"], by_board["0"]
     assert by_board["1"][1:7] == ["armed", "–", "400", "0", "2", "900 / 4100"], by_board["1"]
     assert by_board["2"][1:7] == ["safe", "law_timeout", "400", "0", "–", "–"], by_board["2"]
+    assert by_board["1"][7].split()[1:] == ["▅", "+0.500"], by_board["1"]  # its first joint: sparkline, torque
     figures = {r[0]: r[1] for r in table_rows(path)}
     assert figures["controller rate"] == "300 Hz"
     assert figures["controller compute p50 / p99"] == "150 / 150 µs"
     assert figures["linearizer latency p50 / p99"] == "300 / 300 µs"
     assert figures["end to end (state → law active), worst board p99"] == "4100 µs"
     assert figures["messages / undecodable"] == "1205 / 0"
+    assert figures["right-foot tracking error"] == "–"  # no reference known (its figure: the next tests)
 
 
 class CountingTracker:
@@ -489,36 +493,46 @@ def test_a_monitor_started_late_is_told_which_nodes_are_alive(tmp_path):
         fleet.close()
 
 
-def test_monitor_without_a_terminal_prints_its_report_and_saves_a_screenshot(tmp_path, capsys):
+def test_monitor_stops_on_ctrl_c_finalizes_and_prints_its_report_without_a_terminal(tmp_path, capsys):
     import threading
 
     from vhfi.nodes.cli import build_parser
     from vhfi.nodes.monitor.cli_cmd import cmd_monitor
 
     endpoint = f"tcp/127.0.0.1:{next_port()}"
+    record = tmp_path / "m.mcap"
     fleet = zenoh.open(make_config("peer", listen=[endpoint]))
     stop = threading.Event()
+    publisher = None
     try:
         boards = StatePublisher(fleet)
 
-        def publish():
+        def publish_then_interrupt():
+            interrupted = False
             while not stop.is_set():
-                boards.round()
-                time.sleep(0.002)  # pacing the stand-in boards, not a wait
+                for _ in range(20):
+                    boards.round()
+                    time.sleep(0.002)  # pacing the stand-in boards, not a wait
+                # Ctrl-C once 30 states are on disk: cmd_monitor's handler is installed by then
+                if not interrupted and sum(states_per_board(record).values()) >= 30:
+                    os.kill(os.getpid(), signal.SIGINT)
+                    interrupted = True
 
-        publisher = threading.Thread(target=publish, daemon=True)
+        publisher = threading.Thread(target=publish_then_interrupt, daemon=True)
         publisher.start()
-        args = build_parser().parse_args(["monitor", "--connect", endpoint, "--record", str(tmp_path / "m.mcap"),
-                                          "--duration", "3", "--screenshot", str(tmp_path / "d.png")])  # fmt: skip
+        args = build_parser().parse_args(["monitor", "--connect", endpoint, "--record", str(record),
+                                          "--screenshot", str(tmp_path / "d.png")])  # fmt: skip
         assert cmd_monitor(args) == 0
     finally:
         stop.set()
+        if publisher is not None:
+            publisher.join(timeout=60)  # it puts on the session: let it finish before the session closes
         fleet.close()
     report = json.loads(capsys.readouterr().out)  # not a terminal: the report on stdout, as JSON
     rec = report["recording"]
-    assert rec["messages"] == report["messages"] > 0 and rec["missing_total"] == 0, report
-    msgs, status = recorded(tmp_path / "m.mcap")
-    assert status.complete and len(msgs) == rec["messages"]
+    assert rec["messages"] == report["messages"] >= 30 and rec["missing_total"] == 0, report
+    msgs, status = recorded(record)
+    assert status.complete and len(msgs) == rec["messages"]  # finalized, with everything handled
     assert (tmp_path / "d.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -740,7 +754,8 @@ def test_a_monitor_killed_mid_run_leaves_a_recording_read_up_to_the_kill(tmp_pat
         # Idle: a short burst, then nothing. The recording must reach the file on time with no traffic behind it.
         burst_end = [boards.round() for _ in range(3)][-1]
         wait_for(lambda: max((json.loads(m.data)["seq"] for m in recorded(record)[0]), default=0) >= burst_end, 30,
-                 "the idle monitor flushing its last messages")  # fmt: skip
+                 "the idle monitor flushing its last messages", poll_s=0.01)  # fmt: skip
+        idle_flush_s = (time.time_ns() - boards.wall_ns[burst_end]) / 1e9
         # Then traffic again, until more than a second of it is on disk, and a SIGKILL in the middle of it.
         def one_second_on_disk():
             msgs, _ = recorded(record)
@@ -777,8 +792,8 @@ def test_a_monitor_killed_mid_run_leaves_a_recording_read_up_to_the_kill(tmp_pat
     # what the kill lost: the flush period, plus what the monitor had not yet handled (its queue, under load)
     last_seq = max(s[-1] for s in by_board.values())
     lost_s = (t_kill_ns - boards.wall_ns[last_seq]) / 1e9
-    print(f"killed after {ran_s:.1f} s: {len(msgs)} messages over {span_s:.2f} s on disk; the last "
-          f"{published - last_seq} rounds ({lost_s:.2f} s) lost")  # fmt: skip
+    print(f"idle burst on disk after {idle_flush_s:.2f} s; killed after {ran_s:.1f} s: {len(msgs)} messages over "
+          f"{span_s:.2f} s on disk; the last {published - last_seq} rounds ({lost_s:.2f} s) lost")  # fmt: skip
     assert lost_s < FLUSH_PERIOD_S + 2.0, lost_s
 
 
