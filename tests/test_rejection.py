@@ -221,6 +221,18 @@ def fleet_with_controller(tmp_path, monkeypatch):
         run.close()
 
 
+def test_fleet_with_a_bad_controller_name_fails_before_any_node_starts(tmp_path):
+    from vhfi.nodes.fleet.launcher import FleetRunError, fleet_up
+
+    from .fleet_helpers import write_fleet
+
+    path = write_fleet(tmp_path)
+    path.write_text(path.read_text().replace("[run]\n", '[run]\ncontroller = "tests.fakes.no_such_module:X"\n', 1))
+    with pytest.raises(FleetRunError, match=r"cannot import module 'tests\.fakes\.no_such_module'"):
+        fleet_up(str(path), run_dir=str(tmp_path / "run"), quiet=True)
+    assert not (tmp_path / "run").exists()  # refused before the run folder, the router or any node
+
+
 def test_fleet_counts_rejections_sends_no_law_and_latches_safe_like_in_process(fleet_with_controller):
     name = "HugeGainFrom800ThenNanFrom1600"
     cfg = faulty(name)
