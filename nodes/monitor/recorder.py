@@ -7,10 +7,11 @@ stream: a stream is what one sender numbers consecutively (seqgaps.py).
 The file survives a kill: messages are written unchunked, each a complete
 record as it arrives, and handed to the OS at least every FLUSH_PERIOD_S, so a
 monitor killed mid-run (SIGKILL, a crash) leaves a file whose messages up to
-the cut a stream reader reads (plot_cmd.read_recording). What a kill loses is
-what the process still held: up to FLUSH_PERIOD_S of written messages, the
-arrivals not yet handled, and the summary and index that close() writes. There
-is no fsync: a machine crash may lose what the OS had not yet written.
+the cut a stream reader reads (recording_reader.py). What a kill loses is what
+the process still held: up to FLUSH_PERIOD_S of written messages (plus one
+Monitor.pump budget when no message comes), the arrivals not yet handled, and
+the summary and index that close() writes. There is no fsync: a machine crash
+may lose what the OS had not yet written.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from vhfi.schema.codec import KINDS
 from .jsonwire import WireRejected, json_bytes, json_schema, wire_to_json_dict
 from .seqgaps import SeqTracker
 
-FLUSH_PERIOD_S = 0.2  # the most recorded time a kill can lose (plus the arrivals not yet handled)
+FLUSH_PERIOD_S = 0.2  # [s] how long written messages may wait in the process's buffer for the OS
 
 # Kinds whose seq a sender advances by one per message: each key a stream of
 # its own, or, for the linearizer (laws and arm commands share one counter),
