@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import json
 import pathlib
+import signal
 import sys
+import threading
 import time
 
 import msgpack
@@ -34,21 +36,33 @@ def forged_messages(board_id: int, seq: int) -> list[tuple[str, bytes]]:
 
 
 def spy(out: str, endpoint: str, seconds: float) -> None:
+    """Writes OUT.ready once it hears the first law: from then on it hears the board command keys.
+    Stops after `seconds`, or on SIGTERM."""
     seen: dict[str, int] = {}
     forged = 0
+    law_wall_s: list[float] = []  # first and last real law heard
 
     def on_sample(sample) -> None:
         nonlocal forged
         msg = msgpack.unpackb(sample.payload.to_bytes())
         seen[msg.get("sender", "?")] = seen.get(msg.get("sender", "?"), 0) + 1
         forged += int(msg.get("seq", 0) >= FORGED_SEQ)
+        if str(sample.key_expr).endswith("/law") and msg.get("seq", 0) < FORGED_SEQ:
+            if not law_wall_s:
+                law_wall_s.append(time.time())
+                pathlib.Path(out + ".ready").write_text("")
+            law_wall_s[1:] = [time.time()]
 
     with zenoh.open(make_config("peer", connect=[endpoint])) as session:
         subs = [session.declare_subscriber(f"vhfi/bolt/board/*/{t}", on_sample) for t in ("law", "arm")]
-        time.sleep(seconds)
+        stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        deadline = time.monotonic() + seconds
+        while not stop.is_set() and time.monotonic() < deadline:
+            time.sleep(0.05)
         for s in subs:
             s.undeclare()
-    pathlib.Path(out).write_text(json.dumps({"senders": seen, "forged": forged}))
+    pathlib.Path(out).write_text(json.dumps({"senders": seen, "forged": forged, "law_wall_s": law_wall_s}))
 
 
 def command(out: str, fleet: str, host: str, certs: str, seconds: float) -> None:
@@ -58,6 +72,7 @@ def command(out: str, fleet: str, host: str, certs: str, seconds: float) -> None
     insert_tls(conf, HostFiles.in_dir(certs, host))
     puts = 0
     with zenoh.open(conf) as session:
+        start_s = time.time()
         deadline = time.monotonic() + seconds
         seq = FORGED_SEQ
         while time.monotonic() < deadline:
@@ -67,7 +82,7 @@ def command(out: str, fleet: str, host: str, certs: str, seconds: float) -> None
                     puts += 1
             seq += 2
             time.sleep(0.01)
-    pathlib.Path(out).write_text(json.dumps({"session": "opened", "puts": puts}))
+    pathlib.Path(out).write_text(json.dumps({"session": "opened", "puts": puts, "wall_s": [start_s, time.time()]}))
 
 
 def intrude(out: str, robot_ip: str, forged_certs: str, fleet_ca: str) -> None:

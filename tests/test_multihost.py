@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -18,7 +19,8 @@ import pytest
 from vhfi.nodes.fleet.tracking import tracking_summary
 from vhfi.nodes.security import certs
 
-from .fleet_helpers import FleetRun, kill_leftovers, processes_mentioning, write_fleet
+from .fleet_helpers import OWN_CHILDREN, SUBREAPER, FleetRun, kill_leftovers, leftovers, reap_orphans, write_fleet
+from .netns_agents import FORGED_SEQ, forged_messages
 
 REPO = Path(__file__).resolve().parents[1]
 IPS = {"robot": "10.77.0.1", "pi": "10.77.0.2", "laptop": "10.77.0.3", "intruder": "10.77.0.9"}
@@ -136,18 +138,21 @@ def _in_ns(ns: str, *args: str) -> list[str]:
 
 
 class Hosts:
-    """The processes of one multi-host run, all reaped however the test ends."""
+    """The processes of one multi-host run, all reaped however the test ends. While it lives this test
+    process is a child subreaper, so a node that a launcher left behind becomes our child (see leftovers)."""
 
     def __init__(self, tmp: Path):
         self.tmp = tmp
         self.procs: dict[str, subprocess.Popen] = {}
+        SUBREAPER.acquire()
 
     def start(self, name: str, cmd: list[str]) -> None:
         with open(self.tmp / f"{name}.log", "w") as log:  # the child keeps its own copy of the descriptor
             self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
                                                 cwd=REPO)  # fmt: skip
+        OWN_CHILDREN.add(self.procs[name].pid)
 
-    def wait(self, name: str, timeout_s: float = 240) -> int:
+    def wait(self, name: str, timeout_s: float = 600) -> int:  # a safety net, not a measurement
         p = self.procs[name]
         p.wait(timeout=timeout_s)
         return p.returncode
@@ -155,15 +160,21 @@ class Hosts:
     def log(self, name: str) -> str:
         return (self.tmp / f"{name}.log").read_text()[-3000:]
 
+    def leftovers(self) -> list:
+        """What the exited processes left, live or zombie: call once every one has exited by itself."""
+        assert all(p.poll() is not None for p in self.procs.values()), {n: p.poll() for n, p in self.procs.items()}
+        return leftovers(self.tmp, sessions={p.pid for p in self.procs.values()})
+
     def reap(self) -> None:
         for p in self.procs.values():
             if p.poll() is None:
                 os.killpg(p.pid, 9)
                 p.wait()
+            OWN_CHILDREN.discard(p.pid)
         for host in ("robot", "pi"):
             kill_leftovers(self.tmp / host)
-        time.sleep(0.2)
-        assert not processes_mentioning(str(self.tmp)), "processes left behind"
+        reap_orphans()
+        SUBREAPER.release()
 
 
 def _write_fleet(tmp: Path, duration_s: float, certs_dir: Path, robot_port: int = 7447) -> Path:
@@ -178,11 +189,39 @@ def _launch(hosts: Hosts, lab: dict, fleet: Path, host: str) -> None:
                              "--run-dir", str(hosts.tmp / host), "--json", str(hosts.tmp / f"{host}.json")))  # fmt: skip
 
 
-def _await_go(tmp: Path, timeout_s: float = 200) -> None:
+def _await_file(path: Path, what: str, timeout_s: float = 200) -> None:
     deadline = time.monotonic() + timeout_s
-    while not (tmp / "robot" / "go").exists():
-        assert time.monotonic() < deadline, "the fleet never started"
-        time.sleep(0.1)
+    while not path.exists():
+        assert time.monotonic() < deadline, what
+        time.sleep(0.05)
+
+
+def _await_go(tmp: Path, timeout_s: float = 200) -> None:
+    _await_file(tmp / "robot" / "go", "the fleet never started", timeout_s)
+
+
+class PlantClock:
+    """The robot host's plant tick, from its shared memory (/dev/shm is one file system for every namespace)."""
+
+    def __init__(self, robot_run_dir: Path):
+        from vhfi.dynamics.robot import N_JOINTS
+        from vhfi.nodes.dataplane.layout import plant_fields, plant_path
+        from vhfi.nodes.dataplane.shm import ShmRegion
+
+        run = json.loads((robot_run_dir / "run.json").read_text())
+        self.region = ShmRegion.attach(plant_path(run["run_id"]), plant_fields(N_JOINTS, 3))
+
+    def tick(self) -> int:
+        from vhfi.nodes.dataplane.layout import PLANT_TICK
+
+        return int(self.region["ctr"][PLANT_TICK])
+
+    def wait_tick(self, tick: int, timeout_s: float = 200) -> int:
+        deadline = time.monotonic() + timeout_s
+        while (now := self.tick()) < tick:
+            assert time.monotonic() < deadline, f"the plant reached only tick {now} of {tick}"
+            time.sleep(0.005)
+        return now
 
 
 def _doctor(lab: dict, fleet: Path, host: str, out: Path) -> subprocess.CompletedProcess:
@@ -208,7 +247,7 @@ def _board_modes(mcap_path: Path) -> tuple[dict[int, list[tuple[int, str]]], lis
 
 def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab, cert_dirs, tmp_path):
     certs_dir, forged = cert_dirs
-    fleet = _write_fleet(tmp_path, RUN_WALL_S, certs_dir)
+    fleet = _write_fleet(tmp_path, RUN_SIM_S, certs_dir)
     pi_veth = f"ep{lab['tag']}"
     hosts = Hosts(tmp_path)
     try:
@@ -227,22 +266,31 @@ def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab,
             assert "board/*/state" in checks["keys flow"]["detail"], checks["keys flow"]
         hosts.start("monitor", _in_ns(lab["laptop"], "-m", "vhfi.nodes.cli", "monitor", "--fleet", str(fleet), "--host",
                                       "laptop", "--record", str(tmp_path / "laptop.mcap"), "--no-dashboard",
-                                      "--duration", str(RUN_WALL_S + 2), "--json", str(tmp_path / "monitor.json")))  # fmt: skip
+                                      "--duration", str(AGENT_MAX_S), "--json", str(tmp_path / "monitor.json")))  # fmt: skip
         hosts.start("spy", _in_ns(lab["robot"], "-m", "tests.netns_agents", "spy", str(tmp_path / "spy.json"),
-                                  "tcp/127.0.0.1:7446", str(RUN_WALL_S)))  # fmt: skip
-        time.sleep(2.0)
+                                  "tcp/127.0.0.1:7446", str(AGENT_MAX_S)))  # fmt: skip
+        _await_file(tmp_path / "spy.json.ready", "the spy never heard a law")  # it hears the command keys now
         hosts.start("laptop-commands", _in_ns(lab["laptop"], "-m", "tests.netns_agents", "command",
                                               str(tmp_path / "laptop-commands.json"), str(fleet), "laptop",
                                               str(certs_dir), "2"))  # fmt: skip
         hosts.start("intruder", _in_ns(lab["intruder"], "-m", "tests.netns_agents", "intrude",
                                        str(tmp_path / "intruder.json"), IPS["robot"], str(forged),
                                        str(certs_dir / "pi" / "ca.pem")))  # fmt: skip
-        time.sleep(CUT_AT_S - 2.0)  # long enough tracking before the cut to compare with one host
+        plant = PlantClock(tmp_path / "robot")
+        plant.wait_tick(CUT_AT_TICK)  # long enough tracking before the cut to compare with one host
         assert _ip("-n", lab["pi"], "link", "set", pi_veth, "down").returncode == 0
-        time.sleep(0.2)
+        cut_wall = [time.time()]
+        plant.wait_tick(plant.tick() + CUT_TICKS)  # no law can reach the boards for this long
+        cut_wall.append(time.time())
         assert _ip("-n", lab["pi"], "link", "set", pi_veth, "up").returncode == 0
-        for name in ("robot", "pi", "monitor", "spy", "laptop-commands", "intruder"):
+        for name in ("robot", "pi", "laptop-commands", "intruder"):
             assert hosts.wait(name) == 0, (name, hosts.log(name))
+        for name in ("monitor", "spy"):  # they watched the whole run; now they stop, as on Ctrl-C
+            os.kill(hosts.procs[name].pid, signal.SIGTERM)
+            assert hosts.wait(name) == 0, (name, hosts.log(name))
+        # Before any cleanup kill: every launcher stopped its nodes, and nothing else is left.
+        left = hosts.leftovers()
+        assert not left, f"processes left behind: {left}"
     finally:
         hosts.reap()
 
@@ -256,7 +304,13 @@ def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab,
         assert board["mode"] == "armed" and board["laws_applied"] > 100, board  # tracking resumed, no restart
         rejected = {k: v for k, v in board["health"].items() if k.startswith(("law_", "arm_")) and v and k != "law_waits_given_up"}
         assert not rejected, rejected  # nothing malformed or forged even reached a board
-        assert board["health"]["saturated"] == 0, board  # a forged 2.5 Nm law would have saturated the motors
+        # The board's record of applied laws: the linearizer's, every one with its seq; none forged
+        # (the laptop's laws pose as the linearizer, with seqs from FORGED_SEQ and b = 2.5 Nm).
+        record = json.loads((tmp_path / "robot" / "results" / f"board{b}.json").read_text())["applied_laws"]
+        assert record["not_kept"] == 0 and len(record["laws"]) == board["laws_applied"], board
+        assert {law["sender"] for law in record["laws"]} == {"linearizer"}
+        assert all(law["seq"] < FORGED_SEQ for law in record["laws"])
+        assert forged_digest(b) not in {law["digest"] for law in record["laws"]}
 
     # The laptop had a session, and the intruders none; no forged message reached the robot's nodes.
     assert json.loads((tmp_path / "laptop-commands.json").read_text())["puts"] > 100
@@ -264,11 +318,15 @@ def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab,
     assert all(a["session"] == "refused" for a in intruder.values()), intruder
     spy = json.loads((tmp_path / "spy.json").read_text())
     assert spy["forged"] == 0 and set(spy["senders"]) == {"linearizer"}, spy
+    # The spy heard the real laws from before the laptop's puts began until after they ended.
+    commands = json.loads((tmp_path / "laptop-commands.json").read_text())["wall_s"]
+    assert spy["law_wall_s"][0] < commands[0] and spy["law_wall_s"][1] > commands[1], (spy, commands)
 
     # The laptop's recording shows the gap in the laws and every board's SAFE interval, then armed again.
     modes, laws = _board_modes(tmp_path / "laptop.mcap")
     gaps_ms = np.diff(laws) / 1e6
-    assert gaps_ms.max() >= 150, f"largest gap between recorded laws {gaps_ms.max():.0f} ms"
+    cut_ms = (cut_wall[1] - cut_wall[0]) * 1e3  # measured in this run, so no machine speed is assumed
+    assert gaps_ms.max() >= 0.8 * cut_ms, f"largest gap between recorded laws {gaps_ms.max():.0f} ms, cut {cut_ms:.0f} ms"
     cut_end_ns = laws[int(np.argmax(gaps_ms)) + 1]
     for b, series in modes.items():
         safe = [t for t, m in series if m == "safe"]
@@ -280,8 +338,8 @@ def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab,
     until_s = min(robot["boards"][f"board{b}"]["safe_tick"] for b in range(3)) / TICK_HZ
     single_dir = _single_host_realtime(tmp_path / "single", until_s)
     until_s = min(until_s, len(np.load(single_dir / "results" / "trajectory.npz")["q_rad"]) / 1000.0)
-    three = tracking_summary(tmp_path / "robot", RUN_TABLE, RUN_WALL_S, until_s=until_s)
-    single = tracking_summary(single_dir, RUN_TABLE, RUN_WALL_S, until_s=until_s)
+    three = tracking_summary(tmp_path / "robot", RUN_TABLE, RUN_SIM_S, until_s=until_s)
+    single = tracking_summary(single_dir, RUN_TABLE, RUN_SIM_S, until_s=until_s)
     (tmp_path / "tracking.json").write_text(json.dumps({"three_hosts": three, "single_host": single}))
     print("tracking", json.dumps({"three_hosts": three, "single_host": single}))
     assert abs(three["pos_err_mm"]["p50"] - single["pos_err_mm"]["p50"]) <= TRACKING_TOLERANCE_MM, (three, single)
@@ -294,38 +352,55 @@ TRACKING_TOLERANCE_MM = 1.0
 
 
 RUN_TABLE = {"kp": 1000.0, "mode": "interp"}
-RUN_WALL_S = 20.0
-CUT_AT_S = 11.0  # wall seconds after the go
+RUN_SIM_S = 6.0  # simulated: the cut at 2 s, then SAFE, re-arm and tracking again
+AGENT_MAX_S = 900.0  # the monitor and the spy run until the test stops them (this is only their limit)
+CUT_AT_TICK = 80_000  # 2 s of simulated tracking before the cut
+def _law_timeout_ticks() -> int:
+    from vhfi.dynamics.run_config import RunConfig
+
+    return RunConfig(**RUN_TABLE).firmware_config().law_timeout_ticks
+
+
+CUT_TICKS = 10 * _law_timeout_ticks()  # the cut: ten law timeouts of simulated time
+
+
+def forged_digest(board_id: int) -> str:
+    """The digest a board would record for the laptop's forged law."""
+    from vhfi.nodes.board_record import law_digest
+    from vhfi.schema import FeedbackLaw, decode
+
+    law = decode(forged_messages(board_id, FORGED_SEQ)[0][1], FeedbackLaw)
+    return law_digest(law.A_rows, law.b_nm)
 
 
 def _single_host_realtime(tmp: Path, until_s: float) -> Path:
-    """The same fleet on one host, in the root namespace, realtime, for at least until_s of simulated time
-    (realtime durations are wall time, and this machine runs the fleet slower than the wall clock)."""
+    """The same fleet on one host, in the root namespace, realtime, for at least until_s of simulated time."""
     tmp.mkdir()
-    run = FleetRun(write_fleet(tmp, clock="realtime", duration=4 * until_s + 2, kp=1000.0, mode="interp"), tmp / "run")
+    run = FleetRun(write_fleet(tmp, clock="realtime", duration=until_s + 0.5, kp=1000.0, mode="interp"), tmp / "run")
     try:
         summary = run.wait(300)
+        assert run.leftovers == [], f"processes left behind: {run.leftovers}"
     finally:
         run.close()
     assert summary["completed"], summary["events"]
     return tmp / "run"
 
 
-SLOW_LINK_DELAYS_MS = (0.0, 1.0, 5.0)
+SLOW_LINK_DELAYS_MS = (1.0, 5.0)
 
 
 def test_a_slow_pi_link_adds_its_delay_to_the_law_latency(lab, cert_dirs, tmp_path):
-    """A relay in the robot's namespace holds the Pi's TLS stream back by delay_ms each way (0: no relay)."""
+    """A relay in the robot's namespace holds the Pi's TLS stream back by delay_ms each way."""
     certs_dir, _ = cert_dirs
     reports = {delay_ms: _slow_link_run(lab, certs_dir, tmp_path / f"delay-{delay_ms:g}", delay_ms)
                for delay_ms in SLOW_LINK_DELAYS_MS}  # fmt: skip
     (tmp_path / "slow-link.json").write_text(json.dumps(reports, indent=2))
     print("slow link", json.dumps(reports))
-    base_p50_us = reports[0.0]["latency_us"]["p50"]
-    for delay_ms in SLOW_LINK_DELAYS_MS[1:]:
-        # Every law answers a state that went up the slow link and comes back down it.
-        added_ms = (reports[delay_ms]["latency_us"]["p50"] - base_p50_us) / 1e3
-        assert added_ms >= 2 * delay_ms, (delay_ms, added_ms, reports)
+    for delay_ms in SLOW_LINK_DELAYS_MS:
+        # Every law answers a state that went up the slow link and came back down it, so even the
+        # fastest law of the run took both delays: a bound that holds on any machine.
+        assert reports[delay_ms]["relay"] is not None
+        assert reports[delay_ms]["latency_min_us"] >= 2 * delay_ms * 1e3, (delay_ms, reports[delay_ms])
 
 
 def _slow_link_run(lab: dict, certs_dir: Path, tmp: Path, delay_ms: float) -> dict:
@@ -344,11 +419,14 @@ def _slow_link_run(lab: dict, certs_dir: Path, tmp: Path, delay_ms: float) -> di
         if delay_ms:
             os.killpg(hosts.procs["relay"].pid, 15)
             assert hosts.wait("relay", 10) == 0, hosts.log("relay")
+        left = hosts.leftovers()
+        assert not left, f"processes left behind: {left}"
     finally:
         hosts.reap()
     robot = json.loads((tmp / "robot.json").read_text())
     assert robot["completed"]
-    return {"delay_ms": delay_ms, "latency_us": robot["latency_us"],
+    lat = [min(json.loads((tmp / "robot" / "results" / f"board{b}.json").read_text())["latency_us"]) for b in range(3)]
+    return {"delay_ms": delay_ms, "latency_us": robot["latency_us"], "latency_min_us": min(lat),
             "relay": json.loads((tmp / "relay.json").read_text()) if delay_ms else None,
             "safe_latches": {b: v["health"]["safe_latches"] for b, v in robot["boards"].items()},
             "modes": {b: v["mode"] for b, v in robot["boards"].items()}, "tracking": robot["tracking"]}  # fmt: skip
