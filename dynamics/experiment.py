@@ -10,7 +10,7 @@ import time
 import numpy as np
 
 from .executor import InProcessExecutor, Trajectory
-from .metrics import foot_track, highpass_rms, percentiles
+from .metrics import foot_track, percentiles, vibration_rms
 from .reference import CircleReference
 from .run_config import RunConfig
 
@@ -47,8 +47,8 @@ def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float) -> RunResult:
         "pos_err_mm": percentiles(track.pos_err_m[window] * 1000.0),
         "vel_err": percentiles(track.vel_err_m_s[window]),
         "vel_err_unit": "m/s (foot)",
-        "vibration": highpass_rms(traj.v_rad_s[window], LOG_HZ),
-        "vibration_unit": "rad/s RMS of joint velocity above 20 Hz",
+        "vibration": vibration_rms(traj.v_rad_s[window], LOG_HZ),
+        "vibration_unit": "rad/s RMS over joints of the joint velocity through a 4th-order 20 Hz Butterworth high-pass",
         "metrics_window_s": [float(traj.t_s[window][0]), float(traj.t_s[window][-1])] if window.any() else None,
         "aborted": bool(traj.aborted),
         "abort_reason": traj.abort_reason,
@@ -70,6 +70,15 @@ def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float) -> RunResult:
         foot_speed_m_s=np.linalg.norm(track.pdot_m_s, axis=1),
         trajectory=traj,
     )
+
+
+def board_safe_reasons(abort_reason: str) -> dict[int, str]:
+    """{board: why it latched SAFE} from the executor's 'board SAFE: 0=limit, 2=limit'; {} for any other abort."""
+    prefix = "board SAFE: "
+    if not abort_reason.startswith(prefix):
+        return {}
+    pairs = (part.split("=", 1) for part in abort_reason[len(prefix):].split(", "))
+    return {int(board): reason for board, reason in pairs}
 
 
 def _kd(cfg: RunConfig) -> float:

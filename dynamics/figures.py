@@ -46,7 +46,7 @@ def position_error_vs_kp(results, path: pathlib.Path) -> pathlib.Path:
     ax_vib.set_xscale("log")
     ax_vib.set_yscale("log")
     ax_vib.set_xlabel("Kp [1/s²]")
-    ax_vib.set_ylabel("joint velocity RMS above 20 Hz [rad/s]")
+    ax_vib.set_ylabel("joint velocity RMS, 20 Hz high-pass [rad/s]")
     ax_vib.set_title("Vibration (dotted: run aborted)")
     ax_vib.grid(True, which="both", alpha=0.3)
     ax_vib.legend()
@@ -73,7 +73,7 @@ def velocity_error_over_time(results, kp: float, path: pathlib.Path) -> pathlib.
 def foot_speed_over_time(results, path: pathlib.Path, title: str) -> pathlib.Path:
     """Paper Fig. 4: the right foot's velocity norm over time, one line per mode."""
     return _per_mode_over_time(results, lambda r: r.foot_speed_m_s,
-                               lambda rec: f"{rec['mode']} (vibration {rec['vibration']:.3f} rad/s)",
+                               lambda rec: f"{rec['mode']} (vibration {rec['vibration']:.2g} rad/s)",
                                "right-foot velocity norm [m/s]", title, path)  # fmt: skip
 
 

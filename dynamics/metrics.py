@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 
+from .errors import ConfigError
 from .reference import CircleReference
 from .robot import RIGHT_FOOT_FRAME, pinocchio_model
 
+# Vibration is what the joints do above 20 Hz: the 1 Hz circle and its first harmonics lie below
+# 10 Hz, the rotor–belt mode (~100 Hz) and a held law's chatter (200–500 Hz controller, aliased
+# in the 1 kHz log) above. 20 Hz sits a decade above the task, a factor of 5 below the belt mode.
 VIBRATION_CUTOFF_HZ = 20.0
 
 
@@ -59,13 +64,74 @@ def percentiles(values: np.ndarray) -> dict[str, float]:
     return {"p5": float(p5), "p50": float(p50), "p95": float(p95)}
 
 
-def highpass_rms(v_rad_s: np.ndarray, sample_hz: float, cutoff_hz: float = VIBRATION_CUTOFF_HZ) -> float:
-    """RMS over all joints of the velocity content above cutoff_hz (FFT brick-wall)."""
+class _Biquad(NamedTuple):
+    """One second-order section, y = (b0 + b1 z⁻¹ + b2 z⁻²) / (1 + a1 z⁻¹ + a2 z⁻²) · x."""
+
+    b0: float
+    b1: float
+    b2: float
+    a1: float
+    a2: float
+
+
+def _butterworth_highpass_sections(sample_hz: float, cutoff_hz: float) -> tuple[_Biquad, ...]:
+    """4th-order Butterworth high-pass as two biquads (bilinear transform, prewarped: −3 dB at cutoff_hz)."""
+    if not 0.0 < cutoff_hz < sample_hz / 2:
+        raise ConfigError(f"cutoff {cutoff_hz} Hz must lie between 0 and the Nyquist rate {sample_hz / 2} Hz")
+    K = np.tan(np.pi * cutoff_hz / sample_hz)
+    sections = []
+    for k in (1, 2):  # the analog prototype's pole pairs: Q = 1 / (2 cos((2k − 1) π / 8))
+        inv_q = 2.0 * np.cos((2 * k - 1) * np.pi / 8)
+        norm = 1.0 / (1.0 + K * inv_q + K * K)
+        sections.append(_Biquad(norm, -2.0 * norm, norm, 2.0 * (K * K - 1.0) * norm, (1.0 - K * inv_q + K * K) * norm))
+    return tuple(sections)
+
+
+def butterworth_highpass(x: np.ndarray, sample_hz: float, cutoff_hz: float = VIBRATION_CUTOFF_HZ) -> np.ndarray:
+    """x (T, ...) through a causal 4th-order Butterworth high-pass, column by column.
+
+    The segment is first extended into the past by the parabola fitted to its first 1/cutoff_hz
+    seconds, long enough for the filter to settle: a segment cut out of a smooth trajectory then
+    starts without a step, and the filter (four zeros at DC) passes no offset, ramp or parabola.
+    Only the jerk change where the parabola meets the data leaks through, about
+    |x⃛|/(2π f_c)³ for a few ms.
+    """
+    x = np.asarray(x, dtype=float)
+    flat = x.reshape(len(x), -1)
+    n_fit = min(len(x), max(3, int(round(sample_hz / cutoff_hz))))
+    # 8/f_c ≈ 19 time constants of the slowest pole (1/(2π f_c cos 3π/8) = 21 ms at 20 Hz): start-up residue < 1e-8.
+    n_pad = 8 * int(round(sample_hz / cutoff_hz))
+    degree = min(2, n_fit - 1)
+    coeffs = np.polyfit(np.arange(n_fit, dtype=float), flat[:n_fit], degree) if degree > 0 else flat[:1]
+    t_pad = np.arange(-n_pad, 0, dtype=float)
+    prefix = sum(c[None, :] * t_pad[:, None] ** (degree - i) for i, c in enumerate(coeffs))
+    y = np.vstack([prefix, flat])
+    for s in _butterworth_highpass_sections(sample_hz, cutoff_hz):
+        y = _biquad(y, s)
+    return y[n_pad:].reshape(x.shape)
+
+
+def _biquad(x: np.ndarray, s: _Biquad) -> np.ndarray:
+    # Transposed direct form II, vectorized over the columns.
+    y = np.empty_like(x)
+    z1 = np.zeros(x.shape[1])
+    z2 = np.zeros(x.shape[1])
+    for i in range(len(x)):
+        xi = x[i]
+        yi = s.b0 * xi + z1
+        z1 = s.b1 * xi - s.a1 * yi + z2
+        z2 = s.b2 * xi - s.a2 * yi
+        y[i] = yi
+    return y
+
+
+def vibration_rms(v_rad_s: np.ndarray, sample_hz: float, cutoff_hz: float = VIBRATION_CUTOFF_HZ) -> float:
+    """Vibration [rad/s]: RMS of the joint velocities through butterworth_highpass at cutoff_hz.
+
+    RMS over samples and joints alike, sqrt(mean over (t, j) of y²): a sine of amplitude a on
+    every joint reads a/√2, on one joint of n it reads a/√(2n). NaN under 4 samples.
+    """
+    v_rad_s = np.asarray(v_rad_s, dtype=float)
     if v_rad_s.shape[0] < 4:
         return float("nan")
-    centred = v_rad_s - v_rad_s.mean(axis=0)
-    spectrum = np.fft.rfft(centred, axis=0)
-    freqs = np.fft.rfftfreq(v_rad_s.shape[0], d=1.0 / sample_hz)
-    spectrum[freqs < cutoff_hz] = 0.0
-    high = np.fft.irfft(spectrum, n=v_rad_s.shape[0], axis=0)
-    return float(np.sqrt(np.mean(high**2)))
+    return float(np.sqrt(np.mean(butterworth_highpass(v_rad_s, sample_hz, cutoff_hz) ** 2)))

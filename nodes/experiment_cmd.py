@@ -86,7 +86,7 @@ def print_table(records: list[dict], title: str, extra_cols: tuple[str, ...] = (
         table.add_row(
             "–" if rec.get("controller") == "rl" else f"{rec['kp']:g}", rec["mode"], *[f"{rec.get(c, ''):g}" if isinstance(rec.get(c), float) else str(rec.get(c, "")) for c in extra_cols],
             f"{pe['p50']:.2f}", f"{pe['p5']:.2f}–{pe['p95']:.2f}", f"{ve['p5']:.3f}–{ve['p95']:.3f}",
-            f"{rec['vibration']:.3f}", aborted,
+            f"{rec['vibration']:.2g}", aborted,
         )  # fmt: skip
     out = Console()
     if not out.is_terminal:
@@ -162,12 +162,15 @@ def run_figures(results, kp: float, base, out: pathlib.Path) -> list[pathlib.Pat
     return write_run_figures(log, out / f"run_kp{r.record['kp']:g}_{r.record['mode']}")
 
 
+# Vibration [rad/s] above which a run shakes. Measured on the hardware profile (docs/results.md): a
+# stable zoh run reads 0.003–0.017, interp 0.0001–0.002, a shaking zoh run 0.15–0.95.
+SHAKING_VIBRATION_RAD_S = 0.05
+
+
 def first_unstable_kp(records: list[dict]) -> float | None:
-    """Lowest Kp where zoh aborted or vibrated more than 3x interp at the same Kp."""
-    interp = {r["kp"]: r for r in records if r["mode"] == "interp"}
+    """Lowest Kp where zoh aborted or shook (vibration above SHAKING_VIBRATION_RAD_S)."""
     for rec in sorted((r for r in records if r["mode"] == "zoh"), key=lambda r: r["kp"]):
-        ref = interp.get(rec["kp"])
-        if rec["aborted"] or (ref is not None and rec["vibration"] > 3 * ref["vibration"]):
+        if rec["aborted"] or rec["vibration"] > SHAKING_VIBRATION_RAD_S:
             return rec["kp"]
     return None
 

@@ -20,6 +20,7 @@ from vhfi.dynamics.controllers.policy import (
     save_policy,
 )
 from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.experiment import board_safe_reasons
 from vhfi.dynamics.reference import CircleReference
 from vhfi.dynamics.robot import N_JOINTS, N_STATE, Q_HOME_RAD
 from vhfi.dynamics.run_config import RunConfig
@@ -157,19 +158,46 @@ def test_the_shipped_policy_loads_and_is_small():
     assert meta["train_wall_s"] < 3600, "must train on this machine within the hour"
 
 
-def test_experiment_rl_writes_fig4_and_the_id_experiments_fields(tmp_path):
+def experiment_rl(tmp_path: pathlib.Path, profile: str) -> dict:
+    """`vhfi experiment rl` on the shipped policy, zoh and interp, 0.5 s each; its JSON."""
     import subprocess
     import sys
 
-    out_json = tmp_path / "rl.json"
+    out_json = tmp_path / f"rl-{profile}.json"
     res = subprocess.run([sys.executable, "-m", "vhfi.nodes.cli", "experiment", "rl", "--policy", str(SHIPPED),
-                          "--modes", "zoh,interp", "--duration", "0.5", "--out", str(tmp_path / "figs"),
-                          "--json", str(out_json), "--workers", "1"], capture_output=True, text=True, timeout=600)  # fmt: skip
+                          "--modes", "zoh,interp", "--duration", "0.5", "--profile", profile,
+                          "--out", str(tmp_path / f"figs-{profile}"), "--json", str(out_json), "--workers", "1"],
+                         capture_output=True, text=True, timeout=600)  # fmt: skip
     assert res.returncode == 0, res.stderr
-    payload = json.loads(out_json.read_text())
+    return json.loads(out_json.read_text())
+
+
+def test_experiment_rl_on_hardware_zoh_shakes_to_the_velocity_limit_and_interp_tracks(tmp_path):
+    payload = experiment_rl(tmp_path, "hardware")
+    assert (tmp_path / "figs-hardware" / "fig4_foot_velocity.png").is_file()
     assert [r["mode"] for r in payload["runs"]] == ["zoh", "interp"]
-    for rec in payload["runs"]:
-        for field in ("pos_err_mm", "vel_err", "vibration", "aborted", "trajectory_sha256", "profile", "controller"):
-            assert field in rec, field
-        assert rec["controller"] == "rl" and rec["profile"] == "hardware"
-    assert (tmp_path / "figs" / "fig4_foot_velocity.png").is_file()
+    zoh, interp = payload["runs"]
+    for rec in (zoh, interp):
+        assert rec["controller"] == "rl" and rec["profile"] == "hardware", rec
+        assert len(rec["trajectory_sha256"]) == 64
+    # Held between evaluations, the policy shakes a board past its 30 rad/s limit within 20 ms
+    # (measured: abort at 0.023 s, vibration 0.52 rad/s over the 23 ms that ran, 2026-12-16).
+    assert zoh["aborted"] and set(board_safe_reasons(zoh["abort_reason"]).values()) == {"limit"}, zoh
+    assert zoh["abort_time_s"] < 0.1, zoh
+    assert zoh["vibration"] > 0.1, zoh
+    # Linearized at 40 kHz, the same policy runs the whole 0.5 s and tracks the circle smoothly (measured:
+    # p50 6.6 mm from 0.125 s, vibration 0.0015 rad/s; with no torque the leg swings to 100–300 mm errors).
+    assert not interp["aborted"] and interp["duration_s"] == pytest.approx(0.5, abs=1e-3), interp
+    assert interp["pos_err_mm"]["p50"] < 10.0, interp
+    assert interp["vibration"] < 0.01, interp
+    assert zoh["vibration"] > 20 * interp["vibration"], (zoh, interp)
+
+
+def test_experiment_rl_on_the_nominal_plant_tracks_in_both_modes(tmp_path):
+    # The plant the policy was trained on: no rotor, belt, friction or quantization, so zoh is fine too
+    # (measured: p50 3.5 and 3.8 mm, vibration 0.00006 and 0.0011 rad/s for zoh and interp).
+    zoh, interp = experiment_rl(tmp_path, "nominal")["runs"]
+    for rec in (zoh, interp):
+        assert rec["profile"] == "nominal" and not rec["aborted"], rec
+        assert rec["pos_err_mm"]["p50"] < 10.0, rec
+        assert rec["vibration"] < 0.01, rec

@@ -7,7 +7,7 @@ import pathlib
 
 import numpy as np
 
-from vhfi.dynamics.metrics import foot_track, highpass_rms, percentiles
+from vhfi.dynamics.metrics import foot_track, percentiles, vibration_rms
 from vhfi.dynamics.reference import CircleReference
 
 from ..runtime import run_config_from_table
@@ -39,6 +39,6 @@ def tracking_summary(run_dir: pathlib.Path, run_table: dict, duration_s: float,
     return {
         "pos_err_mm": percentiles(track.pos_err_m[window] * 1000.0),
         "vel_err_m_s": percentiles(track.vel_err_m_s[window]),
-        "vibration_rad_s": highpass_rms(v_rad_s[window], LOG_HZ),
+        "vibration_rad_s": vibration_rms(v_rad_s[window], LOG_HZ),
         "window_s": [float(t_s[window][0]), float(t_s[window][-1])],
     }
