@@ -77,6 +77,7 @@ class NodeContext:
     run: RunConfig
     zenoh_connect: list[str]
     zenoh_peer_listen: str | None = None  # None: loopback (zenoh_config.PEER_LISTEN_DEFAULT)
+    go_timeout_s: float = 60.0  # [s] from the node's ready to the launcher's go; run.json sets it
     stop_event: threading.Event = dataclasses.field(default_factory=threading.Event)
     callback_error: BaseException | None = None
 
@@ -103,6 +104,7 @@ class NodeContext:
             run=run_config_from_table(meta["run"], float(meta["duration_s"])),
             zenoh_connect=list(meta["zenoh_connect"]),
             zenoh_peer_listen=meta.get("zenoh_peer_listen"),
+            go_timeout_s=float(meta.get("go_timeout_s", 60.0)),
         )
 
     def open_session(self) -> zenoh.Session:
@@ -151,9 +153,9 @@ class NodeContext:
         ready.mkdir(parents=True, exist_ok=True)
         (ready / self.node_id).write_text(str(os.getpid()))
 
-    def wait_go(self, timeout_s: float = 60.0) -> bool:
-        """Block until the launcher says every node is ready (run_dir/go)."""
-        deadline = time.monotonic() + timeout_s
+    def wait_go(self) -> bool:
+        """Block until the launcher says every node is ready (run_dir/go), at most go_timeout_s."""
+        deadline = time.monotonic() + self.go_timeout_s
         while not (self.run_dir / "go").exists():
             if self.stop_event.is_set() or time.monotonic() > deadline:
                 return False

@@ -492,3 +492,22 @@ def test_run_safety_table_sets_the_board_watchdog_and_rejects_unknown_keys(tmp_p
         run_config_from_table({"safety": {"law_timeout": 0.02}}, 1.0)
     with pytest.raises(ConfigError, match="law_timeout_s must be a finite positive number"):
         run_config_from_table({"safety": {"law_timeout_s": -1}}, 1.0)
+
+
+def test_nodes_wait_for_the_go_as_long_as_the_launcher_may(tmp_path):
+    """A node gives up on the go only after the launcher's own waits (its nodes, then the other hosts) ran out."""
+    from vhfi.nodes.fleet.launcher import GO_MARGIN_S, write_run_file
+    from vhfi.nodes.runtime import NodeContext
+
+    from .fleet_helpers import write_fleet
+
+    spec = load_fleet(write_fleet(tmp_path))
+    write_run_file(spec, tmp_path, "run-id")
+    ctx = NodeContext.from_argv(["--run-dir", str(tmp_path), "--node", "plant"])
+    assert ctx.go_timeout_s == 2 * spec.health_timeout_s + GO_MARGIN_S
+    ctx.go_timeout_s = 0.05  # no go file: it gives up, and says so
+    started = time.monotonic()
+    assert ctx.wait_go() is False
+    assert time.monotonic() - started >= 0.05
+    (tmp_path / "go").write_text("now")
+    assert ctx.wait_go() is True

@@ -53,6 +53,9 @@ def _resolved_run_table(spec: FleetSpec) -> dict:
     return run
 
 
+GO_MARGIN_S = 10.0
+
+
 def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str, host: str | None = None) -> None:
     meta = {
         "fleet": spec.name,
@@ -60,6 +63,8 @@ def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str, host: st
         "run_id": run_id,
         "clock": spec.clock,
         "duration_s": spec.duration_s,
+        # A node waits for the go as long as the launcher may: its own nodes' readiness, then the other hosts'.
+        "go_timeout_s": 2 * spec.health_timeout_s + GO_MARGIN_S,
         "zenoh_connect": [node_connect(spec, host)],
         "zenoh_peer_listen": spec.hosts[host].peer_listen if host in spec.hosts else None,
         "run": _resolved_run_table(spec),
