@@ -97,6 +97,13 @@ def test_lockstep_fleet_equals_in_process_bit_for_bit(fleet):
         want = {t: expected[b][t] for t in got}
         assert got == want, f"board {b}: {sum(got[t] != want[t] for t in got)} of {len(got)} laws differ"
         assert all(law["tick"] == law["state_tick"] + cfg.latency_ticks for law in laws)  # apply tick k + L
+    # The summary holds what docs/fleet.md says it holds.
+    for key in ("rtf", "trajectory_sha256", "latency_us", "overruns", "time_dilation", "cpu_s", "tracking",
+                "rejected_linearizations", "first_rejection", "last_rejection"):  # fmt: skip
+        assert key in summary, f"docs/fleet.md names summary key {key!r}, which the summary lacks"
+    assert set(summary["tracking"]) >= {"pos_err_mm", "vel_err_m_s", "vibration_rad_s"}
+    assert summary["rejected_linearizations"] == 0 and summary["first_rejection"] is None
+    assert set(summary["cpu_s"]) == {"plant", "board0", "board1", "board2", "controller", "linearizer"}
 
 
 def test_lockstep_rl_fleet_equals_in_process_bit_for_bit(tmp_path):

@@ -495,7 +495,7 @@ def test_run_safety_table_sets_the_board_watchdog_and_rejects_unknown_keys(tmp_p
 
 
 def test_nodes_wait_for_the_go_as_long_as_the_launcher_may(tmp_path):
-    """A node gives up on the go only after the launcher's own waits (its nodes, then the other hosts) ran out."""
+    """A node gives up on the go only after every wait of the launcher could have run out."""
     from vhfi.nodes.fleet.launcher import GO_MARGIN_S, write_run_file
     from vhfi.nodes.runtime import NodeContext
 
@@ -504,7 +504,8 @@ def test_nodes_wait_for_the_go_as_long_as_the_launcher_may(tmp_path):
     spec = load_fleet(write_fleet(tmp_path))
     write_run_file(spec, tmp_path, "run-id")
     ctx = NodeContext.from_argv(["--run-dir", str(tmp_path), "--node", "plant"])
-    assert ctx.go_timeout_s == 2 * spec.health_timeout_s + GO_MARGIN_S
+    # The launcher's three waits (dependencies, its host's nodes, the other hosts) each last up to health_timeout_s.
+    assert ctx.go_timeout_s == 3 * spec.health_timeout_s + GO_MARGIN_S
     ctx.go_timeout_s = 0.05  # no go file: it gives up, and says so
     started = time.monotonic()
     assert ctx.wait_go() is False

@@ -63,8 +63,9 @@ def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str, host: st
         "run_id": run_id,
         "clock": spec.clock,
         "duration_s": spec.duration_s,
-        # A node waits for the go as long as the launcher may: its own nodes' readiness, then the other hosts'.
-        "go_timeout_s": 2 * spec.health_timeout_s + GO_MARGIN_S,
+        # A node waits for the go as long as the launcher may: the nodes it depends on, the rest of its host's
+        # nodes, then the other hosts, each up to health_timeout_s.
+        "go_timeout_s": 3 * spec.health_timeout_s + GO_MARGIN_S,
         "zenoh_connect": [node_connect(spec, host)],
         "zenoh_peer_listen": spec.hosts[host].peer_listen if host in spec.hosts else None,
         "run": _resolved_run_table(spec),
