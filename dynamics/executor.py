@@ -29,6 +29,7 @@ from .robot import N_JOINTS, pinocchio_model
 from .run_config import RunConfig
 
 log = logging.getLogger("vhfi.executor")
+REJECTION_LOG_EVERY_TICKS = TICK_HZ  # at most one rejection log line per simulated second (the count is exact)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,6 +92,8 @@ class InProcessExecutor:
         self.controller_period_ticks = int(round(period))
         self.linearizer = Linearizer(self.fw.joint_index, cfg.mode, cfg.latency_ticks)
         self._seq = 0
+        self._rejection_logged_tick: int | None = None
+        self._rejections_not_logged = 0
         self.x_published = np.zeros(2 * N_JOINTS)
         # Laws on the host link: they reach the boards' pending buffer when
         # due, so a law in flight never overwrites one about to swap in.
@@ -121,10 +124,21 @@ class InProcessExecutor:
         try:
             laws = self.linearizer.build(self.x_published, tau_k, A, state_tick)
         except LinearizationRejected as exc:
-            log.warning("%s", exc)
+            self.log_rejection(state_tick, exc)
             return
         self.in_flight.append((self._seq, laws))
         self._seq += 1
+
+    def log_rejection(self, state_tick: int, exc: LinearizationRejected) -> None:
+        """One line per REJECTION_LOG_EVERY_TICKS of simulated time (a controller gone bad rejects at its full rate),
+        each naming how many were not logged since the previous line; the RejectionRecord counts every one."""
+        last = self._rejection_logged_tick
+        if last is not None and state_tick - last < REJECTION_LOG_EVERY_TICKS:
+            self._rejections_not_logged += 1
+            return
+        note = f" ({self._rejections_not_logged} more rejections not logged)" if self._rejections_not_logged else ""
+        self._rejection_logged_tick, self._rejections_not_logged = state_tick, 0
+        log.warning("%s%s", exc, note)
 
     def deliver_laws(self, last_tick: int) -> None:
         """Hand the boards every law whose apply tick is at or before last_tick."""

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import hashlib
 import threading
+from collections import deque
 from typing import NamedTuple
 
 import numpy as np
 
-APPLIED_LAWS_KEPT = 20_000  # entries in a board's result; more are counted, not kept
+APPLIED_LAWS_KEPT = 20_000  # newest entries in a board's result; older ones are dropped and counted
 ACCEPTED_KEPT = 256  # accepted laws waiting for their swap; far more than the mailbox's 16 slots
+SAMPLE_WINDOW_TICKS = 40_000  # 1 s at 40 kHz: a sample older than the newest by more never pairs (laws are ms late)
 
 
 def law_digest(A_rows: np.ndarray, b_nm: np.ndarray) -> str:
@@ -41,14 +43,16 @@ class AppliedLaw(NamedTuple):
 
 
 class AppliedLawRecord:
-    """Joins accepted laws (by seq) with the firmware's swaps: the board's record of the laws it applied."""
+    """Joins accepted laws (by seq) with the firmware's swaps: the board's record of the laws it applied.
+
+    Keeps the newest `kept` entries (as the result keeps the newest latencies); `dropped` counts the older ones.
+    """
 
     def __init__(self, kept: int = APPLIED_LAWS_KEPT):
-        self._kept = kept
         self._accepted: dict[int, AcceptedLaw] = {}
         self._lock = threading.Lock()  # accepted on Zenoh's threads, swapped on the comm thread
-        self.applied: list[AppliedLaw] = []
-        self.not_kept = 0
+        self.applied: deque[AppliedLaw] = deque(maxlen=kept)
+        self.dropped = 0
 
     def note_accepted(self, seq: int, sender: str, state_tick: int, A_rows, b_nm) -> None:
         with self._lock:
@@ -64,29 +68,33 @@ class AppliedLawRecord:
                 del self._accepted[old]
         entry = AppliedLaw(int(seq), law.sender if law else None, int(state_tick), int(tick),
                            law.digest if law else None)  # fmt: skip
-        if len(self.applied) < self._kept:
-            self.applied.append(entry)
-        else:
-            self.not_kept += 1
+        if len(self.applied) == self.applied.maxlen:
+            self.dropped += 1  # the append below pushes out the oldest
+        self.applied.append(entry)
         return entry
 
     def to_json(self) -> dict:
-        return {"laws": [e._asdict() for e in self.applied], "not_kept": self.not_kept}
+        return {"laws": [e._asdict() for e in self.applied], "dropped": self.dropped}
 
 
 class LatencyPairing:
     """Latency from the firmware's sample of tick k to its swap of the law built from the state of tick k.
 
     Both instants come from the same clock of the same thread; a swap whose sample was
-    never seen (dropped, or before the run) gives no latency.
+    never seen (dropped, or before the run) gives no latency. Samples are noted at 1 kHz even when
+    no law swaps in (a board never armed, or SAFE), so those older than the newest by more than
+    `window_ticks` are forgotten: the pending samples stay bounded.
     """
 
-    def __init__(self):
-        self._sample_ns: dict[int, int] = {}
+    def __init__(self, window_ticks: int = SAMPLE_WINDOW_TICKS):
+        self._window_ticks = window_ticks
+        self._sample_ns: dict[int, int] = {}  # insertion order is tick order: the firmware samples in order
         self.latency_us: list[float] = []
 
     def note_sample(self, tick: int, wall_ns: int) -> None:
         self._sample_ns[tick] = wall_ns
+        while (oldest := next(iter(self._sample_ns))) < tick - self._window_ticks:
+            del self._sample_ns[oldest]
 
     def note_swap(self, state_tick: int, swap_ns: int) -> float | None:
         sampled = self._sample_ns.pop(state_tick, None)

@@ -8,7 +8,7 @@ import hashlib
 import numpy as np
 import pytest
 
-from vhfi.nodes.board_record import AppliedLaw, AppliedLawRecord, LatencyPairing, law_digest
+from vhfi.nodes.board_record import SAMPLE_WINDOW_TICKS, AppliedLaw, AppliedLawRecord, LatencyPairing, law_digest
 from vhfi.nodes.dataplane.mailbox import SWAP_SLOTS, SWAPS_DROPPED, SWAPS_OUT, Mailbox, Swap, log_swap
 from vhfi.nodes.plant_pacing import Pacer, time_dilation
 
@@ -34,6 +34,33 @@ def test_latency_pairing_ignores_a_sample_that_came_after_its_swap():
     pairing.note_sample(40, 4_000)  # late; a later swap of another state must not pair with it
     assert pairing.note_swap(80, 6_000) is None
     assert pairing.latency_us == []
+
+
+def test_pending_samples_stay_bounded_when_no_law_swaps_in():
+    # A board never armed, or SAFE, in a long realtime run: samples at 1 kHz (every 40 ticks), no swap.
+    pairing = LatencyPairing()
+    for tick in range(0, 100 * SAMPLE_WINDOW_TICKS, 40):
+        pairing.note_sample(tick, tick * 25_000)
+    assert pairing.pending_samples == SAMPLE_WINDOW_TICKS // 40 + 1  # the last window's samples, no more
+    # Samples within the window still pair: a law swaps in 2 ms after its state was sampled.
+    last = 100 * SAMPLE_WINDOW_TICKS - 40
+    assert pairing.note_swap(last - SAMPLE_WINDOW_TICKS, last * 25_000) == pytest.approx(SAMPLE_WINDOW_TICKS * 25.0)
+    assert pairing.note_swap(last, last * 25_000 + 2_000_000) == pytest.approx(2000.0)
+
+
+def test_the_sample_window_leaves_the_pairing_of_a_normal_run_unchanged():
+    # Laws a few ms late, every 1 ms: the same latencies with the window as with no bound at all.
+    def latencies(pairing):
+        for k in range(5000):
+            tick = 40 * k
+            pairing.note_sample(tick, tick * 25_000)
+            if k >= 3 and k % 2 == 0:  # a law from 3 samples ago swaps in; every other one is superseded
+                pairing.note_swap(tick - 120, tick * 25_000 + 500)
+        return pairing.latency_us
+
+    bounded = latencies(LatencyPairing())
+    assert len(bounded) == 2498 and bounded == latencies(LatencyPairing(window_ticks=10**12))
+    assert bounded[0] == pytest.approx(3000.5)
 
 
 # -- the record of applied laws ---------------------------------------------------------------
@@ -66,12 +93,17 @@ def test_record_joins_swaps_with_what_was_accepted_and_forgets_superseded_laws()
                                         "digest": law_digest(A, np.full(2, 1.0))}  # fmt: skip
 
 
-def test_record_is_bounded_and_counts_what_it_did_not_keep():
+def test_record_keeps_the_newest_laws_and_counts_the_dropped_oldest():
     rec = AppliedLawRecord(kept=3)
-    for seq in range(5):
+    for seq in range(3):
         rec.note_accepted(seq, "linearizer", seq, np.zeros((2, 12)), np.zeros(2))
         rec.note_swap(seq, seq, seq + 40)
-    assert [e.seq for e in rec.applied] == [0, 1, 2] and rec.not_kept == 2
+    assert [e.seq for e in rec.applied] == [0, 1, 2] and rec.dropped == 0  # full, nothing dropped yet
+    for seq in range(3, 5):
+        rec.note_accepted(seq, "linearizer", seq, np.zeros((2, 12)), np.zeros(2))
+        rec.note_swap(seq, seq, seq + 40)
+    assert [e.seq for e in rec.applied] == [2, 3, 4] and rec.dropped == 2
+    assert [law["seq"] for law in rec.to_json()["laws"]] == [2, 3, 4] and rec.to_json()["dropped"] == 2
 
 
 # -- the firmware's swap log (compiled) -------------------------------------------------------

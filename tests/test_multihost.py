@@ -307,7 +307,7 @@ def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab,
         # The board's record of applied laws: the linearizer's, every one with its seq; none forged
         # (the laptop's laws pose as the linearizer, with seqs from FORGED_SEQ and b = 2.5 Nm).
         record = json.loads((tmp_path / "robot" / "results" / f"board{b}.json").read_text())["applied_laws"]
-        assert record["not_kept"] == 0 and len(record["laws"]) == board["laws_applied"], board
+        assert record["dropped"] == 0 and len(record["laws"]) == board["laws_applied"], board
         assert {law["sender"] for law in record["laws"]} == {"linearizer"}
         assert all(law["seq"] < FORGED_SEQ for law in record["laws"])
         assert forged_digest(b) not in {law["digest"] for law in record["laws"]}
