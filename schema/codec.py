@@ -19,6 +19,7 @@ from .errors import (
     REASON_WRONG_KIND,
     DecodeError,
 )
+from .fields import is_omitted_at_default
 from .header import SCHEMA_VERSION, Message
 from .messages import MESSAGE_TYPES, validate_n_joints
 
@@ -31,8 +32,14 @@ M = TypeVar("M", bound=Message)
 
 @functools.cache
 def wire_fields(cls: type[Message]) -> tuple[str, ...]:
-    """Field names of `cls` in wire order: header first, then payload (the "kind" key precedes them)."""
-    return tuple(f.name for f in dataclasses.fields(cls))
+    """Field names every `cls` message carries, in wire order: header first, then payload (after "kind")."""
+    return tuple(f.name for f in dataclasses.fields(cls) if not is_omitted_at_default(f))
+
+
+@functools.cache
+def optional_wire_fields(cls: type[Message]) -> Mapping[str, Any]:
+    """Fields carried only when they differ from their default, with that default (schema/fields.py)."""
+    return {f.name: f.default for f in dataclasses.fields(cls) if is_omitted_at_default(f)}
 
 
 @functools.cache
@@ -57,8 +64,12 @@ def encode(msg: Message) -> bytes:
         raise TypeError(f"encode: got {type(msg).__name__}, expected one of {[c.__name__ for c in MESSAGE_TYPES]}")
     # Insertion order is the wire order: "kind", header, payload (dataclass field order).
     wire: dict[str, Any] = {KIND_FIELD: msg.KIND}
-    for name in wire_fields(type(msg)):
-        wire[name] = _to_wire(getattr(msg, name))
+    optional = optional_wire_fields(type(msg))
+    for name, _ in _decoders(type(msg)):
+        value = getattr(msg, name)
+        if name in optional and value == optional[name]:
+            continue  # at its default: absent, so the bytes are those of the schema before the field existed
+        wire[name] = _to_wire(value)
     return msgpack.packb(wire, use_bin_type=True)
 
 
@@ -116,16 +127,21 @@ def _check_field_set(obj: dict[Any, Any], cls: type[Message]) -> None:
     expected = wire_fields(cls)
     if len(obj) == len(expected) + 1 and all(name in obj for name in expected):
         return  # the common case: exactly the expected keys (plus "kind", checked before)
+    optional = optional_wire_fields(cls)
     keys = [k for k in obj if k != KIND_FIELD]
-    unknown = sorted(str(k) for k in keys if k not in expected)
+    unknown = sorted(str(k) for k in keys if k not in expected and k not in optional)
     missing = [name for name in expected if name not in obj]
-    if unknown or missing:
+    # One encoding per message: an optional field present at its default is not the encoder's output.
+    at_default = [name for name, default in optional.items() if name in obj and obj[name] == default]
+    if unknown or missing or at_default:
         parts = [f"unknown field(s) {unknown}"] if unknown else []
         parts += [f"missing field(s) {missing}"] if missing else []
+        parts += [f"field(s) {at_default} at their default (expected absent)"] if at_default else []
+        also = f" (and optionally {list(optional)})" if optional else ""
         raise DecodeError(
-            f"{cls.KIND}: {', '.join(parts)}; expected exactly {list(expected)}",
+            f"{cls.KIND}: {', '.join(parts)}; expected exactly {list(expected)}{also}",
             reason=REASON_MALFORMED,
-            field=(unknown or missing)[0],
+            field=(unknown or missing or at_default)[0],
         )
 
 
@@ -151,6 +167,8 @@ def decode(payload: bytes, expected_kind: type[Message] | None = None, *, n_join
     try:
         kwargs: dict[str, Any] = {}
         for name, is_array in _decoders(cls):
+            if name not in obj:
+                continue  # an optional field at its default (the field set was checked above)
             raw = obj[name]
             kwargs[name] = decode_array(raw, name) if is_array else raw
         msg = cls(**kwargs)

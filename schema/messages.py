@@ -19,8 +19,9 @@ from .checks import (
     check_str,
 )
 from .errors import REASON_INVALID, REASON_SHAPE, DecodeError
+from .fields import omitted_at_default
 from .header import SEQ_LIMIT, Message
-from .modes import BOARD_MODES, HEALTH_STATUSES, LAW_MODES, LAW_ZOH, MODE_SAFE, SAFE_NONE, SAFE_REASONS
+from .modes import BOARD_MODES, HEALTH_STATUSES, LAW_MODES, LAW_WITHHELD, LAW_ZOH, MODE_SAFE, SAFE_NONE, SAFE_REASONS
 
 JOINTS_PER_BOARD = 2  # a uOmodri board drives two motors
 
@@ -101,7 +102,10 @@ class Linearization(Message):
     """Controller output at one state x_k: tau_k = tau(x_k) and A = dtau/dx at x_k.
 
     x stacks (q, v) for all n joints, shape (2n,); A has shape (n, 2n) with
-    off-diagonal terms included.
+    off-diagonal terms included. withheld, when not empty, is why the controller
+    refused its output at x_k (NaN, wrong shape: nothing the wire can carry);
+    tau_nm and A are zeros then, and the linearizer counts the reason and
+    commands no law for this state.
     """
 
     KIND = "linearization"
@@ -112,6 +116,7 @@ class Linearization(Message):
     A: FloatArray = array_field()  # [N m/rad, N m s/rad], shape (n, 2n)
     controller: str
     compute_us: float  # [us] controller wall time for this evaluation
+    withheld: str = omitted_at_default("")  # why the controller refused this output; "" when it did not
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -131,6 +136,15 @@ class Linearization(Message):
         self._set("A", A)
         self._set("controller", check_str(self.controller, "controller"))
         self._set("compute_us", check_float(self.compute_us, "compute_us", lo=0.0))
+        withheld = check_str(self.withheld, "withheld", allow_empty=True)
+        # A refused output is not sent, only its reason: nothing in it may look like a law.
+        if withheld and (np.any(tau != 0.0) or np.any(A != 0.0)):
+            raise DecodeError(
+                f"field 'withheld': got {withheld!r} with non-zero tau_nm or A, expected tau_nm == 0 and A == 0",
+                reason=REASON_INVALID,
+                field="withheld",
+            )
+        self._set("withheld", withheld)
 
     @property
     def n_joints(self) -> int:
@@ -147,7 +161,9 @@ class FeedbackLaw(Message):
     """One board's rows of tau = A x + b, valid from apply_tick, computed from the state at state_tick.
 
     A_rows has shape (k, 2n): the board's k joints against the full state;
-    b_nm = tau_k - A x_k for those rows.
+    b_nm = tau_k - A x_k for those rows. Mode "withheld" is no law: the
+    linearization for state_tick was rejected, A_rows and b_nm are zeros, and the
+    board applies nothing (a lockstep board stops waiting for apply_tick).
     """
 
     KIND = "feedback_law"
@@ -185,11 +201,17 @@ class FeedbackLaw(Message):
         self._set("state_tick", state_tick)
         self._set("apply_tick", apply_tick)
         mode = check_str(self.mode, "mode", choices=LAW_MODES)
-        if mode == LAW_ZOH and np.any(A != 0.0):
+        if mode in (LAW_ZOH, LAW_WITHHELD) and np.any(A != 0.0):
             raise DecodeError(
-                "field 'A_rows': got non-zero entries with mode 'zoh', expected A_rows == 0",
+                f"field 'A_rows': got non-zero entries with mode {mode!r}, expected A_rows == 0",
                 reason=REASON_INVALID,
                 field="A_rows",
+            )
+        if mode == LAW_WITHHELD and np.any(b != 0.0):
+            raise DecodeError(
+                "field 'b_nm': got non-zero entries with mode 'withheld', expected b_nm == 0 (no law)",
+                reason=REASON_INVALID,
+                field="b_nm",
             )
         self._set("mode", mode)
 

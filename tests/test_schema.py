@@ -63,8 +63,10 @@ ROUND_TRIP_CASES: dict[str, Callable[[], Message]] = {
     "lin_n1": lambda: _lin(1),
     "lin_n3": lambda: _lin(3),
     "lin_n6_rl": lambda: _lin(6, controller="rl", compute_us=0),
+    "lin_withheld": lambda: _lin(6, tau_nm=np.zeros(6), A=np.zeros((6, 12)), withheld="controller output holds NaN"),
     "law_zoh": lambda: _law(mode="zoh", A_rows=np.zeros((2, 12))),
     "law_diag_k1": lambda: _law(k=1, mode="diag"),
+    "law_withheld": lambda: _law(mode="withheld", A_rows=np.zeros((2, 12)), b_nm=np.zeros(2)),
     "law_apply_now": lambda: _law(apply_tick=10),
     "arm_false": lambda: ArmCommand(**HDR, board_id=2, arm=False),
     "arm_max_seq": lambda: ArmCommand(**(HDR | {"seq": 2**63 - 1}), board_id=0, arm=True),
@@ -110,6 +112,18 @@ def test_golden_bytes(kind: str) -> None:
 def test_golden_files_complete() -> None:
     assert sorted(p.stem for p in GOLDEN_DIR.glob("*.bin")) == sorted(s.KINDS)
     assert check_golden() == []
+
+
+def test_withheld_linearization_adds_one_key_and_the_plain_one_is_unchanged() -> None:
+    # "withheld" is on the wire only when set, so every linearization a controller sends keeps its bytes.
+    plain = EXAMPLES["linearization"]
+    assert "withheld" not in msgpack.unpackb(encode(plain), raw=False)
+    zeros = dataclasses.replace(plain, tau_nm=np.zeros(6), A=np.zeros((6, 12)))
+    refused = dataclasses.replace(zeros, withheld="controller output holds NaN or inf")
+    wire = msgpack.unpackb(encode(refused), raw=False)
+    assert wire.pop("withheld") == "controller output holds NaN or inf"
+    assert wire == msgpack.unpackb(encode(zeros), raw=False)
+    assert "withheld" not in s.wire_fields(Linearization)  # not required: older senders' messages decode
 
 
 def test_encoding_independent_of_insertion_order() -> None:
@@ -199,6 +213,13 @@ MALFORMED: dict[str, tuple[Any, type[Message] | None, str, str]] = {
     "law_mode_unknown": (_edit(LAW, mode="pd"), FeedbackLaw, "'mode'", s.REASON_INVALID),
     "apply_before_state": (_edit(LAW, apply_tick=3959), FeedbackLaw, "'apply_tick'", s.REASON_INVALID),
     "zoh_with_gains": (_edit(LAW, mode="zoh"), FeedbackLaw, "'A_rows'", s.REASON_INVALID),
+    "withheld_with_gains": (_edit(LAW, mode="withheld", b_nm=_arr([2])), FeedbackLaw, "'A_rows'", s.REASON_INVALID),
+    "withheld_with_b": (_edit(LAW, mode="withheld", A_rows=_arr([2, 12])), FeedbackLaw, "'b_nm'", s.REASON_INVALID),
+    "lin_withheld_with_output": (_edit(LIN, withheld="nan"), Linearization, "'withheld'", s.REASON_INVALID),
+    "lin_withheld_not_str": (_edit(LIN, withheld=1, tau_nm=_arr([6]), A=_arr([6, 12])), Linearization,
+                             "'withheld'", s.REASON_MALFORMED),
+    # One encoding per message: "" is the default, which the encoder leaves out.
+    "lin_withheld_empty": (_edit(LIN, withheld=""), Linearization, "'withheld'", s.REASON_MALFORMED),
     "safe_without_reason": (_edit(STATE, safe_reason=""), BoardState, "'safe_reason'", s.REASON_INVALID),
     "armed_with_reason": (_edit(STATE, mode="armed"), BoardState, "'safe_reason'", s.REASON_INVALID),
     "sender_empty": (_edit(LAW, sender=""), FeedbackLaw, "'sender'", s.REASON_INVALID),
