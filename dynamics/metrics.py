@@ -94,7 +94,8 @@ def butterworth_highpass(x: np.ndarray, sample_hz: float, cutoff_hz: float = VIB
     seconds, long enough for the filter to settle: a segment cut out of a smooth trajectory then
     starts without a step, and the filter (four zeros at DC) passes no offset, ramp or parabola.
     Only the jerk change where the parabola meets the data leaks through, about
-    |x⃛|/(2π f_c)³ for a few ms.
+    |x⃛|/(2π f_c)³ for a few ms. Because of the fit, the output is causal only after those first
+    1/cutoff_hz seconds: before then, each output depends on every sample of the fit window.
     """
     x = np.asarray(x, dtype=float)
     flat = x.reshape(len(x), -1)
@@ -128,6 +129,8 @@ def _biquad(x: np.ndarray, s: _Biquad) -> np.ndarray:
 def vibration_rms(v_rad_s: np.ndarray, sample_hz: float, cutoff_hz: float = VIBRATION_CUTOFF_HZ) -> float:
     """Vibration [rad/s]: RMS of the joint velocities through butterworth_highpass at cutoff_hz.
 
+    Causal after the first 1/cutoff_hz seconds (50 ms at 20 Hz): the past is extended with a parabola
+    fitted to those samples, so the outputs before then depend on later samples of that window.
     RMS over samples and joints alike, sqrt(mean over (t, j) of y²): a sine of amplitude a on
     every joint reads a/√2, on one joint of n it reads a/√(2n). NaN under 4 samples.
     """

@@ -456,8 +456,9 @@ def test_router_command_serves_sessions_and_reports_a_bad_endpoint():
     from .fleet_helpers import next_port
 
     endpoint = f"tcp/127.0.0.1:{next_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "vhfi.nodes.cli", "router", "--listen", endpoint,
-                               "--duration", "20"], stderr=subprocess.PIPE, text=True)  # fmt: skip
+    # No --duration: it serves until this test stops it, however long the exchange below takes.
+    router = subprocess.Popen([sys.executable, "-m", "vhfi.nodes.cli", "router", "--listen", endpoint],
+                              stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         got = []
         with zenoh.open(make_config("peer", connect=[endpoint])) as a, zenoh.open(make_config("peer", connect=[endpoint])) as b:
@@ -470,10 +471,14 @@ def test_router_command_serves_sessions_and_reports_a_bad_endpoint():
                     break
             sub.undeclare()
         assert got and got[0].startswith(b"hello "), got
-        assert router.poll() is None, "the router serves for its --duration"
-    finally:
+        assert router.poll() is None, "the router serves until it is stopped"
         router.terminate()
-        router.wait(timeout=10)
+        assert router.wait(timeout=30) == 0, router.stderr.read()  # SIGTERM stops it cleanly, as Ctrl-C would
+    finally:
+        if router.poll() is None:
+            router.kill()
+            router.wait(timeout=10)
+        router.stderr.close()
     bad = subprocess.run([sys.executable, "-m", "vhfi.nodes.cli", "router", "--listen", "tcp/999.1.1.1:1",
                           "--duration", "1"], capture_output=True, text=True, timeout=60)  # fmt: skip
     assert bad.returncode == 2 and "cannot start a router" in bad.stderr, bad.stderr

@@ -105,13 +105,22 @@ def test_shaking_at_the_end_of_a_short_window_is_not_tapered_away():
     assert vibration_rms(v + burst, LOG_HZ) == pytest.approx(expected, rel=0.05)
 
 
-def test_the_filter_is_causal_and_linear():
+def test_the_filter_is_causal_after_its_fit_window_and_linear():
     v = circle_joint_velocities(T_S[:1000])
+    n_fit = round(LOG_HZ / VIBRATION_CUTOFF_HZ)  # the first 1/f_c seconds, which the parabola into the past fits
+    y = butterworth_highpass(v, LOG_HZ)
+    for k in (n_fit, 600):  # from the first sample after the fit window on: nothing before a kick sees it
+        kick = np.zeros_like(v)
+        kick[k] = 1.0
+        y_kicked = butterworth_highpass(v + kick, LOG_HZ)
+        assert np.array_equal(y[:k], y_kicked[:k]), k
+        np.testing.assert_allclose(y_kicked - y, butterworth_highpass(kick, LOG_HZ), atol=1e-12)  # linear
+    # Inside the fit window it is not causal: a kick at its last sample moves the outputs before it.
     kick = np.zeros_like(v)
-    kick[600] = 1.0
-    y, y_kicked = butterworth_highpass(v, LOG_HZ), butterworth_highpass(v + kick, LOG_HZ)
-    assert np.array_equal(y[:600], y_kicked[:600])  # nothing before the kick sees it
-    np.testing.assert_allclose(y_kicked - y, butterworth_highpass(kick, LOG_HZ), atol=1e-12)
+    kick[n_fit - 1] = 1.0
+    y_kicked = butterworth_highpass(v + kick, LOG_HZ)
+    assert not np.allclose(y[: n_fit - 1], y_kicked[: n_fit - 1], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(y_kicked - y, butterworth_highpass(kick, LOG_HZ), atol=1e-12)  # still linear
 
 
 def test_too_few_samples_and_a_cutoff_past_nyquist():

@@ -7,10 +7,12 @@ import dataclasses
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
 import types
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -215,18 +217,33 @@ def test_a_restarted_sender_starts_a_new_epoch_not_a_gap():
     # a jump of EPOCH_JUMP is still a gap; one more is a restart
     assert seq_counts([1, 1 + EPOCH_JUMP])["missing"] == EPOCH_JUMP - 1
     assert seq_counts([1, 2 + EPOCH_JUMP])["restarts"] == 1
-    # backwards (a sender restarted with a lower seq, e.g. the clock stepped back): also a new epoch
-    back = seq_counts([50_000, 50_001, 3, 4])
-    assert (back["restarts"], back["missing"], back["duplicate"], back["first_seq"]) == (1, 0, 0, 3)
+    # the old epoch's stragglers, arriving after the restart, are stale: no second restart, not received
+    straggler = seq_counts(before + after[:5] + [first + 99] + after[5:])
+    assert (straggler["restarts"], straggler["stale"], straggler["received"]) == (1, 1, 119)
+
+
+def test_an_arrival_far_below_the_top_is_stale_never_a_restart():
+    # Seeds only grow, so a seq more than EPOCH_JUMP below the top is a very late arrival, not a restart.
+    top = 3 * EPOCH_JUMP
+    whole = seq_counts(range(1, top))
+    late_dup = seq_counts([*range(1, top), 5])  # 5 was received long ago: a late duplicate
+    assert (late_dup["received"], late_dup["stale"], late_dup["restarts"]) == (top - 1, 1, 0), late_dup
+    assert (late_dup["span"], late_dup["first_seq"], late_dup["last_seq"]) == (whole["span"], 1, top - 1)
+    gap = seq_counts([*range(1, 5), *range(6, top), 5])  # 5 never came in time: its gap was final
+    assert (gap["received"], gap["missing"], gap["stale"], gap["restarts"]) == (top - 2, 1, 1, 0), gap
+    back = seq_counts([50_000, 50_001, 3, 4])  # below the first seq seen, too: stale
+    assert (back["restarts"], back["stale"], back["received"], back["first_seq"]) == (0, 2, 2, 50_000), back
+    for counts in (late_dup, gap, back):
+        assert counts["received"] + counts["missing"] == counts["span"], counts
 
 
 def test_a_gap_older_than_the_epoch_jump_is_final():
-    # What the tracker does with an arrival more than EPOCH_JUMP late: it cannot tell it from a restart.
     seqs = [1, 3, 3 + EPOCH_JUMP // 2, 3 + EPOCH_JUMP, 3 + EPOCH_JUMP + EPOCH_JUMP // 2]
     counts = seq_counts(seqs)
     assert counts["missing"] == counts["span"] - len(seqs) and counts["restarts"] == 0
     late = seq_counts(seqs + [2])
-    assert late["restarts"] == 1 and late["missing"] == counts["missing"]  # 2 stays missing in the old epoch
+    assert (late["restarts"], late["stale"]) == (0, 1) and late["missing"] == counts["missing"]  # 2 stays missing
+    assert late["received"] == counts["received"] and late["span"] == counts["span"]
 
 
 def test_recorder_reports_the_reordered_and_duplicate_counts(tmp_path):
@@ -573,13 +590,38 @@ def write_board_states(path, rounds: int) -> tuple[list[int], list[bytes]]:
     return ends, datas
 
 
+class McapTail(NamedTuple):
+    """Where a finalized MCAP file's summary section and footer record lie, read from its footer."""
+
+    summary_start: int
+    summary_offset_start: int
+    footer_start: int
+
+
+MCAP_MAGIC_LEN = 8
+MCAP_FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode 0x02, record length, summary start, summary offset start, CRC
+
+
+def mcap_tail(whole: bytes) -> McapTail:
+    footer_start = len(whole) - MCAP_MAGIC_LEN - MCAP_FOOTER_LEN
+    opcode, length, summary_start, summary_offset_start = struct.unpack_from("<BQQQ", whole, footer_start)
+    assert (opcode, length) == (0x02, 20), (opcode, length)  # the footer record
+    assert 0 < summary_start < summary_offset_start < footer_start, (summary_start, summary_offset_start)
+    return McapTail(summary_start, summary_offset_start, footer_start)
+
+
 def test_a_recording_cut_anywhere_reads_every_message_complete_before_the_cut(tmp_path):
     path = tmp_path / "r.mcap"
     ends, datas = write_board_states(path, 40)
     whole = path.read_bytes()
+    tail = mcap_tail(whole)
+    assert tail.summary_start > ends[-1]  # after every message (and the vhfi.recording metadata)
     header_end = ends[0] - 1  # inside the first message (header, metadata, schema, channel before it)
+    in_summary = (tail.summary_start + 1, (tail.summary_start + tail.summary_offset_start) // 2)
+    in_footer = (tail.footer_start + 1, tail.footer_start + MCAP_FOOTER_LEN // 2)
     cuts = sorted({header_end, ends[0], ends[0] + 1, ends[7] - 1, ends[7], ends[7] + 5, (ends[30] + ends[31]) // 2,
-                   ends[-1], ends[-1] + 1, len(whole) - 8, len(whole) - 1})  # fmt: skip
+                   ends[-1], ends[-1] + 1, *in_summary, *in_footer, len(whole) - 1})  # fmt: skip
+    assert len(cuts) == 14  # all distinct
     cut_path = tmp_path / "cut.mcap"
     for cut in cuts:
         cut_path.write_bytes(whole[:cut])
@@ -598,6 +640,34 @@ def test_a_recording_cut_anywhere_reads_every_message_complete_before_the_cut(tm
         cut_path.write_bytes(whole[:cut])
         with pytest.raises(PlotError, match="MCAP"):
             read_recording(cut_path)
+
+
+def test_the_recorder_hands_idle_writes_to_the_os_once_the_flush_period_has_passed(tmp_path):
+    clock = [0.0]  # [s] a fake monotonic clock, set (not stepped) so that the instants are exact
+    path = tmp_path / "idle.mcap"
+    rec = McapRecorder(path, metadata={"fleet": "idle"}, clock=lambda: clock[0])
+    rec.flush()  # at 0
+    on_disk = path.stat().st_size
+    clock[0] = FLUSH_PERIOD_S / 2
+    rec.record(board_state_key("bolt", 0), encode(board_state(0, 1, 40)), time.time_ns())
+    assert path.stat().st_size == on_disk, "written, but still in the process's buffer"
+    clock[0] = FLUSH_PERIOD_S * 0.99
+    rec.flush_if_due()  # idle, just before the period: nothing handed over yet
+    assert path.stat().st_size == on_disk
+    clock[0] = FLUSH_PERIOD_S
+    rec.flush_if_due()  # idle, the period since the last flush has passed: on disk without another message
+    assert path.stat().st_size > on_disk
+    msgs, status = recorded(path)
+    assert status.messages == 1 and json.loads(msgs[0].data)["seq"] == 1
+    on_disk = path.stat().st_size
+    rec.record(board_state_key("bolt", 0), encode(board_state(0, 2, 80)), time.time_ns())
+    clock[0] = FLUSH_PERIOD_S * 1.99
+    rec.flush_if_due()  # the period counts from that flush, not from the first write
+    assert path.stat().st_size == on_disk
+    clock[0] = FLUSH_PERIOD_S * 2
+    rec.flush_if_due()
+    assert recorded(path)[1].messages == 2
+    rec.close()
 
 
 def test_vhfi_plot_draws_a_cut_recording_and_says_it_was_cut(tmp_path):
@@ -653,7 +723,8 @@ def states_per_board(path) -> collections.Counter:
 
 
 def test_a_late_monitor_records_the_fleet_at_full_rate(fleet_run, tmp_path):
-    run = fleet_run(clock="realtime", duration=9.0, name="monitored")
+    # Long enough never to end by itself: stopped once the monitor has recorded what the test needs.
+    run = fleet_run(clock="realtime", duration=600.0, name="monitored")
     run.wait_started()
     # While the fleet runs, the leftovers check finds its nodes: it is able to fail.
     running = leftovers(run.run_dir, sessions={run.proc.pid})
@@ -688,7 +759,7 @@ def test_a_late_monitor_records_the_fleet_at_full_rate(fleet_run, tmp_path):
         assert make_reader(fh).get_summary() is not None, "SIGTERM left the recording without its summary"
     probe_sub.undeclare()
     probe.close()
-    run.wait()  # the launcher exits by itself; what it left is noted before any cleanup
+    run.stop()  # the launcher stops its nodes and exits; what it left is noted before any cleanup
     assert run.leftovers == [], run.leftovers
     report = json.loads(report_path.read_text())
     seq = report["recording"]["seq"]

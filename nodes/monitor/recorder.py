@@ -49,13 +49,14 @@ def stream_of(key: str, msg: dict) -> str | None:
 class McapRecorder:
     """Write decoded messages to an MCAP file, readable up to a cut; close() finalizes it (summary, index)."""
 
-    def __init__(self, path: str | pathlib.Path, metadata: dict | None = None):
+    def __init__(self, path: str | pathlib.Path, metadata: dict | None = None, clock=time.monotonic):
         self.path = pathlib.Path(path)
+        self._clock = clock  # [s] monotonic; a parameter so that tests drive the flush period
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, "wb")
         # Unchunked: a chunk reaches the file only when complete, so a kill would lose the whole open chunk.
         self._writer = Writer(self._fh, compression=CompressionType.NONE, use_chunking=False)
-        self._flushed_at = time.monotonic()
+        self._flushed_at = self._clock()
         self._writer.start(profile="", library="vhfi")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -102,12 +103,12 @@ class McapRecorder:
 
     def flush_if_due(self) -> None:
         """Hand what was written to the OS if FLUSH_PERIOD_S has passed; call it also when no message comes."""
-        if not self.closed and time.monotonic() - self._flushed_at >= FLUSH_PERIOD_S:
+        if not self.closed and self._clock() - self._flushed_at >= FLUSH_PERIOD_S:
             self.flush()
 
     def flush(self) -> None:
         self._fh.flush()
-        self._flushed_at = time.monotonic()
+        self._flushed_at = self._clock()
 
     def close(self) -> dict:
         """Finalize (idempotent); returns the recording's report."""

@@ -7,10 +7,11 @@ missing). A seq seen before is a duplicate and is not received twice.
 
 Publishers seed seq from wall-clock µs (nodes/runtime.first_seq), so a
 restarted sender jumps far ahead of its old seq: a jump of more than
-EPOCH_JUMP (either way) starts a new epoch (a restart), not EPOCH_JUMP losses.
-A late arrival more than EPOCH_JUMP below the highest seq can therefore not be
-told from a restart; gaps that old are final (missing) and stop being tracked,
-which also bounds the memory per stream.
+EPOCH_JUMP ahead starts a new epoch (a restart), not EPOCH_JUMP losses. Seeds
+only grow, so an arrival more than EPOCH_JUMP below the highest seq is a very
+late one (or a duplicate of one, or from before a restart), never a restart:
+it is counted as stale, neither received nor a restart. Gaps that old are final
+(missing) and stop being tracked, which also bounds the memory per stream.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ class StreamCounts:
     missing: int  # seqs inside an epoch's span never seen
     reordered: int  # arrivals below the highest seq seen that filled a gap
     duplicate: int  # arrivals of a seq already seen
-    restarts: int  # new epochs after a jump of more than EPOCH_JUMP
+    stale: int  # arrivals more than EPOCH_JUMP below the highest seq: too late to tell a fill from a duplicate
+    restarts: int  # new epochs after a jump of more than EPOCH_JUMP ahead
     first_seq: int  # lowest seq of the current epoch
     last_seq: int  # highest seq of the current epoch
     span: int
@@ -45,11 +47,13 @@ class _Stream:
         self.received = 1
         self.closed_missing = 0  # gaps of past epochs, or older than EPOCH_JUMP: final
         self.closed_span = 0  # the spans of past epochs
-        self.reordered = self.duplicate = self.restarts = 0
+        self.reordered = self.duplicate = self.stale = self.restarts = 0
 
     def see(self, seq: int) -> None:
-        if seq > self.last + EPOCH_JUMP or seq < self.last - EPOCH_JUMP:
+        if seq > self.last + EPOCH_JUMP:
             self._new_epoch(seq)
+        elif seq < self.last - EPOCH_JUMP:  # its gap, if it had one, is already final: the span is unchanged
+            self.stale += 1
         elif seq > self.last:
             self.open.update(range(self.last + 1, seq))
             self.open_order.extend(range(self.last + 1, seq))
@@ -88,7 +92,8 @@ class _Stream:
 
     def counts(self) -> StreamCounts:
         return StreamCounts(received=self.received, missing=self.closed_missing + len(self.open),
-                            reordered=self.reordered, duplicate=self.duplicate, restarts=self.restarts,
+                            reordered=self.reordered, duplicate=self.duplicate, stale=self.stale,
+                            restarts=self.restarts,
                             first_seq=self.first, last_seq=self.last,
                             span=self.closed_span + self.last - self.first + 1)  # fmt: skip
 
