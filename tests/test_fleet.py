@@ -15,6 +15,7 @@ from vhfi.dynamics.run_config import RunConfig
 from .fleet_helpers import FleetRun, leftovers, next_port, write_fleet
 
 LAW_TIMEOUT_TICKS = RunConfig().firmware_config().law_timeout_ticks  # the fleets here keep the default
+PUBLISH_TICKS = RunConfig().firmware_config().publish_every_ticks  # a BoardState every 40 ticks
 
 
 @pytest.fixture
@@ -38,12 +39,15 @@ def fleet(tmp_path):
             run.close()
 
 
-def applied(run: FleetRun, board: int) -> list[dict]:
-    """The board's record of the laws it applied (every one: none dropped, none beyond the record's size)."""
+def applied(run: FleetRun, board: int, recent_only: bool = False) -> list[dict]:
+    """The board's record of the laws it applied: every one, or with `recent_only` the newest ones (the
+    record drops its oldest beyond its size, and counts them). No swap is ever missing from the log."""
     res = run.result(f"board{board}")
     record = res["applied_laws"]
-    assert record["not_kept"] == 0 and res["health"]["swaps_dropped"] == 0, res["health"]
-    assert len(record["laws"]) == res["laws_applied"], (len(record["laws"]), res["laws_applied"])
+    assert res["health"]["swaps_dropped"] == 0, res["health"]
+    assert recent_only or record["dropped"] == 0, record["dropped"]
+    assert len(record["laws"]) + record["dropped"] == res["laws_applied"], (len(record["laws"]), record["dropped"],
+                                                                            res["laws_applied"])  # fmt: skip
     return record["laws"]
 
 
@@ -151,6 +155,35 @@ def test_killed_board_makes_its_peers_latch_stale_peer(fleet):
     assert summary["completed"], "the plant must keep running without the dead board"
 
 
+class FirstLatchWatch:
+    """The boards' 1 kHz states: per board, the last tick seen armed before the first tick seen SAFE."""
+
+    def __init__(self, endpoint: str):
+        import zenoh
+
+        from vhfi.nodes.zenoh_config import make_config
+
+        self.last_armed: dict[int, int] = {}
+        self.first_safe: dict[int, tuple[int, str]] = {}  # board: (tick, safe_reason)
+        self.session = zenoh.open(make_config("peer", connect=[endpoint]))
+        self.sub = self.session.declare_subscriber("vhfi/bolt/board/*/state", self._on)
+
+    def _on(self, sample) -> None:
+        from vhfi.schema import BoardState, decode
+
+        s = decode(sample.payload.to_bytes(), BoardState)
+        if s.board_id in self.first_safe:
+            return
+        if s.mode == "armed":
+            self.last_armed[s.board_id] = max(s.tick, self.last_armed.get(s.board_id, -1))
+        elif s.mode == "safe" and s.board_id in self.last_armed:
+            self.first_safe[s.board_id] = (s.tick, s.safe_reason)
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
 class HealthWatch:
     """The boards' 10 Hz Health messages, as a test subscriber on the fleet's router sees them."""
 
@@ -191,8 +224,10 @@ def test_killed_controller_trips_law_timeout_and_restart_recovers(fleet):
     run = fleet(clock="realtime", duration=600.0, controller_restart="on-failure", name="ctrl-fault")
     run.wait_sim_tick(ARMED_BY_TICK)
     watch = HealthWatch(run.endpoint_for_tests())
+    states = FirstLatchWatch(run.endpoint_for_tests())
     try:
         watch.wait(lambda w: len(w.latest) == 3 and all(h.mode == "armed" for h in w.latest.values()), "all armed")
+        assert all(h.counters["safe_latches"] == 0 for h in watch.latest.values()), watch.latest  # none yet
         run.kill("controller")
         watch.wait(lambda w: all(h.counters["safe_latches"] >= 1 for h in w.latest.values()), "the law watchdog")
         # Tracking again: re-armed after the latch, and 100 more laws applied since.
@@ -201,6 +236,7 @@ def test_killed_controller_trips_law_timeout_and_restart_recovers(fleet):
                                  for b, h in w.latest.items()), "armed and applying laws again")  # fmt: skip
     finally:
         watch.close()
+        states.close()
     summary = run.stop()
     assert any("controller" in e and "killed by signal SIGKILL" in e for e in summary["events"]), summary["events"]
     assert any("controller" in e and "restart" in e for e in summary["events"]), summary["events"]
@@ -208,13 +244,19 @@ def test_killed_controller_trips_law_timeout_and_restart_recovers(fleet):
     for b in range(3):
         res = run.result(f"board{b}")
         assert res["health"]["safe_latches"] >= 1, res["health"]
-        laws = applied(run, b)
+        laws = applied(run, b, recent_only=True)  # a long realtime run: only the laws around the kill matter
+        # The first latch, every run: the watchdog trips law_timeout + 1 ticks after the last law swapped in
+        # (the kill's tick is wall-clock dependent, so that tick itself is not fixed). The result keeps only the
+        # latest latch's tick, so the first one is bracketed by the 1 kHz states: last seen armed, first seen SAFE.
+        armed_tick, (safe_seen_tick, reason) = states.last_armed[b], states.first_safe[b]
+        assert reason == "law_timeout", (b, reason)
+        last_swap = max(law["tick"] for law in laws if law["tick"] <= safe_seen_tick)
+        assert laws[0]["tick"] < last_swap, "the record still holds the laws before the kill"
+        assert armed_tick <= last_swap + LAW_TIMEOUT_TICKS + 1 <= safe_seen_tick, (armed_tick, last_swap,
+                                                                                  safe_seen_tick)  # fmt: skip
+        # Tight enough to fail a watchdog off by more than a few states (realtime states may drop under load).
+        assert safe_seen_tick - armed_tick <= 4 * PUBLISH_TICKS, (armed_tick, safe_seen_tick)
         safe_tick = res["safe_tick"]  # the latest latch
-        # The watchdog's bound: SAFE exactly law_timeout + 1 ticks after the last law swapped in (the kill's
-        # tick is wall-clock dependent, so safe_tick itself is not fixed). Exact when it latched once.
-        if res["health"]["safe_latches"] == 1:
-            last_swap = max(law["tick"] for law in laws if law["tick"] < safe_tick)
-            assert safe_tick - last_swap == LAW_TIMEOUT_TICKS + 1, (safe_tick, last_swap)
         assert len([law for law in laws if law["tick"] > safe_tick]) >= 100, "laws applied after the re-arm"
         assert {law["sender"] for law in laws} == {"linearizer"}
 
@@ -268,7 +310,8 @@ def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
     from vhfi.nodes.zenoh_config import make_config
     from vhfi.schema import ArmCommand, FeedbackLaw, Health, board_arm_key, board_health_key, board_law_key, decode, encode
 
-    run = fleet(clock="realtime", duration=3.0, name="bad-input")
+    # Long enough never to end by itself (the put loop below may take a minute): stopped once counted.
+    run = fleet(clock="realtime", duration=600.0, name="bad-input")
     run.wait_sim_tick(ARMED_BY_TICK)
 
     def law(board_id=0, **kw):
@@ -300,6 +343,7 @@ def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
         sub = session.declare_subscriber(board_health_key("bolt", 0), on_health)
         pub = session.declare_publisher(board_law_key("bolt", 0))
         pub_arm = session.declare_publisher(board_arm_key("bolt", 0))
+        first_put_tick = run.sim_tick()
         # Until the board's own Health counts every one of them: the route from here to the board works.
         for _ in range(600):
             for payload in bad_payloads.values():
@@ -311,15 +355,15 @@ def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
                 break
         sub.undeclare()
     assert counted.is_set(), f"the board never counted every bad input; last Health {health[-1:]}"
-    summary = run.wait()
-    assert summary["completed"]
+    run.stop()
     counters = run.result("board0")["health"]
     for reason in REASONS:
         assert counters[f"law_{reason}"] >= 1, (reason, counters)
     assert counters["arm_wrong_board"] >= 1 and counters["arm_malformed"] >= 1, counters
     # Nothing the intruder sent was applied: the board's record of applied laws holds the linearizer's
     # laws, each with its seq and digest, and none with the intruder's sender, seq or law.
-    laws = applied(run, 0)
+    laws = applied(run, 0, recent_only=True)
+    assert laws[0]["tick"] <= first_put_tick, "the record holds every law since the first forged put"
     assert len(laws) > 100 and {law["sender"] for law in laws} == {"linearizer"}, laws[:3]
     assert all(law["seq"] < INTRUDER_SEQ for law in laws) and len({law["seq"] for law in laws}) == len(laws)
     forged = {law_digest(np.zeros((2, 12)), np.full(2, 2.0)), law_digest(np.zeros((2, 12)), np.array([np.nan, 1.0]))}

@@ -392,15 +392,21 @@ SLOW_LINK_DELAYS_MS = (1.0, 5.0)
 def test_a_slow_pi_link_adds_its_delay_to_the_law_latency(lab, cert_dirs, tmp_path):
     """A relay in the robot's namespace holds the Pi's TLS stream back by delay_ms each way."""
     certs_dir, _ = cert_dirs
+    # 0: the same fleet without the relay, in this test, so that the bounds below are seen to separate the runs.
     reports = {delay_ms: _slow_link_run(lab, certs_dir, tmp_path / f"delay-{delay_ms:g}", delay_ms)
-               for delay_ms in SLOW_LINK_DELAYS_MS}  # fmt: skip
+               for delay_ms in (0.0, *SLOW_LINK_DELAYS_MS)}  # fmt: skip
     (tmp_path / "slow-link.json").write_text(json.dumps(reports, indent=2))
     print("slow link", json.dumps(reports))
     for delay_ms in SLOW_LINK_DELAYS_MS:
+        relay = reports[delay_ms]["relay"]
+        # The hosts' stream went through the relay, both ways, and it held each chunk back by its delay.
+        assert relay["connections"] >= 1 and relay["chunks"] > 0 and relay["added_ms_p50"] >= delay_ms, relay
         # Every law answers a state that went up the slow link and came back down it, so even the
         # fastest law of the run took both delays: a bound that holds on any machine.
-        assert reports[delay_ms]["relay"] is not None
         assert reports[delay_ms]["latency_min_us"] >= 2 * delay_ms * 1e3, (delay_ms, reports[delay_ms])
+    # A relay that added nothing would fail that bound at the largest delay: the run without it is faster.
+    no_relay_min_us = reports[0.0]["latency_min_us"]
+    assert no_relay_min_us < 2 * max(SLOW_LINK_DELAYS_MS) * 1e3, reports[0.0]
 
 
 def _slow_link_run(lab: dict, certs_dir: Path, tmp: Path, delay_ms: float) -> dict:
