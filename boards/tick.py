@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numba
 
+from .jit_cache import BOARDS_FOLDER, flush_stale_caches
 from .state import (
     ARM_ARM,
     ARM_DISARM,
@@ -225,3 +226,5 @@ def boards_tick(
         tau_out[jidx[b, 0]] = tau_cmd[b, 0]
         tau_out[jidx[b, 1]] = tau_cmd[b, 1]
 
+
+flush_stale_caches(globals(), (BOARDS_FOLDER,))

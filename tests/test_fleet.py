@@ -106,7 +106,7 @@ def test_lockstep_fleet_equals_in_process_bit_for_bit(fleet):
                 "rejected_linearizations", "first_rejection", "last_rejection"):  # fmt: skip
         assert key in summary, f"docs/fleet.md names summary key {key!r}, which the summary lacks"
     assert set(summary["tracking"]) >= {"pos_err_mm", "vel_err_m_s", "vibration_rad_s"}
-    assert summary["rejected_linearizations"] == 0 and summary["first_rejection"] is None
+    assert summary["rejected_linearizations"] == 0 and summary["first_rejection"] == ""
     assert set(summary["cpu_s"]) == {"plant", "board0", "board1", "board2", "controller", "linearizer"}
 
 
@@ -256,8 +256,9 @@ def test_killed_controller_trips_law_timeout_and_restart_recovers(fleet):
                                                                                   safe_seen_tick)  # fmt: skip
         # Tight enough to fail a watchdog off by more than a few states (realtime states may drop under load).
         assert safe_seen_tick - armed_tick <= 4 * PUBLISH_TICKS, (armed_tick, safe_seen_tick)
-        safe_tick = res["safe_tick"]  # the latest latch
-        assert len([law for law in laws if law["tick"] > safe_tick]) >= 100, "laws applied after the re-arm"
+        # Re-armed after that latch (a later one, e.g. as the stop takes the linearizer down, may end the run).
+        after = [law for law in laws if law["tick"] > safe_seen_tick]
+        assert len(after) >= 100, ("laws applied after the re-arm", len(after), res["safe_tick"], res["health"])
         assert {law["sender"] for law in laws} == {"linearizer"}
 
 

@@ -8,13 +8,14 @@ array element.
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
+import pathlib
 
 import numba
 from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
+
+from vhfi.boards.jit_cache import flush_stale_caches
 
 
 def _int64_array(arr) -> bool:
@@ -71,32 +72,68 @@ def fetch_add(typingctx, arr, idx, value):
     return types.int64(arr, idx, value), codegen
 
 
-@numba.njit(nogil=True)
+@numba.njit(nogil=True, cache=True)
 def atomic_load(arr, idx):
     """load_acquire, callable from Python (intrinsics are not)."""
     return load_acquire(arr, idx)
 
 
-@numba.njit(nogil=True)
+@numba.njit(nogil=True, cache=True)
 def atomic_store(arr, idx, value):
     """store_seq_cst, callable from Python."""
     store_seq_cst(arr, idx, value)
 
 
-_libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=False)
-sched_yield = _libc.sched_yield
-sched_yield.argtypes = []
-sched_yield.restype = ctypes.c_int
-
 import platform
+
+from llvmlite import ir
+
+
+# libc's calls are declared by symbol name, resolved when the code is linked into the process, so that no
+# ctypes address is baked into the compiled loops and numba can cache them (cache=True) across processes.
+@intrinsic
+def sched_yield(typingctx):
+    """sched_yield(2)."""
+
+    def codegen(context, builder, signature, args):
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.IntType(32), []), "sched_yield")
+        builder.call(fn, [])
+        return context.get_dummy_value()
+
+    return types.void(), codegen
+
+
+@intrinsic
+def _syscall(typingctx, number, a1, a2, a3, a4, a5, a6):
+    """syscall(2) with six integer arguments; returns its long result."""
+
+    def codegen(context, builder, signature, args):
+        i64 = ir.IntType(64)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(i64, [i64] * 7, var_arg=True), "syscall")
+        values = [context.cast(builder, v, t, types.int64) for v, t in zip(args, signature.args)]
+        return builder.call(fn, values)
+
+    return types.int64(number, a1, a2, a3, a4, a5, a6), codegen
+
+
+@intrinsic
+def clock_gettime(typingctx, clock_id, timespec_addr):
+    """clock_gettime(2) into the struct timespec at timespec_addr; returns its int result."""
+
+    def codegen(context, builder, signature, args):
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(i32, [i32, i64]), "clock_gettime")
+        clock = context.cast(builder, args[0], signature.args[0], types.int32)
+        addr = context.cast(builder, args[1], signature.args[1], types.int64)
+        return context.cast(builder, builder.call(fn, [clock, addr]), types.int32, types.int64)
+
+    return types.int64(clock_id, timespec_addr), codegen
+
 
 # futex(2) on the shared counters: a waiter sleeps in the kernel until the
 # writer's wake, so a 2-core machine is never eaten by spinning processes.
 SYS_FUTEX = {"x86_64": 202, "aarch64": 98}.get(platform.machine(), 202)
 FUTEX_WAIT, FUTEX_WAKE = 0, 1  # shared (not PRIVATE): the memory is mapped by several processes
-_syscall = _libc.syscall
-_syscall.argtypes = [ctypes.c_long] * 7
-_syscall.restype = ctypes.c_long
 
 SPIN_CHECKS = 64  # a µs of checks first
 YIELD_CHECKS = 1000  # then tens of µs of yielding: most hand-offs end here
@@ -106,7 +143,7 @@ FUTEX_TIMEOUT_NS = 1_000_000  # wake up once a millisecond regardless, to look a
 WAIT_OK, WAIT_STOP, WAIT_TIMEOUT = 0, 1, 2
 
 
-@numba.njit(nogil=True)
+@numba.njit(nogil=True, cache=True)
 def publish(arr, sleepers, idx, value):
     """arr[idx] = value, then wake its sleepers, if any (a syscall only when needed)."""
     store_seq_cst(arr, idx, value)
@@ -114,7 +151,7 @@ def publish(arr, sleepers, idx, value):
         _syscall(SYS_FUTEX, arr.ctypes.data + 8 * idx, FUTEX_WAKE, 0x7FFFFFFF, 0, 0, 0)
 
 
-@numba.njit(nogil=True)
+@numba.njit(nogil=True, cache=True)
 def wait_at_least(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timespec):
     """Block until arr[idx] >= target. Returns WAIT_OK, WAIT_STOP or WAIT_TIMEOUT.
 
@@ -128,7 +165,7 @@ def wait_at_least(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timesp
     return _wait(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timespec, YIELD_CHECKS)
 
 
-@numba.njit(nogil=True)
+@numba.njit(nogil=True, cache=True)
 def sleep_until_at_least(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timespec):
     """wait_at_least without the yielding stage: for waits that are usually long
     (a thread between two samples), where yielding would only take CPU from the
@@ -136,7 +173,7 @@ def sleep_until_at_least(arr, sleepers, idx, target, stop, stop_idx, max_sleeps,
     return _wait(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timespec, 0)
 
 
-@numba.njit(nogil=True)
+@numba.njit(nogil=True, cache=True)
 def _wait(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timespec, yield_checks):
     """The stages shared by both waits; yield_checks may be 0."""
     n = 0
@@ -165,3 +202,6 @@ def _wait(arr, sleepers, idx, target, stop, stop_idx, max_sleeps, timespec, yiel
         sleeps += 1
         if sleeps >= max_sleeps:
             return WAIT_TIMEOUT
+
+
+flush_stale_caches(globals(), (pathlib.Path(__file__).resolve().parent,))

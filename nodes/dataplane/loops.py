@@ -16,10 +16,12 @@ from a stop or a silent peer.
 from __future__ import annotations
 
 import functools
+import pathlib
 
 import numba
 import numpy as np
 
+from vhfi.boards.jit_cache import BOARDS_FOLDER, flush_stale_caches
 from vhfi.boards.state import F_LAW_SEQ, F_LAW_STATE_TICK, F_N_SWAPS, P_PUBLISH
 from vhfi.boards.tick import board_tick
 from vhfi.dynamics.plant import load_mj_step, sense_encoders
@@ -67,7 +69,7 @@ RUN_HALTED = 3  # besides WAIT_OK (done), WAIT_STOP (plant stopped), WAIT_TIMEOU
 LAW_WAIT_SLEEPS = 10_000  # lockstep: about 10 s for a due law before running on without it
 
 
-@numba.njit(nogil=True)
+@numba.njit(nogil=True, cache=True)
 def board_run(
     b, k_last, realtime, period, hot, ctr, sleepers, enc, tau, hop,
     ip, fp, jidx, st, q_prev, v_est, known_x, known_tick, tau_cmd, law_A, law_b, pend_A, pend_b, pub_x,
@@ -141,3 +143,6 @@ def board_run(
         k += 1
     hot[H_K] = k
     return WAIT_OK
+
+
+flush_stale_caches(globals(), (BOARDS_FOLDER, pathlib.Path(__file__).resolve().parent))

@@ -21,13 +21,14 @@ stores after the slot they announce.
 
 from __future__ import annotations
 
-import ctypes
+import pathlib
 import threading
 from typing import NamedTuple
 
 import numba
 import numpy as np
 
+from vhfi.boards.jit_cache import BOARDS_FOLDER, flush_stale_caches
 from vhfi.boards.state import (
     F_ARM_REQ,
     F_ARM_TICK,
@@ -43,9 +44,9 @@ from vhfi.boards.state import (
 
 from .atomics import (
     WAIT_OK,
-    _libc,
     atomic_load,
     atomic_store,
+    clock_gettime,
     load_acquire,
     publish,
     sleep_until_at_least,
@@ -63,15 +64,12 @@ SAMPLE_SLOTS = 64  # 64 ms of 1 kHz samples
 SWAP_SLOTS = 64
 
 CLOCK_MONOTONIC = 1
-_clock_gettime = _libc.clock_gettime
-_clock_gettime.argtypes = [ctypes.c_int, ctypes.c_void_p]
-_clock_gettime.restype = ctypes.c_int
 
 
-@numba.njit(nogil=True)
+@numba.njit(nogil=True, cache=True)
 def monotonic_ns(timespec) -> int:
     """CLOCK_MONOTONIC in ns, callable from compiled code; ``timespec`` is an int64[2] scratch array."""
-    _clock_gettime(CLOCK_MONOTONIC, timespec.ctypes.data)
+    clock_gettime(CLOCK_MONOTONIC, timespec.ctypes.data)
     return timespec[0] * 1_000_000_000 + timespec[1]
 
 
@@ -100,7 +98,8 @@ class Mailbox:
         self.swap = np.zeros((SWAP_SLOTS, 4), dtype=np.int64)
         self._timespec = np.zeros(2, dtype=np.int64)
         self._lock = threading.Lock()  # Zenoh may call back on more than one thread
-        self._newest_apply = -1
+        self._newest_apply = -1  # of the laws posted
+        self._newest_withheld = -1  # of the apply ticks no law comes for
         self._armed_once = False
 
     @property
@@ -125,6 +124,12 @@ class Mailbox:
             self._announce()
             return True
 
+    def post_withheld(self, apply_tick: int) -> None:
+        """No law comes for apply_tick (its linearization was rejected): lockstep may run past it on the current law."""
+        with self._lock:
+            self._newest_withheld = max(self._newest_withheld, int(apply_tick))
+            self._announce()
+
     def post_arm(self, request: int, at_tick: int) -> bool:
         with self._lock:
             n = int(self.ctr[ARMS_IN])
@@ -137,9 +142,17 @@ class Mailbox:
             return True
 
     def _announce(self) -> None:
-        # Lockstep: the law due at tick a may run once it and an arm command are here.
-        if self._armed_once and self._newest_apply > self.ctr[READY_APPLY]:
-            publish(self.ctr, self.sleepers, READY_APPLY, self._newest_apply)
+        # Lockstep: the law due at tick a may run once it and an arm command are here; a withheld tick needs
+        # neither. Laws and withheld ticks come in apply order, so a withheld tick also vouches for the laws
+        # before it, except while the first law still waits for its arm command.
+        if self._armed_once:
+            ready = max(self._newest_apply, self._newest_withheld)
+        elif self._newest_apply < 0:
+            ready = self._newest_withheld  # no law yet, so nothing to arm: the board stays idle, as in-process
+        else:
+            return
+        if ready > self.ctr[READY_APPLY]:
+            publish(self.ctr, self.sleepers, READY_APPLY, ready)
 
     def halt(self) -> None:
         """Ask the firmware thread to return at its next tick (or wait)."""
@@ -177,7 +190,7 @@ class Mailbox:
 
 
 # -- firmware thread (compiled) --------------------------------------------
-@numba.njit(nogil=True)
+@numba.njit(nogil=True, cache=True)
 def take_arms(b, k, ctr, arm, st):
     """Arm requests as the bank's request_arm/request_disarm would write them; -1 means this tick."""
     n_in = load_acquire(ctr, ARMS_IN)
@@ -193,7 +206,7 @@ def take_arms(b, k, ctr, arm, st):
     store_seq_cst(ctr, ARMS_TAKEN, n)
 
 
-@numba.njit(nogil=True)
+@numba.njit(nogil=True, cache=True)
 def take_laws(b, k, realtime, ctr, law_meta, law_A, law_b, st, pend_A, pend_b):
     """Move queued laws into the firmware's pending buffer.
 
@@ -222,7 +235,7 @@ def take_laws(b, k, realtime, ctr, law_meta, law_A, law_b, st, pend_A, pend_b):
         store_seq_cst(ctr, LAWS_TAKEN, n)
 
 
-@numba.njit(nogil=True)
+@numba.njit(nogil=True, cache=True)
 def put_sample(b, realtime, ctr, sleepers, sample_i, sample_f, st, pub_x, tau_cmd, timespec, max_sleeps):
     """The 1 kHz sample for the comm thread. Lockstep waits for room (every sample
     must reach the controller); realtime never waits and counts a dropped sample."""
@@ -249,7 +262,7 @@ def put_sample(b, realtime, ctr, sleepers, sample_i, sample_f, st, pub_x, tau_cm
     return WAIT_OK
 
 
-@numba.njit(nogil=True)
+@numba.njit(nogil=True, cache=True)
 def log_swap(ctr, swap, state_tick, seq, k, timespec):
     """Note a law swap (latency figures, record of applied laws); dropped and counted, never waited for,
     when the log is full."""
@@ -263,3 +276,6 @@ def log_swap(ctr, swap, state_tick, seq, k, timespec):
         store_seq_cst(ctr, SWAPS_OUT, n + 1)
     else:
         ctr[SWAPS_DROPPED] += 1
+
+
+flush_stale_caches(globals(), (BOARDS_FOLDER, pathlib.Path(__file__).resolve().parent))
