@@ -9,7 +9,7 @@
 
 A controller output that cannot become a law (wrong shape, NaN or inf, |A| above
 the sanity bound) is rejected: counted, its reason kept, and no law is built.
-Both executors then send nothing and let the boards' law watchdog decide.
+Both executors then apply no law and let the boards' law watchdog decide.
 """
 
 from __future__ import annotations

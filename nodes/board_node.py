@@ -26,6 +26,7 @@ from vhfi.boards.bank import BoardBank
 from vhfi.boards.state import ARM_ARM, ARM_DISARM, MODE_NAMES, REASON_NAMES
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import (
+    LAW_WITHHELD,
     ArmCommand,
     BoardState,
     FeedbackLaw,
@@ -40,7 +41,7 @@ from vhfi.schema import (
 )
 
 from .board_record import AppliedLawRecord, LatencyPairing
-from .dataplane.atomics import WAIT_OK, WAIT_STOP, publish
+from .dataplane.atomics import WAIT_OK, WAIT_STOP, atomic_load, publish
 from .dataplane.layout import PLANT_PID, link_fields, link_path, pid_index, plant_fields, plant_path
 from .dataplane.loops import RUN_HALTED, board_run
 from .dataplane.mailbox import (
@@ -48,8 +49,6 @@ from .dataplane.mailbox import (
     LAW_WAITS_GIVEN_UP,
     LAWS_SUPERSEDED,
     SAMPLES_DROPPED,
-    SAMPLES_OUT,
-    SAMPLES_TAKEN,
     SWAPS_DROPPED,
     Mailbox,
 )
@@ -90,6 +89,7 @@ class BoardNode:
         self._law_lock = threading.Lock()
         self._arm_lock = threading.Lock()
         self.mailbox_full = 0
+        self.laws_withheld = 0  # apply ticks the linearizer said no law comes for
         self.law_transit_us: list[float] = []
         self.latency = LatencyPairing()
         self.applied_laws = AppliedLawRecord()
@@ -110,7 +110,15 @@ class BoardNode:
     def on_law(self, sample) -> None:
         with self._law_lock:
             msg = self.inbox_law.accept(sample.payload.to_bytes())  # rejected input is counted and never applied
-            if msg is None or not self.bank.check_law(self.b, msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq):
+            if msg is None:
+                return
+            if msg.mode == LAW_WITHHELD:
+                # No law for this apply tick: never staged; the current law stays and the watchdog decides.
+                self.laws_withheld += 1
+                if not self.realtime:
+                    self.mb.post_withheld(msg.apply_tick)  # lockstep: stop waiting for it
+                return
+            if not self.bank.check_law(self.b, msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq):
                 return
             self.law_transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
             self.applied_laws.note_accepted(msg.seq, msg.sender, msg.state_tick, msg.A_rows, msg.b_nm)
@@ -191,6 +199,7 @@ class BoardNode:
                          "law_waits_given_up": int(self.mb.ctr[LAW_WAITS_GIVEN_UP]),
                          "samples_dropped": int(self.mb.ctr[SAMPLES_DROPPED]),
                          "laws_superseded": int(self.mb.ctr[LAWS_SUPERSEDED]), "mailbox_full": self.mailbox_full,
+                         "laws_withheld": self.laws_withheld,
                          "swaps_dropped": int(self.mb.ctr[SWAPS_DROPPED])})  # fmt: skip
         counters["ring_stale_ticks"] = self.ring_stale_ticks(status.last_tick)
         if self.latency.latency_us:
@@ -235,14 +244,21 @@ class BoardNode:
     def communicate(self, pub_state, pub_health, firmware: threading.Thread) -> None:
         while True:
             self.mb.wait_samples(SAMPLE_WAIT_MS)
-            while (sample := self.mb.take_sample()) is not None:
-                self.publish_sample(pub_state, pub_health, sample)
-            self.note_swaps()
+            # Read before draining: once the firmware thread has exited, the drain below sees all it wrote
+            # (a swap logged on the last tick with no sample after it included).
+            exited = bool(atomic_load(self.mb.ctr, HOT_EXITED))
+            self.drain(pub_state, pub_health)
             if self.ctx.stop_event.is_set():
                 self.mb.halt()
-            if self.mb.ctr[HOT_EXITED] and self.mb.ctr[SAMPLES_OUT] == self.mb.ctr[SAMPLES_TAKEN]:
+            if exited:
                 firmware.join()
                 return
+
+    def drain(self, pub_state, pub_health) -> None:
+        """Publish every sample the firmware thread left, and note every swap it logged."""
+        while (sample := self.mb.take_sample()) is not None:
+            self.publish_sample(pub_state, pub_health, sample)
+        self.note_swaps()
 
     def result(self) -> dict:
         status = self.bank.status(self.b)
@@ -256,6 +272,7 @@ class BoardNode:
             "safe_reason": status.safe_reason,
             "safe_tick": status.safe_tick,
             "laws_applied": status.laws_applied,
+            "laws_withheld": self.laws_withheld,
             "last_tick": status.last_tick,
             "health": dict(self.health().counters),
             "inbox_law_rejected": self.inbox_law.rejected,

@@ -11,10 +11,11 @@ import msgpack
 import numpy as np
 
 from vhfi.dynamics.executor import make_controller
-from vhfi.dynamics.linearizer import RejectionRecord, output_problem
+from vhfi.dynamics.linearizer import output_problem
 from vhfi.dynamics.parameters import TICK_S
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import BoardState, Inbox, Linearization, encode, linearization_key, liveliness_key, topic_pattern
+from vhfi.schema.checks import MAX_TEXT_CHARS
 
 from .qos import COMMAND
 from .runtime import NodeContext, first_seq, set_thread_command_path
@@ -53,7 +54,7 @@ class ControllerLoop:
         self.seq, self.evaluated, self.compute_us, self.transit_us = first_seq(), 0, [], []
         self.cpu = {"decode": 0.0, "evaluate": 0.0}
         self.last_tick = -1
-        self.rejections = RejectionRecord()  # outputs the wire cannot carry (NaN, shape): never sent
+        self.withheld = 0  # outputs the wire cannot carry (NaN, shape): only their reason is sent
         self.lock = threading.Lock()
         self.running = False  # set at the go: before it, states are dropped unread
 
@@ -96,12 +97,14 @@ class ControllerLoop:
         self.last_tick = k
         problem = output_problem(x, tau, A, N_JOINTS)
         if problem is not None:
-            # The linearizer would reject it (in-process it does): counted here, no law, the boards' watchdog decides.
-            self.rejections = self.rejections.added(k, problem)
-            log.warning("%s", self.rejections.last_reason)
-            return
+            # The linearizer rejects it in-process. Here the reason goes instead, so that the linearizer counts it
+            # (once, for the fleet) and tells the boards no law comes for this state: lockstep boards stop waiting.
+            self.withheld += 1
+            log.warning("linearization at tick %d withheld: %s", k, problem)
+            tau, A = np.zeros(N_JOINTS), np.zeros((N_JOINTS, 2 * N_JOINTS))
         self.pub.put(encode(Linearization(sender="controller", seq=self.seq, tick=k, state_tick=k, x=x, tau_nm=tau,
-                                          A=A, controller=self.cfg.controller, compute_us=dt_us)))  # fmt: skip
+                                          A=A, controller=self.cfg.controller, compute_us=dt_us,
+                                          withheld=(problem or "")[:MAX_TEXT_CHARS])))  # fmt: skip
         self.seq += 1
 
     def result(self) -> dict:
@@ -110,7 +113,7 @@ class ControllerLoop:
                     "compute_us_p50": float(np.median(self.compute_us)) if self.compute_us else None,
                     "callback_cpu_s": dict(self.cpu),
                     "state_transit_us_p50": float(np.median(self.transit_us)) if self.transit_us else None,
-                    **self.rejections.as_dict(), "rejected": self.inbox.rejected}  # fmt: skip
+                    "withheld_linearizations": self.withheld, "rejected": self.inbox.rejected}  # fmt: skip
 
 
 def main(ctx: NodeContext) -> int:

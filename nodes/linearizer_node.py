@@ -12,6 +12,7 @@ import numpy as np
 from vhfi.dynamics.linearizer import LinearizationRejected, Linearizer
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import (
+    LAW_WITHHELD,
     ArmCommand,
     Health,
     FeedbackLaw,
@@ -67,7 +68,7 @@ def main(ctx: NodeContext) -> int:
 
     states: queue.SimpleQueue = queue.SimpleQueue()
 
-    seq, laws_sent, armed = first_seq(), 0, False
+    seq, laws_sent, laws_withheld, armed = first_seq(), 0, 0, False
     transit_us: list[float] = []
     rearms = 0
     lock = threading.Lock()
@@ -83,6 +84,17 @@ def main(ctx: NodeContext) -> int:
                 pub.put(encode(ArmCommand(sender="linearizer", seq=seq, tick=tick, board_id=b, arm=arm)))
                 seq += 1
 
+        def withhold_all(state_tick: int) -> None:
+            nonlocal seq, laws_withheld
+            apply_tick = state_tick + lin.latency_ticks
+            for b, pub in enumerate(law_pubs):
+                rows = len(fw.joint_index[b])
+                pub.put(encode(FeedbackLaw(
+                    sender="linearizer", seq=seq, tick=state_tick, board_id=b, A_rows=np.zeros((rows, fw.n_state)),
+                    b_nm=np.zeros(rows), apply_tick=apply_tick, state_tick=state_tick, mode=LAW_WITHHELD)))  # fmt: skip
+                seq += 1
+                laws_withheld += 1
+
         def on_linearization(sample) -> None:
             """One Linearization in, one FeedbackLaw per board out, in the callback: a thread hand-off here
             would cost as much as the work (see ControllerLoop in controller_node)."""
@@ -96,10 +108,15 @@ def main(ctx: NodeContext) -> int:
                     return
                 transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
                 try:
+                    if msg.withheld:  # the controller refused its output: its reason is the rejection, counted here
+                        lin.rejections = lin.rejections.added(msg.state_tick, msg.withheld)
+                        raise LinearizationRejected(lin.rejections.last_reason)
                     laws = lin.build(msg.x, msg.tau_nm, msg.A, msg.state_tick)
                 except LinearizationRejected as exc:
-                    # Counted by lin; no law goes out, and the boards' law watchdog decides (as in-process).
+                    # No law goes out, and the boards' law watchdog decides (as in-process). The boards hear that
+                    # none comes for this apply tick, so a lockstep board runs on instead of waiting for it.
                     log.warning("%s", exc)
+                    withhold_all(msg.state_tick)
                     return
                 if not armed:
                     # Armed for the tick the first law applies; boards in lockstep wait for both.
@@ -141,7 +158,8 @@ def main(ctx: NodeContext) -> int:
                 arm_all(False, 0)
         sub.undeclare()
         ctx.write_result({"rearms": rearms, "linearization_transit_us_p50": float(np.median(transit_us)) if transit_us else None,
-                          "laws_sent": laws_sent, **lin.rejections.as_dict(), "rejected": inbox.rejected})
+                          "laws_sent": laws_sent, "laws_withheld": laws_withheld, **lin.rejections.as_dict(),
+                          "rejected": inbox.rejected})
         sub_state.undeclare()
         token.undeclare()
     ctx.raise_callback_error()

@@ -1,4 +1,7 @@
-"""A rejected linearization, alike in both executors: counted, no law sent, the boards' law watchdog decides.
+"""A rejected linearization, alike in both executors: counted, no law applied, the boards' law watchdog decides.
+
+In the fleet the linearizer tells each board that no law comes for that apply tick (a "withheld"
+FeedbackLaw), so that lockstep boards run on at once and stay bit-identical to in-process.
 
 The controllers (tests/fakes/faulty_controllers.py) are the run's ID controller until a state tick, then
 return NaN or an A beyond the linearizer's bound. They are named "package.module:Class", so the fleet's
@@ -17,6 +20,7 @@ import pytest
 from vhfi.boards.state import IDLE
 from vhfi.dynamics.errors import ConfigError
 from vhfi.dynamics.executor import InProcessExecutor, make_controller
+from vhfi.dynamics.linearizer import RejectionRecord
 from vhfi.dynamics.experiment import run_one
 from vhfi.dynamics.parameters import SafetyParams
 from vhfi.dynamics.run_config import RunConfig
@@ -169,7 +173,7 @@ def test_a_class_that_does_not_fit_the_api_fails_when_built(name, message):
 
 
 # -- fleet -------------------------------------------------------------------------------------------
-def test_controller_node_counts_what_the_wire_cannot_carry_and_sends_nothing():
+def test_controller_node_sends_only_the_reason_for_what_the_wire_cannot_carry():
     """The fleet's ControllerLoop on a fed sequence of BoardStates: no processes, no transport."""
     from vhfi.dynamics.robot import Q_HOME_RAD
     from vhfi.nodes.controller_node import ControllerLoop
@@ -187,12 +191,35 @@ def test_controller_node_counts_what_the_wire_cannot_carry_and_sends_nothing():
                 law_seq=-1)))  # fmt: skip
     result = loop.result()
     assert result["evaluations"] == len(range(0, 2001, 80)) == 26
-    # Sent: every finite output, the too-large gains too (the linearizer rejects those); never a NaN one.
-    sent_ticks = [decode(p).state_tick for p in sent if isinstance(decode(p), Linearization)]
-    assert sent_ticks == list(range(0, 1600, 80))
-    assert result["rejected_linearizations"] == len(range(1600, 2001, 80)) == 6
-    assert (result["first_rejection_tick"], result["last_rejection_tick"]) == (1600, 2000)
-    assert result["first_rejection"] == f"linearization at tick 1600 rejected: {NAN}"
+    sent_lins = [m for m in map(decode, sent) if isinstance(m, Linearization)]
+    assert [m.state_tick for m in sent_lins] == list(range(0, 2001, 80))  # one message per evaluation
+    # The too-large gains go as they are (the linearizer rejects those); a NaN output goes as its reason only,
+    # with zeros in place of tau and A, and the linearizer counts it: the controller keeps no rejection count.
+    withheld = [m for m in sent_lins if m.withheld]
+    assert [m.state_tick for m in withheld] == list(range(1600, 2001, 80))
+    assert {m.withheld for m in withheld} == {NAN}
+    assert all(not m.tau_nm.any() and not m.A.any() for m in withheld)
+    assert all(np.all(np.isfinite(m.A)) and m.A[0, 1] == faulty_controllers.HUGE_GAIN
+               for m in sent_lins if 800 <= m.state_tick < 1600)  # fmt: skip
+    assert result["withheld_linearizations"] == len(withheld) == 6
+    assert "rejected_linearizations" not in result  # the fleet's count is the linearizer's alone
+
+
+def test_a_withheld_apply_tick_releases_a_lockstep_board_as_a_law_would():
+    """Mailbox.post_withheld: READY_APPLY (the tick the firmware thread may run through) under the arm rule."""
+    from vhfi.nodes.dataplane.mailbox import LAWS_IN, READY_APPLY, Mailbox
+
+    mb = Mailbox(n_state=12)
+    mb.post_withheld(40)  # no law yet, so no arm is coming: an idle board runs on, as in-process
+    assert mb.ctr[READY_APPLY] == 40
+    assert mb.post_law(np.zeros((2, 12)), np.zeros(2), apply_tick=120, seq=5, state_tick=80)
+    mb.post_withheld(200)  # the law due at 120 still waits for its arm command: 200 must not release it
+    assert mb.ctr[READY_APPLY] == 40
+    assert mb.post_arm(1, at_tick=120)
+    assert mb.ctr[READY_APPLY] == 200
+    mb.post_withheld(120)  # an older tick never moves it back
+    assert mb.ctr[READY_APPLY] == 200
+    assert mb.ctr[LAWS_IN] == 1  # a withheld tick stages nothing
 
 
 @pytest.fixture
@@ -217,8 +244,14 @@ def fleet_with_controller(tmp_path, monkeypatch):
         return run
 
     yield start
-    for run in runs:
-        run.close()
+    try:
+        # FleetRun.wait() read the process table when the launcher had exited by itself, before any cleanup
+        # kill; None means it never did.
+        left = {run.run_dir.name: run.leftovers for run in runs}
+        assert all(procs == [] for procs in left.values()), f"processes left behind (None: launcher hung): {left}"
+    finally:
+        for run in runs:
+            run.close()
 
 
 def test_fleet_with_a_bad_controller_name_fails_before_any_node_starts(tmp_path):
@@ -235,35 +268,39 @@ def test_fleet_with_a_bad_controller_name_fails_before_any_node_starts(tmp_path)
 
 def test_fleet_counts_rejections_sends_no_law_and_latches_safe_like_in_process(fleet_with_controller):
     name = "HugeGainFrom800ThenNanFrom1600"
-    cfg = faulty(name)
+    # To tick 4040: the last evaluation's (4000) apply tick is in the run, so the boards wait for the linearizer to
+    # have handled it, and its count cannot race the stop.
+    cfg = faulty(name, duration_s=0.101)
     cls = getattr(faulty_controllers, name)
     plan = watchdog_schedule(cfg, cls.FROM_TICK)
+    last_evaluation = cfg.last_tick - cfg.latency_ticks
+    assert (cfg.last_tick, last_evaluation % plan.period) == (4040, 0)
     run = fleet_with_controller(f"{FAKES}:{name}", cfg.duration_s)
     summary = run.wait(timeout_s=300.0)
     assert summary["completed"], (summary["events"], run.launcher_log())
 
-    # Every rejection counted, both reasons, in order. A NaN cannot go on the wire, so the controller node
-    # counts those (ticks 1600..4000) and sends nothing; the linearizer counts the rest (800..1520).
+    # Every rejection counted once, both reasons, in order, by the linearizer. A NaN cannot go on the wire, so the
+    # controller node sends only its reason (ticks 1600..4000); the linearizer rejects |A| itself (800..1520).
     controller, linearizer = run.result("controller"), run.result("linearizer")
     assert controller["evaluations"] == len(range(0, cfg.last_tick + 1, plan.period)) == 51
-    nan_ticks = range(cls.NAN_TICK, cfg.last_tick + 1, plan.period)
+    nan_ticks = range(cls.NAN_TICK, last_evaluation + 1, plan.period)
     bound_ticks = range(cls.FROM_TICK, cls.NAN_TICK, plan.period)
-    assert (controller["rejected_linearizations"], controller["first_rejection_tick"]) == (len(nan_ticks), 1600)
-    assert controller["last_rejection"] == f"linearization at tick {cfg.last_tick} rejected: {NAN}"
-    assert (linearizer["rejected_linearizations"], linearizer["last_rejection_tick"]) == (len(bound_ticks), 1520)
+    assert controller["withheld_linearizations"] == len(nan_ticks) == 31
+    assert linearizer["rejected_linearizations"] == len(nan_ticks) + len(bound_ticks) == 41
     assert linearizer["first_rejection"] == f"linearization at tick 800 rejected: {BOUND}"
+    assert linearizer["last_rejection"] == f"linearization at tick {last_evaluation} rejected: {NAN}"
     assert linearizer["laws_sent"] == 3 * plan.laws_per_board
-    assert summary["rejected_linearizations"] == len(nan_ticks) + len(bound_ticks) == 41
-    assert summary["first_rejection"] == linearizer["first_rejection"]
-    assert summary["last_rejection"] == controller["last_rejection"]
+    assert linearizer["laws_withheld"] == 3 * 41
+    for key in ("rejected_linearizations", "first_rejection", "last_rejection"):
+        assert summary[key] == linearizer[key], key
 
     for b in range(3):
         board = summary["boards"][f"board{b}"]
         # The watchdog decided, in virtual time, at the very tick it does in-process.
         assert (board["mode"], board["safe_reason"], board["safe_tick"]) == ("safe", "law_timeout", plan.safe_tick)
         assert board["laws_applied"] == plan.laws_per_board  # no law from a rejected linearization
-        # Lockstep boards wait for the law due at 840, which never comes, give up once and run on.
-        assert board["health"]["law_waits_given_up"] == 1
+        # Told that no law comes for 840, 920, ..., lockstep boards never wait for one in vain.
+        assert (board["health"]["laws_withheld"], board["health"]["law_waits_given_up"]) == (41, 0)
 
     # In-process, the same controller: the same bits up to the tick that run stops at (its first SAFE sample).
     reference = InProcessExecutor(cfg).run()
@@ -272,3 +309,34 @@ def test_fleet_counts_rejections_sends_no_law_and_latches_safe_like_in_process(f
     n = len(reference.t_s)
     np.testing.assert_array_equal(fleet_traj["q_rad"][:n], reference.q_rad)
     np.testing.assert_array_equal(fleet_traj["v_rad_s"][:n], reference.v_rad_s)
+
+
+def test_lockstep_fleet_with_single_rejections_stays_bit_identical_to_in_process(fleet_with_controller):
+    """One NaN evaluation (refused by the controller node) at 800, one |A| beyond the bound (refused by the
+    linearizer) at 1600, good ones around them: the boards keep their law for one period each time, as in-process,
+    and the whole run is the same bits."""
+    name = "NanAt800HugeGainAt1600"
+    cls = getattr(faulty_controllers, name)
+    cfg = faulty(name, duration_s=0.5)
+    reference = InProcessExecutor(cfg).run()
+    assert not reference.aborted, reference.abort_reason  # one missing law is well inside the law timeout
+    assert reference.rejections == RejectionRecord().added(cls.NAN_TICK, NAN).added(cls.BOUND_TICK, BOUND)
+    n_evaluations = len(range(0, cfg.last_tick + 1, cfg.controller_period_ticks))
+    # Every law but the two rejected ones and the last, which would apply after the run's end.
+    assert reference.laws_applied == 3 * (n_evaluations - 3) == 744
+    # Not the plain ID run: the two missing laws changed the trajectory, so the comparison below can see them.
+    assert reference.sha256() != InProcessExecutor(cfg.replace(controller="id")).run().sha256()
+
+    run = fleet_with_controller(f"{FAKES}:{name}", cfg.duration_s)
+    summary = run.wait(timeout_s=300.0)
+    assert summary["completed"], (summary["events"], run.launcher_log())
+    assert summary["trajectory_sha256"] == reference.sha256()
+    assert summary["rejected_linearizations"] == 2
+    assert summary["first_rejection"] == f"linearization at tick {cls.NAN_TICK} rejected: {NAN}"
+    assert summary["last_rejection"] == f"linearization at tick {cls.BOUND_TICK} rejected: {BOUND}"
+    assert run.result("controller")["withheld_linearizations"] == 1  # the NaN one; the linearizer saw |A|
+    for b in range(3):
+        board = summary["boards"][f"board{b}"]
+        assert board["safe_reason"] != "law_timeout", board  # the watchdog never tripped
+        assert board["laws_applied"] == reference.laws_applied // 3
+        assert (board["health"]["laws_withheld"], board["health"]["law_waits_given_up"]) == (2, 0)

@@ -64,3 +64,19 @@ class HugeGainFrom800ThenNanFrom1600(HugeGainFrom800):
         if tick >= self.NAN_TICK:
             return np.full_like(tau, np.nan), A
         return super().spoil(tick, tau, A)
+
+
+class NanAt800HugeGainAt1600(_SpoiledFrom):
+    """The ID controller, bad for exactly two evaluations: τ = NaN at state tick 800, |A| too large at 1600."""
+
+    FROM_TICK = 800
+    NAN_TICK = 800
+    BOUND_TICK = 1600
+
+    def spoil(self, tick, tau, A):
+        if tick == self.NAN_TICK:
+            return np.full_like(tau, np.nan), A
+        if tick == self.BOUND_TICK:
+            A = A.copy()
+            A[0, 1] = HUGE_GAIN
+        return tau, A
