@@ -331,6 +331,7 @@ def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
         "stale_seq": law(sender="linearizer", seq=1),
     }
     health: list[Health] = []
+    counted_health: list[Health] = []  # Health sent after the board had rejected every kind, the disarm too
     counted = threading.Event()
 
     def on_health(sample) -> None:
@@ -338,6 +339,7 @@ def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
         health.append(h)
         c = h.counters
         if all(c[f"law_{r}"] >= 1 for r in REASONS) and c["arm_wrong_board"] >= 1 and c["arm_malformed"] >= 1:
+            counted_health.append(h)
             counted.set()
 
     with zenoh.open(make_config("peer", connect=[run.endpoint_for_tests()])) as session:
@@ -369,5 +371,6 @@ def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
     assert all(law["seq"] < INTRUDER_SEQ for law in laws) and len({law["seq"] for law in laws}) == len(laws)
     forged = {law_digest(np.zeros((2, 12)), np.full(2, 2.0)), law_digest(np.zeros((2, 12)), np.array([np.nan, 1.0]))}
     assert not forged & {law["digest"] for law in laws}
-    # And the disarm would have left the board idle.
-    assert run.result("board0")["mode"] == "armed"
+    # And the disarm would have left the board idle: it was still armed after rejecting it (read before the
+    # stop, which ends the run however the board was).
+    assert counted_health[0].mode == "armed", counted_health[0]
