@@ -27,9 +27,10 @@ from vhfi.nodes.monitor.recording_reader import ReadStatus, iter_recorded_messag
 from vhfi.nodes.monitor.seqgaps import EPOCH_JUMP, SeqTracker
 from vhfi.nodes.plot_cmd import PlotError, read_recording
 from vhfi.nodes.zenoh_config import make_config
-from vhfi.schema import (BoardState, FeedbackLaw, board_arm_key, board_health_key, board_law_key, board_state_key,
-                         decode, encode, fleet_config_key, health_key, linearization_key, liveliness_key,
+from vhfi.schema import (BoardState, FeedbackLaw, Linearization, board_arm_key, board_health_key, board_law_key,
+                         board_state_key, decode, encode, fleet_config_key, health_key, linearization_key, liveliness_key,
                          telemetry_key)  # fmt: skip
+from vhfi.schema.codec import optional_wire_fields
 from vhfi.schema.messages import MESSAGE_TYPES
 
 from .fleet_helpers import FleetRun, leftovers, next_port, write_fleet
@@ -63,7 +64,18 @@ def test_each_kind_has_a_json_schema_naming_every_field():
     for cls in MESSAGE_TYPES:
         schema = json.loads(json_schema(cls))
         fields = {"kind"} | {f.name for f in dataclasses.fields(cls)}
-        assert set(schema["required"]) == fields and set(schema["properties"]) == fields, cls
+        assert set(schema["properties"]) == fields, cls
+        assert set(schema["required"]) == fields - set(optional_wire_fields(cls)), cls
+    assert "withheld" not in json.loads(json_schema(Linearization))["required"]
+
+
+def test_a_withheld_linearization_is_recorded_with_its_reason():
+    """The wire carries Linearization.withheld only when set; the monitor records both forms."""
+    common = dict(sender="controller", seq=3, tick=800, state_tick=800, x=np.zeros(12), controller="id", compute_us=1.0)
+    plain = Linearization(tau_nm=np.ones(6), A=np.ones((6, 12)), **common)
+    withheld = Linearization(tau_nm=np.zeros(6), A=np.zeros((6, 12)), withheld="controller output holds NaN", **common)
+    assert "withheld" not in wire_to_json_dict(encode(plain))
+    assert wire_to_json_dict(encode(withheld))["withheld"] == "controller output holds NaN"
 
 
 def _packed(edit):

@@ -18,7 +18,7 @@ from collections.abc import Mapping
 import msgpack
 
 from vhfi.schema.arrays import decode_array, is_array_field
-from vhfi.schema.codec import KINDS, wire_fields
+from vhfi.schema.codec import KINDS, optional_wire_fields, wire_fields
 from vhfi.schema.errors import REASON_MALFORMED, REASON_NON_FINITE, REASON_UNKNOWN_KIND, REASON_VERSION, DecodeError
 from vhfi.schema.header import SCHEMA_VERSION, Message
 
@@ -57,8 +57,10 @@ def wire_to_json_dict(payload: bytes) -> dict:
     if obj.get("version") != SCHEMA_VERSION or isinstance(obj.get("version"), bool):
         raise WireRejected(REASON_VERSION, f"version {obj.get('version')!r}, expected {SCHEMA_VERSION}")
     fields = wire_fields(cls)
-    if len(obj) != len(fields) + 1 or not all(name in obj for name in fields):
-        raise WireRejected(REASON_MALFORMED, f"{cls.KIND}: fields {sorted(map(str, obj))}, expected {list(fields)}")
+    extra = set(obj) - set(fields) - {KIND_FIELD}
+    if not all(name in obj for name in fields) or not extra <= set(optional_wire_fields(cls)):
+        raise WireRejected(REASON_MALFORMED, f"{cls.KIND}: fields {sorted(map(str, obj))}, expected {list(fields)}"
+                                             f" and optionally {sorted(optional_wire_fields(cls))}")  # fmt: skip
     for name in ("seq", "tick", "wall_ns"):
         if isinstance(obj[name], bool) or not isinstance(obj[name], int) or obj[name] < 0:
             raise WireRejected(REASON_MALFORMED, f"{cls.KIND}: field {name!r} is {obj[name]!r}, expected an int >= 0")
@@ -107,5 +109,7 @@ def json_schema(cls: type[Message]) -> bytes:
     props = {KIND_FIELD: {"type": "string", "const": cls.KIND}}
     props.update({f.name: _field_schema(f, hints) for f in dataclasses.fields(cls)})
     schema = {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": f"vhfi.{cls.KIND}",
-              "type": "object", "properties": props, "required": list(props)}  # fmt: skip
+              "type": "object", "properties": props,
+              # A field the wire omits at its default (Linearization.withheld) is absent from most records.
+              "required": [name for name in props if name not in optional_wire_fields(cls)]}  # fmt: skip
     return json.dumps(schema, sort_keys=True).encode()
