@@ -52,15 +52,6 @@ class RejectionRecord:
             return RejectionRecord(1, int(state_tick), reason, int(state_tick), reason)
         return RejectionRecord(self.count + 1, self.first_tick, self.first_reason, int(state_tick), reason)
 
-    def merged(self, other: "RejectionRecord") -> "RejectionRecord":
-        """Both records as one, first and last by state tick (the fleet counts in two nodes)."""
-        if other.count == 0 or self.count == 0:
-            return other if self.count == 0 else self
-        first = self if self.first_tick <= other.first_tick else other
-        last = self if self.last_tick >= other.last_tick else other
-        return RejectionRecord(self.count + other.count, first.first_tick, first.first_reason, last.last_tick,
-                               last.last_reason)  # fmt: skip
-
     def as_dict(self) -> dict:
         """The keys a run's JSON record, the fleet nodes' results and the fleet's summary carry."""
         return {"rejected_linearizations": self.count, "first_rejection": self.first_reason,

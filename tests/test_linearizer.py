@@ -143,16 +143,6 @@ def test_rejections_are_counted_with_first_and_last_reason():
     assert RejectionRecord.from_dict({}) == RejectionRecord()
 
 
-def test_records_of_two_counters_merge_by_state_tick():
-    # The fleet counts in two nodes (controller: what the wire cannot carry; linearizer: the rest).
-    a = RejectionRecord().added(800, "bound").added(880, "bound")
-    b = RejectionRecord().added(1600, "nan").added(4000, "nan")
-    for merged in (a.merged(b), b.merged(a)):
-        assert merged == RejectionRecord(4, 800, "linearization at tick 800 rejected: bound", 4000,
-                                         "linearization at tick 4000 rejected: nan")  # fmt: skip
-    assert a.merged(RejectionRecord()) == RejectionRecord().merged(a) == a
-
-
 def test_laws_are_read_only_copies():
     x, tau, A = controller_output()
     x0, tau0, A0 = x.copy(), tau.copy(), A.copy()

@@ -268,9 +268,9 @@ def summarize(rd: pathlib.Path, spec: FleetSpec, events: list[str], run_wall_s: 
         "time_dilation": plant.get("time_dilation"),
         "cpu_s": {k: v.get("cpu_s") for k, v in results.items()},
         "recording": results.get("monitor", {}).get("recording"),
-        # Linearizations refused (no law sent): by the controller (what the wire cannot carry) or the linearizer.
-        **RejectionRecord.from_dict(results.get("controller", {})).merged(
-            RejectionRecord.from_dict(results.get("linearizer", {}))).as_dict(),
+        # Linearizations refused (a withheld law sent instead), counted once, by the linearizer: the controller
+        # forwards its own refusals to it (Linearization.withheld).
+        **RejectionRecord.from_dict(results.get("linearizer", {})).as_dict(),
         "boards": {k: {f: v.get(f) for f in ("mode", "safe_reason", "safe_tick", "laws_applied", "exit_reason", "health")}
                    for k, v in boards.items()},  # fmt: skip
         "events": events,
