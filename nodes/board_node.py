@@ -95,6 +95,8 @@ class BoardNode:
         self.applied_laws = AppliedLawRecord()
         self.seq = first_seq()
         self.exit_reason = "never started"
+        # The status row keeps the latest latch only; the first is what a fault test checks against the watchdog.
+        self.first_safe: tuple[int, str] | None = None  # (safe_tick, safe_reason)
         # The firmware thread's resumable loop state: next tick, next due law, waiting, give-up mark, swaps seen.
         self.hot = np.array([0, self.cfg.latency_ticks, 1, -2, 0], dtype=np.int64)
         mem = self.bank.mem
@@ -167,6 +169,9 @@ class BoardNode:
         tick, mode_i, reason_i, law_seq, wall_ns, q, v, tau = sample
         self.latency.note_sample(tick, wall_ns)
         mode = MODE_NAMES[mode_i]
+        if mode == "safe" and self.first_safe is None:
+            status = self.bank.status(self.b)  # re-arming takes a Health round trip: still this latch
+            self.first_safe = (status.safe_tick, status.safe_reason)
         pub_state.put(encode(BoardState(
             sender=f"board{self.b}", seq=self.seq, tick=tick, board_id=self.b,
             joint_index=tuple(int(j) for j in self.fw.joint_index[self.b]), q_rad=q, v_rad_s=v, tau_nm=tau,
@@ -271,6 +276,8 @@ class BoardNode:
             "mode": status.mode,
             "safe_reason": status.safe_reason,
             "safe_tick": status.safe_tick,
+            "first_safe_tick": self.first_safe[0] if self.first_safe else None,
+            "first_safe_reason": self.first_safe[1] if self.first_safe else None,
             "laws_applied": status.laws_applied,
             "laws_withheld": self.laws_withheld,
             "last_tick": status.last_tick,

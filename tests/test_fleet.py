@@ -15,7 +15,6 @@ from vhfi.dynamics.run_config import RunConfig
 from .fleet_helpers import FleetRun, leftovers, next_port, write_fleet
 
 LAW_TIMEOUT_TICKS = RunConfig().firmware_config().law_timeout_ticks  # the fleets here keep the default
-PUBLISH_TICKS = RunConfig().firmware_config().publish_every_ticks  # a BoardState every 40 ticks
 
 
 @pytest.fixture
@@ -155,35 +154,6 @@ def test_killed_board_makes_its_peers_latch_stale_peer(fleet):
     assert summary["completed"], "the plant must keep running without the dead board"
 
 
-class FirstLatchWatch:
-    """The boards' 1 kHz states: per board, the last tick seen armed before the first tick seen SAFE."""
-
-    def __init__(self, endpoint: str):
-        import zenoh
-
-        from vhfi.nodes.zenoh_config import make_config
-
-        self.last_armed: dict[int, int] = {}
-        self.first_safe: dict[int, tuple[int, str]] = {}  # board: (tick, safe_reason)
-        self.session = zenoh.open(make_config("peer", connect=[endpoint]))
-        self.sub = self.session.declare_subscriber("vhfi/bolt/board/*/state", self._on)
-
-    def _on(self, sample) -> None:
-        from vhfi.schema import BoardState, decode
-
-        s = decode(sample.payload.to_bytes(), BoardState)
-        if s.board_id in self.first_safe:
-            return
-        if s.mode == "armed":
-            self.last_armed[s.board_id] = max(s.tick, self.last_armed.get(s.board_id, -1))
-        elif s.mode == "safe" and s.board_id in self.last_armed:
-            self.first_safe[s.board_id] = (s.tick, s.safe_reason)
-
-    def close(self) -> None:
-        self.sub.undeclare()
-        self.session.close()
-
-
 class HealthWatch:
     """The boards' 10 Hz Health messages, as a test subscriber on the fleet's router sees them."""
 
@@ -224,7 +194,6 @@ def test_killed_controller_trips_law_timeout_and_restart_recovers(fleet):
     run = fleet(clock="realtime", duration=600.0, controller_restart="on-failure", name="ctrl-fault")
     run.wait_sim_tick(ARMED_BY_TICK)
     watch = HealthWatch(run.endpoint_for_tests())
-    states = FirstLatchWatch(run.endpoint_for_tests())
     try:
         watch.wait(lambda w: len(w.latest) == 3 and all(h.mode == "armed" for h in w.latest.values()), "all armed")
         assert all(h.counters["safe_latches"] == 0 for h in watch.latest.values()), watch.latest  # none yet
@@ -236,7 +205,6 @@ def test_killed_controller_trips_law_timeout_and_restart_recovers(fleet):
                                  for b, h in w.latest.items()), "armed and applying laws again")  # fmt: skip
     finally:
         watch.close()
-        states.close()
     summary = run.stop()
     assert any("controller" in e and "killed by signal SIGKILL" in e for e in summary["events"]), summary["events"]
     assert any("controller" in e and "restart" in e for e in summary["events"]), summary["events"]
@@ -246,18 +214,14 @@ def test_killed_controller_trips_law_timeout_and_restart_recovers(fleet):
         assert res["health"]["safe_latches"] >= 1, res["health"]
         laws = applied(run, b, recent_only=True)  # a long realtime run: only the laws around the kill matter
         # The first latch, every run: the watchdog trips law_timeout + 1 ticks after the last law swapped in
-        # (the kill's tick is wall-clock dependent, so that tick itself is not fixed). The result keeps only the
-        # latest latch's tick, so the first one is bracketed by the 1 kHz states: last seen armed, first seen SAFE.
-        armed_tick, (safe_seen_tick, reason) = states.last_armed[b], states.first_safe[b]
-        assert reason == "law_timeout", (b, reason)
-        last_swap = max(law["tick"] for law in laws if law["tick"] <= safe_seen_tick)
+        # (the kill's tick is wall-clock dependent, so that tick itself is not fixed).
+        first_safe_tick = res["first_safe_tick"]
+        assert res["first_safe_reason"] == "law_timeout", res
+        last_swap = max(law["tick"] for law in laws if law["tick"] <= first_safe_tick)
         assert laws[0]["tick"] < last_swap, "the record still holds the laws before the kill"
-        assert armed_tick <= last_swap + LAW_TIMEOUT_TICKS + 1 <= safe_seen_tick, (armed_tick, last_swap,
-                                                                                  safe_seen_tick)  # fmt: skip
-        # Tight enough to fail a watchdog off by more than a few states (realtime states may drop under load).
-        assert safe_seen_tick - armed_tick <= 4 * PUBLISH_TICKS, (armed_tick, safe_seen_tick)
+        assert first_safe_tick - last_swap == LAW_TIMEOUT_TICKS + 1, (first_safe_tick, last_swap)
         # Re-armed after that latch (a later one, e.g. as the stop takes the linearizer down, may end the run).
-        after = [law for law in laws if law["tick"] > safe_seen_tick]
+        after = [law for law in laws if law["tick"] > first_safe_tick]
         assert len(after) >= 100, ("laws applied after the re-arm", len(after), res["safe_tick"], res["health"])
         assert {law["sender"] for law in laws} == {"linearizer"}
 
