@@ -510,11 +510,19 @@ def test_a_monitor_started_late_is_told_which_nodes_are_alive(tmp_path):
         session = ReadOnlySession(zenoh.open(make_config("client", connect=[endpoint])))
         try:
             mon = Monitor(session)  # after the token: only liveliness history can tell it
-            wait_for(lambda: mon.pump(0.05) >= 0 and "plant0" in mon.view.nodes and mon.view.nodes["plant0"].alive,
-                     30, "the late monitor seeing the plant alive")  # fmt: skip
+            assert "plant0" not in mon.view.nodes  # nothing known before the history arrives
+
+            def plant_alive():
+                mon.pump(0.05)
+                node = mon.view.nodes.get("plant0")
+                return None if node is None else node.alive
+
+            wait_for(lambda: plant_alive() is True, 30, "the late monitor seeing the plant alive")
+            assert mon.view.nodes["plant0"].alive is True
             token.undeclare()
-            wait_for(lambda: mon.pump(0.05) >= 0 and mon.view.nodes["plant0"].alive is False, 30,
-                     "the monitor seeing the plant gone")  # fmt: skip
+            wait_for(lambda: plant_alive() is False, 30, "the monitor seeing the plant gone")
+            assert mon.view.nodes["plant0"].alive is False
+            assert set(mon.view.nodes) == {"plant0"}  # no other node invented
             mon.close()
         finally:
             session.close()
