@@ -8,6 +8,7 @@ source files it may compile in has changed since its cache was written.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import pathlib
@@ -17,6 +18,11 @@ BOARDS_FOLDER = pathlib.Path(__file__).resolve().parent
 
 def sources_digest(folders) -> str:
     """SHA-256 of every .py file in folders (names and contents), in a fixed order."""
+    return _digest(tuple(pathlib.Path(f).resolve() for f in folders))
+
+
+@functools.cache  # the sources of a running process do not change under it
+def _digest(folders: tuple[pathlib.Path, ...]) -> str:
     h = hashlib.sha256()
     for folder in folders:
         for path in sorted(pathlib.Path(folder).glob("*.py")):

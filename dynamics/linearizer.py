@@ -129,19 +129,23 @@ class Linearizer:
     def problem(self, x_k, tau_k, A_full) -> str | None:
         """Why (x_k, τ_k, A) cannot become a law, or None."""
         problem = output_problem(x_k, tau_k, A_full, self.n_joints)
-        if problem is None and np.max(np.abs(A_full)) > self.max_gain:
-            problem = f"|A| reaches {np.max(np.abs(A_full)):.3g}, above the sanity bound {self.max_gain:.3g}"
+        if problem is None:
+            gain = np.max(np.abs(A_full))
+            if gain > self.max_gain:
+                problem = f"|A| reaches {gain:.3g}, above the sanity bound {self.max_gain:.3g}"
         return problem
+
+    def reject(self, state_tick: int, problem: str) -> LinearizationRejected:
+        """Count a linearization that cannot become a law (here, or refused by the controller); returns the error."""
+        self.rejections = self.rejections.added(state_tick, problem)
+        return LinearizationRejected(self.rejections.last_reason)
 
     def build(self, x_k: np.ndarray, tau_k: np.ndarray, A_full: np.ndarray, state_tick: int) -> list[BoardLaw]:
         """Validate, form A and b, split per board. Raises LinearizationRejected (counted, reason kept)."""
         problem = self.problem(x_k, tau_k, A_full)
         if problem is not None:
-            self.rejections = self.rejections.added(state_tick, problem)
-            raise LinearizationRejected(self.rejections.last_reason)
-        x_k = np.asarray(x_k, dtype=float)
-        tau_k = np.asarray(tau_k, dtype=float)
-        A_full = np.asarray(A_full, dtype=float)
+            raise self.reject(state_tick, problem)
+        x_k, tau_k, A_full = (np.asarray(a, dtype=float) for a in (x_k, tau_k, A_full))
         A = self.feedback_matrix(A_full)
         b = tau_k - A @ x_k  # b = τ_k − A·x_k
         apply_tick = int(state_tick) + self.latency_ticks

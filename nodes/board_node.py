@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from vhfi.boards.bank import BoardBank
+from vhfi.boards.ring import ring_stale_ticks
 from vhfi.boards.state import ARM_ARM, ARM_DISARM, MODE_NAMES, REASON_NAMES
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import (
@@ -123,7 +124,7 @@ class BoardNode:
             if not self.bank.check_law(self.b, msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq):
                 return
             self.law_transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
-            self.applied_laws.note_accepted(msg.seq, msg.sender, msg.state_tick, msg.A_rows, msg.b_nm)
+            self.applied_laws.note_accepted(msg.seq, msg.sender, msg.A_rows, msg.b_nm)
             while not self.mb.post_law(msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq, msg.state_tick):
                 if self.realtime or self.ctx.stop_event.is_set():
                     self.mailbox_full += 1  # a stuck firmware thread; the law watchdog will act
@@ -190,8 +191,6 @@ class BoardNode:
 
     def ring_stale_ticks(self, last_tick: int) -> int:
         """How old the oldest peer state this board holds is, in ticks (the ring's delay when healthy)."""
-        from vhfi.boards.ring import ring_stale_ticks  # the pure rule, tested without a fleet
-
         return ring_stale_ticks(self.bank.mem.known_tick[self.b], self.b, last_tick)
 
     def health(self) -> Health:

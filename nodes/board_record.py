@@ -28,7 +28,6 @@ def law_digest(A_rows: np.ndarray, b_nm: np.ndarray) -> str:
 
 class AcceptedLaw(NamedTuple):
     sender: str
-    state_tick: int
     digest: str
 
 
@@ -54,9 +53,9 @@ class AppliedLawRecord:
         self.applied: deque[AppliedLaw] = deque(maxlen=kept)
         self.dropped = 0
 
-    def note_accepted(self, seq: int, sender: str, state_tick: int, A_rows, b_nm) -> None:
+    def note_accepted(self, seq: int, sender: str, A_rows, b_nm) -> None:
         with self._lock:
-            self._accepted[int(seq)] = AcceptedLaw(sender, int(state_tick), law_digest(A_rows, b_nm))
+            self._accepted[int(seq)] = AcceptedLaw(sender, law_digest(A_rows, b_nm))
             while len(self._accepted) > ACCEPTED_KEPT:
                 del self._accepted[min(self._accepted)]
 

@@ -109,8 +109,7 @@ def main(ctx: NodeContext) -> int:
                 transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
                 try:
                     if msg.withheld:  # the controller refused its output: its reason is the rejection, counted here
-                        lin.rejections = lin.rejections.added(msg.state_tick, msg.withheld)
-                        raise LinearizationRejected(lin.rejections.last_reason)
+                        raise lin.reject(msg.state_tick, msg.withheld)
                     laws = lin.build(msg.x, msg.tau_nm, msg.A, msg.state_tick)
                 except LinearizationRejected as exc:
                     # No law goes out, and the boards' law watchdog decides (as in-process). The boards hear that

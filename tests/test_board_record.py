@@ -78,8 +78,8 @@ def test_record_joins_swaps_with_what_was_accepted_and_forgets_superseded_laws()
     rec = AppliedLawRecord()
     A = np.zeros((2, 12))
     for seq, b in ((10, 1.0), (11, 2.0), (12, 3.0)):
-        rec.note_accepted(seq, "linearizer", state_tick=seq * 80, A_rows=A, b_nm=np.full(2, b))
-    rec.note_accepted(10**15, "intruder", state_tick=0, A_rows=A, b_nm=np.full(2, 2.0))
+        rec.note_accepted(seq, "linearizer", A_rows=A, b_nm=np.full(2, b))
+    rec.note_accepted(10**15, "intruder", A_rows=A, b_nm=np.full(2, 2.0))
     assert rec.note_swap(10, state_tick=800, tick=840) == AppliedLaw(10, "linearizer", 800, 840,
                                                                      law_digest(A, np.full(2, 1.0)))  # fmt: skip
     rec.note_swap(12, state_tick=960, tick=1001)  # 11 was superseded in the mailbox
@@ -96,11 +96,11 @@ def test_record_joins_swaps_with_what_was_accepted_and_forgets_superseded_laws()
 def test_record_keeps_the_newest_laws_and_counts_the_dropped_oldest():
     rec = AppliedLawRecord(kept=3)
     for seq in range(3):
-        rec.note_accepted(seq, "linearizer", seq, np.zeros((2, 12)), np.zeros(2))
+        rec.note_accepted(seq, "linearizer", np.zeros((2, 12)), np.zeros(2))
         rec.note_swap(seq, seq, seq + 40)
     assert [e.seq for e in rec.applied] == [0, 1, 2] and rec.dropped == 0  # full, nothing dropped yet
     for seq in range(3, 5):
-        rec.note_accepted(seq, "linearizer", seq, np.zeros((2, 12)), np.zeros(2))
+        rec.note_accepted(seq, "linearizer", np.zeros((2, 12)), np.zeros(2))
         rec.note_swap(seq, seq, seq + 40)
     assert [e.seq for e in rec.applied] == [2, 3, 4] and rec.dropped == 2
     assert [law["seq"] for law in rec.to_json()["laws"]] == [2, 3, 4] and rec.to_json()["dropped"] == 2

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import threading
 
 import numpy as np
@@ -11,6 +10,7 @@ import pytest
 from vhfi.dynamics.executor import InProcessExecutor, make_controller
 from vhfi.dynamics.parameters import TICK_S
 from vhfi.dynamics.run_config import RunConfig
+from vhfi.nodes.board_record import law_digest
 
 from .fleet_helpers import FleetRun, leftovers, next_port, write_fleet
 
@@ -48,11 +48,6 @@ def applied(run: FleetRun, board: int, recent_only: bool = False) -> list[dict]:
     assert len(record["laws"]) + record["dropped"] == res["laws_applied"], (len(record["laws"]), record["dropped"],
                                                                             res["laws_applied"])  # fmt: skip
     return record["laws"]
-
-
-def law_digest(A_rows: np.ndarray, b_nm: np.ndarray) -> str:
-    """As the board records it: SHA-256 of A_rows then b, little-endian float64, first 16 hex digits."""
-    return hashlib.sha256(np.asarray(A_rows, "<f8").tobytes() + np.asarray(b_nm, "<f8").tobytes()).hexdigest()[:16]
 
 
 class RecordingController:
