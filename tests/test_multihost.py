@@ -245,6 +245,24 @@ def _board_modes(mcap_path: Path) -> tuple[dict[int, list[tuple[int, str]]], lis
     return modes, sorted(laws)
 
 
+def _await_recorded_laws(mcap_path: Path, n_laws: int = 50, timeout_s: float = 60) -> None:
+    """Until the monitor's recording (flushed every 0.2 s, read as a cut file) holds n_laws laws."""
+    from mcap.exceptions import McapError
+    from vhfi.nodes.monitor.recording_reader import ReadStatus, iter_recorded_messages
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with open(mcap_path, "rb") as f:
+                seen = sum(m.topic.endswith("/law") for m in iter_recorded_messages(f, ReadStatus()))
+        except (FileNotFoundError, McapError):  # not created yet, or created with its header still unwritten
+            seen = 0
+        if seen >= n_laws:
+            return
+        assert time.monotonic() < deadline, f"the laptop recorded no laws within {timeout_s} s"
+        time.sleep(0.1)
+
+
 def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab, cert_dirs, tmp_path):
     certs_dir, forged = cert_dirs
     fleet = _write_fleet(tmp_path, RUN_SIM_S, certs_dir)
@@ -278,6 +296,10 @@ def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab,
                                        str(certs_dir / "pi" / "ca.pem")))  # fmt: skip
         plant = PlantClock(tmp_path / "robot")
         plant.wait_tick(CUT_AT_TICK)  # long enough tracking before the cut to compare with one host
+        # The recording must hold laws from before the cut, or it cannot show the gap: the laptop's
+        # session may still be opening when the plant passes CUT_AT_TICK on a slow machine.
+        _await_recorded_laws(tmp_path / "laptop.mcap")
+        assert plant.tick() + CUT_TICKS < 0.75 * RUN_SIM_S * TICK_HZ, f"the cut would start too late, at tick {plant.tick()}"
         assert _ip("-n", lab["pi"], "link", "set", pi_veth, "down").returncode == 0
         cut_wall = [time.time()]
         plant.wait_tick(plant.tick() + CUT_TICKS)  # no law can reach the boards for this long
