@@ -13,8 +13,8 @@ import logging
 
 import numpy as np
 
-from .config import FirmwareConfig, FirmwareConfigError
-from .state import (
+from vhfi.boards.config import FirmwareConfig, FirmwareConfigError
+from vhfi.boards.state import (
     ARM_ARM,
     ARM_DISARM,
     F_ARM_REQ,
@@ -38,7 +38,7 @@ from .state import (
     REASON_NAMES,
     FirmwareMemory,
 )
-from .tick import boards_tick
+from vhfi.boards.tick import boards_tick
 
 log = logging.getLogger(__name__)
 

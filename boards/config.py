@@ -9,7 +9,7 @@ import numpy as np
 
 from vhfi.schema.errors import VhfiError
 
-from .ring import ring_delay_ticks
+from vhfi.boards.ring import ring_delay_ticks
 
 TICK_HZ = 40_000
 

@@ -10,7 +10,7 @@ import dataclasses
 
 import numpy as np
 
-from .config import FirmwareConfig
+from vhfi.boards.config import FirmwareConfig
 
 # Board modes.
 IDLE, ARMED, SAFE = 0, 1, 2

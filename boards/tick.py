@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import numba
 
-from .jit_cache import BOARDS_FOLDER, flush_stale_caches
-from .state import (
+from vhfi.boards.jit_cache import BOARDS_FOLDER, flush_stale_caches
+from vhfi.boards.state import (
     ARM_ARM,
     ARM_DISARM,
     ARM_NONE,

@@ -17,16 +17,16 @@ import numpy as np
 from vhfi.boards.bank import BoardBank
 from vhfi.boards.state import F_MODE, SAFE
 
-from .controllers.base import TorqueController
-from .controllers.plugin import is_user_controller, make_user_controller
-from .errors import ConfigError, PhysicsError
-from .fused import FusedLoop
-from .linearizer import LinearizationRejected, Linearizer, RejectionRecord
-from .parameters import TICK_HZ, TICK_S
-from .plant import Plant
-from .reference import CircleReference
-from .robot import N_JOINTS, pinocchio_model
-from .run_config import RunConfig
+from vhfi.dynamics.controllers.base import TorqueController
+from vhfi.dynamics.controllers.plugin import is_user_controller, make_user_controller
+from vhfi.dynamics.errors import ConfigError, PhysicsError
+from vhfi.dynamics.fused import FusedLoop
+from vhfi.dynamics.linearizer import LinearizationRejected, Linearizer, RejectionRecord
+from vhfi.dynamics.parameters import TICK_HZ, TICK_S
+from vhfi.dynamics.plant import Plant
+from vhfi.dynamics.reference import CircleReference
+from vhfi.dynamics.robot import N_JOINTS, pinocchio_model
+from vhfi.dynamics.run_config import RunConfig
 
 log = logging.getLogger("vhfi.executor")
 REJECTION_LOG_EVERY_TICKS = TICK_HZ  # at most one rejection log line per simulated second (the count is exact)
@@ -58,14 +58,14 @@ class Trajectory:
 
 def make_controller(cfg: RunConfig) -> TorqueController:
     if cfg.controller == "id":
-        from .controllers.inverse_dynamics import InverseDynamicsController
+        from vhfi.dynamics.controllers.inverse_dynamics import InverseDynamicsController
 
         model = pinocchio_model(cfg.urdf_path)
         reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane, model=model)
         return InverseDynamicsController(kp=cfg.kp, kd_rule=cfg.kd_rule, reference=reference, model=model,
                                          rate_hz=cfg.controller_rate_hz)
     if cfg.controller == "rl":
-        from .controllers.policy import PolicyController, load_policy
+        from vhfi.dynamics.controllers.policy import PolicyController, load_policy
 
         weights, _meta = load_policy(cfg.policy_path)
         reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane,

@@ -9,10 +9,10 @@ import time
 
 import numpy as np
 
-from .executor import InProcessExecutor, Trajectory
-from .metrics import foot_track, percentiles, vibration_rms
-from .reference import CircleReference
-from .run_config import RunConfig
+from vhfi.dynamics.executor import InProcessExecutor, Trajectory
+from vhfi.dynamics.metrics import foot_track, percentiles, vibration_rms
+from vhfi.dynamics.reference import CircleReference
+from vhfi.dynamics.run_config import RunConfig
 
 LOG_HZ = 1000.0
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from vhfi.boards.tick import boards_tick
 
-from .plant import Plant, load_mj_step, sense_encoders
+from vhfi.dynamics.plant import Plant, load_mj_step, sense_encoders
 
 
 @functools.cache

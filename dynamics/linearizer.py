@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from .errors import ConfigError
+from vhfi.dynamics.errors import ConfigError
 
 MODES = ("interp", "zoh", "diag")
 

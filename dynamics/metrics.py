@@ -7,9 +7,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import ConfigError
-from .reference import CircleReference
-from .robot import RIGHT_FOOT_FRAME, pinocchio_model
+from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.reference import CircleReference
+from vhfi.dynamics.robot import RIGHT_FOOT_FRAME, pinocchio_model
 
 # Vibration is what the joints do above 20 Hz: the 1 Hz circle and its first harmonics lie below
 # 10 Hz, the rotor–belt mode (~100 Hz) and a held law's chatter (200–500 Hz controller, aliased

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from .errors import ConfigError
+from vhfi.dynamics.errors import ConfigError
 
 TICK_HZ = 40_000  # uOmodri control loop rate, the paper's "up to 40 kHz"
 TICK_S = 1.0 / TICK_HZ

@@ -14,8 +14,8 @@ import mujoco
 import numba
 import numpy as np
 
-from .plant_model import PlantProfile, build_model, home_qpos, motor_side_joint_slice
-from .robot import N_JOINTS, Q_HOME_RAD
+from vhfi.dynamics.plant_model import PlantProfile, build_model, home_qpos, motor_side_joint_slice
+from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
 
 
 @numba.njit(cache=True)

@@ -16,9 +16,9 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from .errors import ConfigError, ModelError
-from .parameters import TICK_S, ActuatorParams, FrictionParams, TransmissionParams
-from .robot import JOINT_NAMES, N_JOINTS, RIGHT_FOOT_FRAME, find_bolt_urdf
+from vhfi.dynamics.errors import ConfigError, ModelError
+from vhfi.dynamics.parameters import TICK_S, ActuatorParams, FrictionParams, TransmissionParams
+from vhfi.dynamics.robot import JOINT_NAMES, N_JOINTS, RIGHT_FOOT_FRAME, find_bolt_urdf
 
 PROFILES = ("hardware", "nominal")
 

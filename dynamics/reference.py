@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 
-from .errors import ConfigError
-from .robot import Q_HOME_RAD, RIGHT_FOOT_FRAME, pinocchio_model
+from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.robot import Q_HOME_RAD, RIGHT_FOOT_FRAME, pinocchio_model
 
 # Each plane's in-plane axes (e1, e2) in the base frame; the circle starts at
 # centre + radius * e1 and turns from e1 towards e2.

@@ -12,7 +12,7 @@ import pathlib
 
 import numpy as np
 
-from .errors import ConfigError, ModelError
+from vhfi.dynamics.errors import ConfigError, ModelError
 
 JOINT_NAMES: tuple[str, ...] = ("FL_HAA", "FL_HFE", "FL_KFE", "FR_HAA", "FR_HFE", "FR_KFE")
 N_JOINTS = len(JOINT_NAMES)

@@ -7,12 +7,12 @@ import math
 
 from vhfi.boards.config import FirmwareConfig
 
-from .controllers.plugin import is_user_controller, load_controller_class
-from .errors import ConfigError
-from .linearizer import MODES
-from .parameters import HOST_LINK_LATENCY_TICKS, RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ, SafetyParams
-from .plant_model import PlantProfile
-from .robot import BoardMap, find_bolt_urdf
+from vhfi.dynamics.controllers.plugin import is_user_controller, load_controller_class
+from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.linearizer import MODES
+from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS, RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ, SafetyParams
+from vhfi.dynamics.plant_model import PlantProfile
+from vhfi.dynamics.robot import BoardMap, find_bolt_urdf
 
 CONTROLLERS = ("id", "rl")
 KD_RULES = ("paper", "critical")
@@ -70,7 +70,7 @@ class RunConfig:
             )
         find_bolt_urdf(self.urdf_path)  # a missing URDF fails here, not mid-run
         if self.controller == "rl":
-            from .controllers.policy import load_policy
+            from vhfi.dynamics.controllers.policy import load_policy
 
             if self.policy_path is None:
                 raise ConfigError("controller 'rl' needs policy_path: a folder written by `vhfi train rl`")

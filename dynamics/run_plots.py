@@ -15,9 +15,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-from .metrics import foot_track  # noqa: E402
-from .reference import CircleReference  # noqa: E402
-from .robot import JOINT_NAMES  # noqa: E402
+from vhfi.dynamics.metrics import foot_track  # noqa: E402
+from vhfi.dynamics.reference import CircleReference  # noqa: E402
+from vhfi.dynamics.robot import JOINT_NAMES  # noqa: E402
 
 MODE_CODES = {"idle": 0, "armed": 1, "safe": 2}  # as in boards.state
 

@@ -169,7 +169,7 @@ def bench_fleet(duration_s: float) -> dict:
     """The fleet from deploy/bolt-id.toml, lockstep then realtime, in temporary run folders."""
     import tempfile
 
-    from .fleet.launcher import fleet_up
+    from vhfi.nodes.fleet.launcher import fleet_up
 
     fleet_file = pathlib.Path(__file__).resolve().parents[1] / "deploy" / "bolt-id.toml"
     out = {}
@@ -213,7 +213,7 @@ def cmd_bench(args) -> int:
     if (SHIPPED_POLICY / "policy.json").is_file():
         result.update(bench_rl(args.samples))
     if not args.skip_fleet:
-        from .zenoh_ping import round_trip_us
+        from vhfi.nodes.zenoh_ping import round_trip_us
 
         console.print("fleet runs and the Zenoh round trip (about two minutes)...")
         result.update(bench_fleet(args.fleet_duration))

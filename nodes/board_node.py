@@ -41,11 +41,11 @@ from vhfi.schema import (
     liveliness_key,
 )
 
-from .board_record import AppliedLawRecord, LatencyPairing
-from .dataplane.atomics import WAIT_OK, WAIT_STOP, atomic_load, publish
-from .dataplane.layout import PLANT_PID, link_fields, link_path, pid_index, plant_fields, plant_path
-from .dataplane.loops import RUN_HALTED, board_run
-from .dataplane.mailbox import (
+from vhfi.nodes.board_record import AppliedLawRecord, LatencyPairing
+from vhfi.nodes.dataplane.atomics import WAIT_OK, WAIT_STOP, atomic_load, publish
+from vhfi.nodes.dataplane.layout import PLANT_PID, link_fields, link_path, pid_index, plant_fields, plant_path
+from vhfi.nodes.dataplane.loops import RUN_HALTED, board_run
+from vhfi.nodes.dataplane.mailbox import (
     HOT_EXITED,
     LAW_WAITS_GIVEN_UP,
     LAWS_SUPERSEDED,
@@ -53,10 +53,10 @@ from .dataplane.mailbox import (
     SWAPS_DROPPED,
     Mailbox,
 )
-from .dataplane.shm import ShmRegion
-from .plant_node import pid_alive
-from .qos import HOUSEKEEPING, state_qos
-from .runtime import NodeContext, first_seq, release_thread_pin, set_thread_command_path
+from vhfi.nodes.dataplane.shm import ShmRegion
+from vhfi.nodes.plant_node import pid_alive
+from vhfi.nodes.qos import HOUSEKEEPING, state_qos
+from vhfi.nodes.runtime import NodeContext, first_seq, release_thread_pin, set_thread_command_path
 
 log = logging.getLogger("vhfi.board")
 

@@ -17,8 +17,8 @@ from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import BoardState, Inbox, Linearization, encode, linearization_key, liveliness_key, topic_pattern
 from vhfi.schema.checks import MAX_TEXT_CHARS
 
-from .qos import COMMAND
-from .runtime import NodeContext, first_seq, set_thread_command_path
+from vhfi.nodes.qos import COMMAND
+from vhfi.nodes.runtime import NodeContext, first_seq, set_thread_command_path
 
 log = logging.getLogger("vhfi.controller")
 

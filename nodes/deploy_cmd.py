@@ -7,8 +7,8 @@ import re
 
 from rich.console import Console
 
-from .fleet.spec import FleetSpecError, load_fleet
-from .security import certs
+from vhfi.nodes.fleet.spec import FleetSpecError, load_fleet
+from vhfi.nodes.security import certs
 
 _HOST_OF = re.compile(r"^[a-z]+/(?:\[(?P<v6>[^\]]+)\]|(?P<host>[^:/]+)):\d+")
 

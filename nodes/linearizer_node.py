@@ -26,8 +26,8 @@ from vhfi.schema import (
     topic_pattern,
 )
 
-from .qos import COMMAND
-from .runtime import NodeContext, first_seq, set_thread_command_path
+from vhfi.nodes.qos import COMMAND
+from vhfi.nodes.runtime import NodeContext, first_seq, set_thread_command_path
 
 log = logging.getLogger("vhfi.linearizer")
 

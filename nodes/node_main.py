@@ -10,8 +10,8 @@ import sys
 
 from vhfi.schema.errors import VhfiError
 
-from .cpu_latency import hold_cpu_latency, requested_latency_us
-from .runtime import NodeContext, pin_by_kind, setup_logging
+from vhfi.nodes.cpu_latency import hold_cpu_latency, requested_latency_us
+from vhfi.nodes.runtime import NodeContext, pin_by_kind, setup_logging
 
 MODULES = {
     "plant": "vhfi.nodes.plant_node",

@@ -14,13 +14,13 @@ from vhfi.dynamics.plant import Plant
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import Telemetry, encode, liveliness_key, telemetry_key
 
-from .dataplane.atomics import WAIT_STOP, WAIT_TIMEOUT
-from .dataplane.layout import DONE0, PLANT_PID, PLANT_TICK, STOP, dead_index, pid_index, plant_fields, plant_path
-from .dataplane.loops import plant_loop
-from .dataplane.shm import ShmRegion
-from .plant_pacing import Pacer, time_dilation
-from .qos import HOUSEKEEPING
-from .runtime import NodeContext
+from vhfi.nodes.dataplane.atomics import WAIT_STOP, WAIT_TIMEOUT
+from vhfi.nodes.dataplane.layout import DONE0, PLANT_PID, PLANT_TICK, STOP, dead_index, pid_index, plant_fields, plant_path
+from vhfi.nodes.dataplane.loops import plant_loop
+from vhfi.nodes.dataplane.shm import ShmRegion
+from vhfi.nodes.plant_pacing import Pacer, time_dilation
+from vhfi.nodes.qos import HOUSEKEEPING
+from vhfi.nodes.runtime import NodeContext
 
 log = logging.getLogger("vhfi.plant")
 

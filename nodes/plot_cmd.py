@@ -14,7 +14,7 @@ from vhfi.dynamics.robot import N_JOINTS
 from vhfi.dynamics.run_plots import MODE_CODES, RunLog, write_run_figures
 from vhfi.schema.errors import VhfiError
 
-from .monitor.recording_reader import ReadStatus, iter_recorded_messages
+from vhfi.nodes.monitor.recording_reader import ReadStatus, iter_recorded_messages
 
 
 class PlotError(VhfiError):

@@ -14,7 +14,7 @@ from rich.console import Console
 
 from vhfi.schema.errors import VhfiError
 
-from .zenoh_config import make_config
+from vhfi.nodes.zenoh_config import make_config
 
 console = Console(stderr=True)
 
@@ -25,9 +25,9 @@ class RouterError(VhfiError):
 
 def _host_router_config(args) -> tuple[zenoh.Config, list[str]]:
     """--fleet F --host H: the router that host's launcher would run (endpoints, access control, TLS)."""
-    from .fleet.launcher import router_listen
-    from .fleet.spec import FleetSpecError, load_fleet
-    from .security.host_config import certs_dir_for, host_config
+    from vhfi.nodes.fleet.launcher import router_listen
+    from vhfi.nodes.fleet.spec import FleetSpecError, load_fleet
+    from vhfi.nodes.security.host_config import certs_dir_for, host_config
 
     if args.listen or args.connect or args.config:
         raise RouterError("--fleet takes the endpoints and the config from the fleet file; drop --listen, "

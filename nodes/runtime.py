@@ -20,7 +20,7 @@ from vhfi.dynamics.parameters import SafetyParams
 from vhfi.dynamics.plant_model import PlantProfile
 from vhfi.dynamics.run_config import RunConfig
 
-from .zenoh_config import make_config
+from vhfi.nodes.zenoh_config import make_config
 
 log = logging.getLogger("vhfi.node")
 

@@ -15,7 +15,7 @@ import time
 import numpy as np
 import zenoh
 
-from .zenoh_config import make_config
+from vhfi.nodes.zenoh_config import make_config
 
 PING_KEY, PONG_KEY = "vhfi/bench/ping", "vhfi/bench/pong"
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from .arrays import WIRE_DTYPE, FloatArray
-from .codec import KINDS, MAX_PAYLOAD_BYTES, decode, encode, wire_fields
-from .errors import (
+from vhfi.schema.arrays import WIRE_DTYPE, FloatArray
+from vhfi.schema.codec import KINDS, MAX_PAYLOAD_BYTES, decode, encode, wire_fields
+from vhfi.schema.errors import (
     DECODE_REASONS,
     REASON_BAD_SEQ,
     REASON_INVALID,
@@ -18,9 +18,9 @@ from .errors import (
     KeyExprError,
     VhfiError,
 )
-from .header import HEADER_FIELDS, SCHEMA_VERSION, SEQ_LIMIT, Message
-from .inbox import INBOX_REASONS, REASON_STALE_SEQ, REASON_WRONG_BOARD, Inbox
-from .keys import (
+from vhfi.schema.header import HEADER_FIELDS, SCHEMA_VERSION, SEQ_LIMIT, Message
+from vhfi.schema.inbox import INBOX_REASONS, REASON_STALE_SEQ, REASON_WRONG_BOARD, Inbox
+from vhfi.schema.keys import (
     COMMAND_TOPICS,
     KeyParts,
     board_arm_key,
@@ -38,7 +38,7 @@ from .keys import (
     telemetry_key,
     topic_pattern,
 )
-from .messages import (
+from vhfi.schema.messages import (
     JOINTS_PER_BOARD,
     MESSAGE_TYPES,
     ArmCommand,
@@ -48,7 +48,7 @@ from .messages import (
     Linearization,
     Telemetry,
 )
-from .modes import (
+from vhfi.schema.modes import (
     BOARD_MODES,
     HEALTH_STATUSES,
     LAW_DIAG,

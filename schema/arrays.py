@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from .checks import describe
-from .errors import REASON_MALFORMED, REASON_NON_FINITE, REASON_SHAPE, DecodeError
+from vhfi.schema.checks import describe
+from vhfi.schema.errors import REASON_MALFORMED, REASON_NON_FINITE, REASON_SHAPE, DecodeError
 
 WIRE_DTYPE = "<f8"  # the only dtype on the wire: little-endian IEEE float64
 ARRAY_KEYS = ("shape", "dtype", "data")  # wire order, fixed for byte-stable encoding

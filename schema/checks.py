@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import REASON_INVALID, REASON_MALFORMED, REASON_NON_FINITE, REASON_SHAPE, DecodeError
+from vhfi.schema.errors import REASON_INVALID, REASON_MALFORMED, REASON_NON_FINITE, REASON_SHAPE, DecodeError
 
 INT64_MAX = 2**63 - 1
 MAX_TEXT_CHARS = 256  # names and statuses are short; a long one is a bug or an attack

@@ -10,18 +10,18 @@ from typing import Any, TypeVar, overload
 import msgpack
 import numpy as np
 
-from .arrays import decode_array, encode_array, is_array_field
-from .checks import describe
-from .errors import (
+from vhfi.schema.arrays import decode_array, encode_array, is_array_field
+from vhfi.schema.checks import describe
+from vhfi.schema.errors import (
     REASON_MALFORMED,
     REASON_UNKNOWN_KIND,
     REASON_VERSION,
     REASON_WRONG_KIND,
     DecodeError,
 )
-from .fields import is_omitted_at_default
-from .header import SCHEMA_VERSION, Message
-from .messages import MESSAGE_TYPES, validate_n_joints
+from vhfi.schema.fields import is_omitted_at_default
+from vhfi.schema.header import SCHEMA_VERSION, Message
+from vhfi.schema.messages import MESSAGE_TYPES, validate_n_joints
 
 KIND_FIELD = "kind"
 MAX_PAYLOAD_BYTES = 1 << 20  # a Bolt law is well under 1 KiB; refuse to parse anything huge

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .codec import encode
-from .header import Message
-from .messages import ArmCommand, BoardState, FeedbackLaw, Health, Linearization, Telemetry
-from .modes import LAW_INTERP, MODE_SAFE, SAFE_LAW_TIMEOUT, STATUS_DEGRADED
+from vhfi.schema.codec import encode
+from vhfi.schema.header import Message
+from vhfi.schema.messages import ArmCommand, BoardState, FeedbackLaw, Health, Linearization, Telemetry
+from vhfi.schema.modes import LAW_INTERP, MODE_SAFE, SAFE_LAW_TIMEOUT, STATUS_DEGRADED
 
 GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
 WALL_NS = 1_700_000_000_123_456_789  # fixed so the bytes never depend on the clock

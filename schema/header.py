@@ -9,8 +9,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .checks import INT64_MAX, check_int, check_str
-from .errors import REASON_BAD_SEQ, REASON_VERSION, DecodeError
+from vhfi.schema.checks import INT64_MAX, check_int, check_str
+from vhfi.schema.errors import REASON_BAD_SEQ, REASON_VERSION, DecodeError
 
 SCHEMA_VERSION = 1
 SEQ_LIMIT = 2**63  # seq is a non-negative int64: 0 <= seq < SEQ_LIMIT

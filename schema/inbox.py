@@ -8,10 +8,10 @@ from collections import OrderedDict
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
-from .codec import decode
-from .errors import DECODE_REASONS, REASON_MALFORMED, DecodeError
-from .header import Message
-from .messages import MESSAGE_TYPES, validate_n_joints
+from vhfi.schema.codec import decode
+from vhfi.schema.errors import DECODE_REASONS, REASON_MALFORMED, DecodeError
+from vhfi.schema.header import Message
+from vhfi.schema.messages import MESSAGE_TYPES, validate_n_joints
 
 REASON_STALE_SEQ = "stale_seq"  # seq not strictly above the last accepted seq of that sender
 REASON_WRONG_BOARD = "wrong_board"  # addressed to another board

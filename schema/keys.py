@@ -6,7 +6,7 @@ import re
 from dataclasses import dataclass
 from functools import lru_cache
 
-from .errors import KeyExprError
+from vhfi.schema.errors import KeyExprError
 
 KEY_ROOT = "vhfi"
 NODE_BOARD = "board"

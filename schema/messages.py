@@ -7,8 +7,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .arrays import FloatArray, array_field, frozen_array
-from .checks import (
+from vhfi.schema.arrays import FloatArray, array_field, frozen_array
+from vhfi.schema.checks import (
     check_bool,
     check_counter_map,
     check_float,
@@ -18,10 +18,10 @@ from .checks import (
     check_optional_str,
     check_str,
 )
-from .errors import REASON_INVALID, REASON_SHAPE, DecodeError
-from .fields import omitted_at_default
-from .header import SEQ_LIMIT, Message
-from .modes import BOARD_MODES, HEALTH_STATUSES, LAW_MODES, LAW_WITHHELD, LAW_ZOH, MODE_SAFE, SAFE_NONE, SAFE_REASONS
+from vhfi.schema.errors import REASON_INVALID, REASON_SHAPE, DecodeError
+from vhfi.schema.fields import omitted_at_default
+from vhfi.schema.header import SEQ_LIMIT, Message
+from vhfi.schema.modes import BOARD_MODES, HEALTH_STATUSES, LAW_MODES, LAW_WITHHELD, LAW_ZOH, MODE_SAFE, SAFE_NONE, SAFE_REASONS
 
 JOINTS_PER_BOARD = 2  # a uOmodri board drives two motors
 

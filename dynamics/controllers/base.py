@@ -6,8 +6,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..robot import N_JOINTS, N_STATE
+from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.robot import N_JOINTS, N_STATE
 
 
 @runtime_checkable

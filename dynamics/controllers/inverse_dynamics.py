@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ConfigError, ModelError
-from ..reference import CircleReference
-from ..robot import JOINT_NAMES, N_JOINTS, N_STATE, Q_HOME_RAD, RIGHT_FOOT_FRAME, pinocchio_model
+from vhfi.dynamics.errors import ConfigError, ModelError
+from vhfi.dynamics.reference import CircleReference
+from vhfi.dynamics.robot import JOINT_NAMES, N_JOINTS, N_STATE, Q_HOME_RAD, RIGHT_FOOT_FRAME, pinocchio_model
 
 KD_RULES: dict[str, str] = {
     "paper": "Kd = sqrt(2 Kp), as in the paper (damping ratio 0.707, not critical)",

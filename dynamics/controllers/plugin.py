@@ -12,8 +12,8 @@ from __future__ import annotations
 import importlib
 import re
 
-from ..errors import ConfigError
-from .base import TorqueController
+from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.controllers.base import TorqueController
 
 # package.module:Class, each part a Python identifier.
 _REFERENCE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*")

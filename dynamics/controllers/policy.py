@@ -21,9 +21,9 @@ import pathlib
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..reference import CircleReference
-from ..robot import N_JOINTS, N_STATE, Q_HOME_RAD
+from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.reference import CircleReference
+from vhfi.dynamics.robot import N_JOINTS, N_STATE, Q_HOME_RAD
 
 POLICY_FORMAT = "vhfi-policy-1"
 V_SCALE = 0.1  # [s/rad]: joint velocities of a few rad/s enter the network at order 1

@@ -7,9 +7,9 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..robot import N_JOINTS, Q_HOME_RAD
-from .base import TorqueController, finite_difference_jacobian
+from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
+from vhfi.dynamics.controllers.base import TorqueController, finite_difference_jacobian
 
 
 def random_states_near_home(n: int, seed: int | np.random.Generator | None = 0) -> np.ndarray:
@@ -49,7 +49,7 @@ def _measure_us(fn: Callable, controller: TorqueController, n: int, seed: int) -
 
 def main() -> None:
     """Print (never assert) the latencies; the benchmark (`vhfi bench`) records them."""
-    from .inverse_dynamics import InverseDynamicsController
+    from vhfi.dynamics.controllers.inverse_dynamics import InverseDynamicsController
 
     controller = InverseDynamicsController(kp=500.0)  # [1/s^2]
     analytic = measure_linearize_us(controller)

@@ -21,11 +21,11 @@ import mujoco
 import numba
 import numpy as np
 
-from ..controllers.policy import observation
-from ..plant import load_mj_step
-from ..plant_model import PlantProfile, build_model, home_qpos
-from ..reference import CircleReference
-from ..robot import N_JOINTS, Q_HOME_RAD, RIGHT_FOOT_FRAME, pinocchio_model
+from vhfi.dynamics.controllers.policy import observation
+from vhfi.dynamics.plant import load_mj_step
+from vhfi.dynamics.plant_model import PlantProfile, build_model, home_qpos
+from vhfi.dynamics.reference import CircleReference
+from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD, RIGHT_FOOT_FRAME, pinocchio_model
 
 POLICY_HZ = 200.0
 PHYSICS_DT_S = 1e-3

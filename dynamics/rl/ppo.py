@@ -14,9 +14,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..controllers.policy import N_OBS, MlpWeights
-from ..robot import N_JOINTS
-from .env import TAU_SCALE_NM
+from vhfi.dynamics.controllers.policy import N_OBS, MlpWeights
+from vhfi.dynamics.robot import N_JOINTS
+from vhfi.dynamics.rl.env import TAU_SCALE_NM
 
 
 @dataclasses.dataclass(frozen=True)

@@ -14,9 +14,9 @@ import time
 import numpy as np
 import torch
 
-from ..controllers.policy import save_policy
-from .env import EPISODE_S, PHYSICS_DT_S, POLICY_HZ, TAU_SCALE_NM, CircleEnv
-from .ppo import ActorCritic, Batch, PpoConfig, gae, update
+from vhfi.dynamics.controllers.policy import save_policy
+from vhfi.dynamics.rl.env import EPISODE_S, PHYSICS_DT_S, POLICY_HZ, TAU_SCALE_NM, CircleEnv
+from vhfi.dynamics.rl.ppo import ActorCritic, Batch, PpoConfig, gae, update
 
 CHECKPOINTS = 5
 

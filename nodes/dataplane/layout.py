@@ -18,7 +18,7 @@ import pathlib
 
 from vhfi.boards.state import ring_slots
 
-from .shm import SHM_ROOT, Field
+from vhfi.nodes.dataplane.shm import SHM_ROOT, Field
 
 PLANT_TICK, STOP, GO, PLANT_PID = 0, 1, 2, 3
 DONE0 = 8  # DONE_b = DONE0 + b: last tick board b finished

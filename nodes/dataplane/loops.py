@@ -26,9 +26,9 @@ from vhfi.boards.state import F_LAW_SEQ, F_LAW_STATE_TICK, F_N_SWAPS, P_PUBLISH
 from vhfi.boards.tick import board_tick
 from vhfi.dynamics.plant import load_mj_step, sense_encoders
 
-from .atomics import WAIT_OK, WAIT_STOP, WAIT_TIMEOUT, load_acquire, publish, wait_at_least
-from .layout import DONE0, PLANT_TICK, STOP
-from .mailbox import HALT, LAW_WAITS_GIVEN_UP, READY_APPLY, log_swap, put_sample, take_arms, take_laws
+from vhfi.nodes.dataplane.atomics import WAIT_OK, WAIT_STOP, WAIT_TIMEOUT, load_acquire, publish, wait_at_least
+from vhfi.nodes.dataplane.layout import DONE0, PLANT_TICK, STOP
+from vhfi.nodes.dataplane.mailbox import HALT, LAW_WAITS_GIVEN_UP, READY_APPLY, log_swap, put_sample, take_arms, take_laws
 
 MAX_SLEEPS = 1000  # about a second of sleeping before reporting a silent peer
 

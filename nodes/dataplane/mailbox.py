@@ -42,7 +42,7 @@ from vhfi.boards.state import (
     F_REASON,
 )
 
-from .atomics import (
+from vhfi.nodes.dataplane.atomics import (
     WAIT_OK,
     atomic_load,
     atomic_store,

@@ -8,8 +8,8 @@ import pathlib
 from rich.console import Console
 from rich.table import Table
 
-from .launcher import fleet_up
-from .status import format_status, read_status
+from vhfi.nodes.fleet.launcher import fleet_up
+from vhfi.nodes.fleet.status import format_status, read_status
 
 
 def cmd_fleet(args) -> int:

@@ -17,16 +17,16 @@ from vhfi.dynamics.linearizer import RejectionRecord
 from vhfi.schema import fleet_config_key
 from vhfi.schema.errors import VhfiError
 
-from ..cpu_latency import requested_latency_us
-from ..dataplane.layout import run_root
-from ..runtime import run_config_from_table, set_thread_command_path
-from ..security.certs import CA_KEY
-from ..security.host_config import certs_dir_for, host_config, host_tls_files
-from ..zenoh_config import make_config
-from .hosts import HostSync
-from .tracking import tracking_summary
-from .spec import FleetSpec, thaw, load_fleet
-from .supervisor import Supervisor
+from vhfi.nodes.cpu_latency import requested_latency_us
+from vhfi.nodes.dataplane.layout import run_root
+from vhfi.nodes.runtime import run_config_from_table, set_thread_command_path
+from vhfi.nodes.security.certs import CA_KEY
+from vhfi.nodes.security.host_config import certs_dir_for, host_config, host_tls_files
+from vhfi.nodes.zenoh_config import make_config
+from vhfi.nodes.fleet.hosts import HostSync
+from vhfi.nodes.fleet.tracking import tracking_summary
+from vhfi.nodes.fleet.spec import FleetSpec, thaw, load_fleet
+from vhfi.nodes.fleet.supervisor import Supervisor
 
 console = Console(stderr=True)
 

@@ -11,7 +11,7 @@ from typing import Any
 
 from vhfi.schema.errors import VhfiError
 
-from .procs import pid_alive
+from vhfi.nodes.fleet.procs import pid_alive
 
 STATUS_FILE = "status.json"
 STATUS_VERSION = 1

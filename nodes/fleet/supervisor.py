@@ -20,10 +20,10 @@ from typing import Any
 
 from vhfi.schema.errors import VhfiError
 
-from .procs import exit_reason, make_preexec, signal_group, signal_name, start_ticks, wait_groups_gone
-from .ready import ENV_FLEET, ENV_LAUNCHER_PID, ENV_NODE_ID, ENV_RUN_DIR, READY_DIR, ready_path
-from .spec import FleetSpec, NodeSpec
-from .status import STATUS_VERSION, format_status, read_status, write_status
+from vhfi.nodes.fleet.procs import exit_reason, make_preexec, signal_group, signal_name, start_ticks, wait_groups_gone
+from vhfi.nodes.fleet.ready import ENV_FLEET, ENV_LAUNCHER_PID, ENV_NODE_ID, ENV_RUN_DIR, READY_DIR, ready_path
+from vhfi.nodes.fleet.spec import FleetSpec, NodeSpec
+from vhfi.nodes.fleet.status import STATUS_VERSION, format_status, read_status, write_status
 
 __all__ = ["FleetStartError", "NODE_STATES", "NodeEvent", "Supervisor", "format_status", "read_status"]
 

@@ -10,8 +10,8 @@ import numpy as np
 from vhfi.dynamics.metrics import foot_track, percentiles, vibration_rms
 from vhfi.dynamics.reference import CircleReference
 
-from ..runtime import run_config_from_table
-from .spec import thaw
+from vhfi.nodes.runtime import run_config_from_table
+from vhfi.nodes.fleet.spec import thaw
 
 LOG_HZ = 1000.0
 

@@ -10,8 +10,8 @@ import threading
 
 from rich.console import Console
 
-from .monitor import DEFAULT_CONNECT, run_monitor
-from .screenshot import save_png
+from vhfi.nodes.monitor.monitor import DEFAULT_CONNECT, run_monitor
+from vhfi.nodes.monitor.screenshot import save_png
 
 
 def cmd_monitor(args) -> int:
@@ -25,7 +25,7 @@ def cmd_monitor(args) -> int:
     connect, conf, robot = args.connect or [DEFAULT_CONNECT], None, args.robot
     if args.fleet:
         if args.connect:
-            from .monitor import MonitorError
+            from vhfi.nodes.monitor.monitor import MonitorError
 
             raise MonitorError("--fleet takes the endpoints from the fleet file's host table; drop --connect")
         connect, conf, robot = _from_fleet_file(args)
@@ -38,7 +38,7 @@ def cmd_monitor(args) -> int:
             signal.signal(s, h)
     view = report.pop("final_view")
     if args.screenshot:
-        from .dashboard import render
+        from vhfi.nodes.monitor.dashboard import render
 
         save_png(render(view, view_now_ns(view), f"vhfi monitor — {args.robot}"), pathlib.Path(args.screenshot))
     rec = report.get("recording")
@@ -55,8 +55,8 @@ def cmd_monitor(args) -> int:
 
 def _from_fleet_file(args):
     """--fleet F --host LABEL: the watcher's endpoints and TLS identity from the fleet file's [hosts.LABEL]."""
-    from ..fleet.spec import FleetSpecError, load_fleet
-    from ..security.host_config import certs_dir_for, host_config
+    from vhfi.nodes.fleet.spec import FleetSpecError, load_fleet
+    from vhfi.nodes.security.host_config import certs_dir_for, host_config
 
     spec = load_fleet(args.fleet)
     if args.host not in spec.hosts:

@@ -9,7 +9,7 @@ from rich.text import Text
 
 from vhfi.dynamics.robot import JOINT_NAMES
 
-from .view import FleetView
+from vhfi.nodes.monitor.view import FleetView
 
 SPARKS = "▁▂▃▄▅▆▇█"
 MODE_STYLE = {"armed": "green", "idle": "yellow", "safe": "bold red"}

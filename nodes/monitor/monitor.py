@@ -17,12 +17,12 @@ import zenoh
 from vhfi.schema import fleet_config_key
 from vhfi.schema.errors import VhfiError
 
-from ..zenoh_config import make_config
-from .dashboard import render
-from .jsonwire import WireRejected, wire_to_json_dict
-from .readonly import ReadOnlySession
-from .recorder import McapRecorder
-from .view import FleetView, FootTracker
+from vhfi.nodes.zenoh_config import make_config
+from vhfi.nodes.monitor.dashboard import render
+from vhfi.nodes.monitor.jsonwire import WireRejected, wire_to_json_dict
+from vhfi.nodes.monitor.readonly import ReadOnlySession
+from vhfi.nodes.monitor.recorder import McapRecorder
+from vhfi.nodes.monitor.view import FleetView, FootTracker
 
 log = logging.getLogger("vhfi.monitor")
 

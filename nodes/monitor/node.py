@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import logging
 
-from ..runtime import NodeContext
-from .monitor import Monitor, open_monitor_session
+from vhfi.nodes.runtime import NodeContext
+from vhfi.nodes.monitor.monitor import Monitor, open_monitor_session
 
 log = logging.getLogger("vhfi.monitor")
 

@@ -25,8 +25,8 @@ from mcap.writer import CompressionType, Writer
 
 from vhfi.schema.codec import KINDS
 
-from .jsonwire import WireRejected, json_bytes, json_schema, wire_to_json_dict
-from .seqgaps import SeqTracker
+from vhfi.nodes.monitor.jsonwire import WireRejected, json_bytes, json_schema, wire_to_json_dict
+from vhfi.nodes.monitor.seqgaps import SeqTracker
 
 FLUSH_PERIOD_S = 0.2  # [s] how long written messages may wait in the process's buffer for the OS
 

@@ -14,8 +14,8 @@ import pathlib
 
 import zenoh
 
-from ..zenoh_config import make_config
-from .certs import CertError, HostFiles
+from vhfi.nodes.zenoh_config import make_config
+from vhfi.nodes.security.certs import CertError, HostFiles
 
 CERTS_ENV = "VHFI_CERTS"
 
