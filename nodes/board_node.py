@@ -55,8 +55,9 @@ from vhfi.nodes.dataplane.mailbox import (
 )
 from vhfi.nodes.dataplane.shm import ShmRegion
 from vhfi.nodes.plant_node import pid_alive
-from vhfi.nodes.qos import HOUSEKEEPING, state_qos
-from vhfi.nodes.runtime import NodeContext, first_seq, release_thread_pin, set_thread_command_path
+from vhfi.nodes.transport.qos import HOUSEKEEPING, state_qos
+from vhfi.nodes.context import NodeContext, first_seq
+from vhfi.nodes.sched import release_thread_pin, set_thread_command_path
 
 log = logging.getLogger("vhfi.board")
 

@@ -10,15 +10,16 @@ import msgpack
 
 import numpy as np
 
-from vhfi.dynamics.executor import make_controller
+from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.linearizer import output_problem
 from vhfi.dynamics.parameters import TICK_S
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import BoardState, Inbox, Linearization, encode, linearization_key, liveliness_key, topic_pattern
 from vhfi.schema.checks import MAX_TEXT_CHARS
 
-from vhfi.nodes.qos import COMMAND
-from vhfi.nodes.runtime import NodeContext, first_seq, set_thread_command_path
+from vhfi.nodes.transport.qos import COMMAND
+from vhfi.nodes.context import NodeContext, first_seq
+from vhfi.nodes.sched import set_thread_command_path
 
 log = logging.getLogger("vhfi.controller")
 

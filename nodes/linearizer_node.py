@@ -26,8 +26,9 @@ from vhfi.schema import (
     topic_pattern,
 )
 
-from vhfi.nodes.qos import COMMAND
-from vhfi.nodes.runtime import NodeContext, first_seq, set_thread_command_path
+from vhfi.nodes.transport.qos import COMMAND
+from vhfi.nodes.context import NodeContext, first_seq
+from vhfi.nodes.sched import set_thread_command_path
 
 log = logging.getLogger("vhfi.linearizer")
 

@@ -10,15 +10,16 @@ import sys
 
 from vhfi.schema.errors import VhfiError
 
-from vhfi.nodes.cpu_latency import hold_cpu_latency, requested_latency_us
-from vhfi.nodes.runtime import NodeContext, pin_by_kind, setup_logging
+from vhfi.nodes.sched import hold_cpu_latency, requested_latency_us
+from vhfi.nodes.context import NodeContext, setup_logging
+from vhfi.nodes.sched import pin_by_kind
 
 MODULES = {
     "plant": "vhfi.nodes.plant_node",
     "board": "vhfi.nodes.board_node",
     "controller": "vhfi.nodes.controller_node",
     "linearizer": "vhfi.nodes.linearizer_node",
-    "monitor": "vhfi.nodes.monitor.node",
+    "monitor": "vhfi.nodes.monitor_node",
 }
 
 

@@ -19,8 +19,8 @@ from vhfi.nodes.dataplane.layout import DONE0, PLANT_PID, PLANT_TICK, STOP, dead
 from vhfi.nodes.dataplane.loops import plant_loop
 from vhfi.nodes.dataplane.shm import ShmRegion
 from vhfi.nodes.plant_pacing import Pacer, time_dilation
-from vhfi.nodes.qos import HOUSEKEEPING
-from vhfi.nodes.runtime import NodeContext
+from vhfi.nodes.transport.qos import HOUSEKEEPING
+from vhfi.nodes.context import NodeContext
 
 log = logging.getLogger("vhfi.plant")
 

@@ -21,7 +21,7 @@ import zenoh
 from vhfi.nodes.fleet.spec import load_fleet
 from vhfi.nodes.security.certs import HostFiles
 from vhfi.nodes.security.host_config import insert_tls
-from vhfi.nodes.zenoh_config import make_config
+from vhfi.nodes.transport.config import make_config
 from vhfi.schema import ArmCommand, FeedbackLaw, board_arm_key, board_law_key, encode
 
 FORGED_SEQ = 10**17  # far above any real sender's seq (wall-clock µs), so a forged message would be fresh

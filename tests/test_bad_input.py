@@ -10,7 +10,7 @@ from vhfi.dynamics.errors import ConfigError, ModelError
 from vhfi.dynamics.linearizer import LinearizationRejected, Linearizer
 from vhfi.dynamics.robot import BoardMap, find_bolt_urdf
 from vhfi.dynamics.run_config import RunConfig
-from vhfi.nodes.cli import main
+from vhfi.nodes.cli.main import main
 
 BOLT_MAP = ((0, 3), (1, 2), (4, 5))
 

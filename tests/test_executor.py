@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vhfi.dynamics.executor import InProcessExecutor, make_controller
+from vhfi.dynamics.controllers.factory import make_controller
+from vhfi.dynamics.inprocess.executor import InProcessExecutor
 from vhfi.dynamics.parameters import TICK_HZ
 from vhfi.dynamics.run_config import RunConfig
 from vhfi.dynamics.robot import N_JOINTS
@@ -167,7 +168,7 @@ def test_bolt_default_run_trajectory_is_pinned():
     import pathlib
     import tomllib
 
-    from vhfi.nodes.runtime import run_config_from_table
+    from vhfi.nodes.context import run_config_from_table
 
     fleet = tomllib.loads((pathlib.Path(__file__).resolve().parents[1] / "deploy" / "bolt-id.toml").read_text())
     cfg = RunConfig(kp=1000.0, mode="interp", duration_s=2.0)

@@ -7,7 +7,8 @@ import threading
 import numpy as np
 import pytest
 
-from vhfi.dynamics.executor import InProcessExecutor, make_controller
+from vhfi.dynamics.controllers.factory import make_controller
+from vhfi.dynamics.inprocess.executor import InProcessExecutor
 from vhfi.dynamics.parameters import TICK_S
 from vhfi.dynamics.run_config import RunConfig
 from vhfi.nodes.board_record import law_digest
@@ -155,7 +156,7 @@ class HealthWatch:
     def __init__(self, endpoint: str, n_boards: int = 3):
         import zenoh
 
-        from vhfi.nodes.zenoh_config import make_config
+        from vhfi.nodes.transport.config import make_config
 
         self.latest: dict[int, object] = {}
         self.history: dict[int, list] = {b: [] for b in range(n_boards)}
@@ -267,7 +268,7 @@ REASONS = ("malformed", "wrong_board", "shape", "non_finite", "version", "stale_
 def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
     import zenoh
 
-    from vhfi.nodes.zenoh_config import make_config
+    from vhfi.nodes.transport.config import make_config
     from vhfi.schema import ArmCommand, FeedbackLaw, Health, board_arm_key, board_health_key, board_law_key, decode, encode
 
     # Long enough never to end by itself (the put loop below may take a minute): stopped once counted.

@@ -451,7 +451,7 @@ def test_router_command_serves_sessions_and_reports_a_bad_endpoint():
 
     import zenoh
 
-    from vhfi.nodes.zenoh_config import make_config
+    from vhfi.nodes.transport.config import make_config
 
     from .fleet_helpers import next_port
 
@@ -487,7 +487,7 @@ def test_router_command_serves_sessions_and_reports_a_bad_endpoint():
 def test_run_safety_table_sets_the_board_watchdog_and_rejects_unknown_keys(tmp_path: Path) -> None:
     from vhfi.dynamics.errors import ConfigError
     from vhfi.nodes.fleet.spec import thaw
-    from vhfi.nodes.runtime import run_config_from_table
+    from vhfi.nodes.context import run_config_from_table
 
     text = fleet_text(*base_nodes()).replace("[run]\n", "[run]\nsafety = { law_timeout_s = 0.02 }\n")
     spec = load_fleet(write(tmp_path, text))
@@ -502,7 +502,7 @@ def test_run_safety_table_sets_the_board_watchdog_and_rejects_unknown_keys(tmp_p
 def test_nodes_wait_for_the_go_as_long_as_the_launcher_may(tmp_path):
     """A node gives up on the go only after every wait of the launcher could have run out."""
     from vhfi.nodes.fleet.launcher import GO_MARGIN_S, write_run_file
-    from vhfi.nodes.runtime import NodeContext
+    from vhfi.nodes.context import NodeContext
 
     from .fleet_helpers import write_fleet
 

@@ -25,8 +25,8 @@ from vhfi.nodes.monitor.readonly import ReadOnlySession, ReadOnlyViolation
 from vhfi.nodes.monitor.recorder import FLUSH_PERIOD_S, McapRecorder, stream_of
 from vhfi.nodes.monitor.recording_reader import ReadStatus, iter_recorded_messages
 from vhfi.nodes.monitor.seqgaps import EPOCH_JUMP, SeqTracker
-from vhfi.nodes.plot_cmd import PlotError, read_recording
-from vhfi.nodes.zenoh_config import make_config
+from vhfi.nodes.cli.plot import PlotError, read_recording
+from vhfi.nodes.transport.config import make_config
 from vhfi.schema import (BoardState, FeedbackLaw, Linearization, board_arm_key, board_health_key, board_law_key,
                          board_state_key, decode, encode, fleet_config_key, health_key, linearization_key, liveliness_key,
                          telemetry_key)  # fmt: skip
@@ -472,7 +472,7 @@ def test_the_foot_error_is_the_distance_to_the_reference_at_the_state_tick():
 
 
 def test_plot_uses_only_the_ticks_every_board_reported():
-    from vhfi.nodes.plot_cmd import run_log_from_states
+    from vhfi.nodes.cli.plot import run_log_from_states
 
     states = {}
     for tick in (40, 80, 120):
@@ -533,8 +533,8 @@ def test_a_monitor_started_late_is_told_which_nodes_are_alive(tmp_path):
 def test_monitor_stops_on_ctrl_c_finalizes_and_prints_its_report_without_a_terminal(tmp_path, capsys):
     import threading
 
-    from vhfi.nodes.cli import build_parser
-    from vhfi.nodes.monitor.cli_cmd import cmd_monitor
+    from vhfi.nodes.cli.main import build_parser
+    from vhfi.nodes.cli.monitor import cmd_monitor
 
     endpoint = f"tcp/127.0.0.1:{next_port()}"
     record = tmp_path / "m.mcap"

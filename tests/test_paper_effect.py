@@ -12,11 +12,11 @@ from typing import NamedTuple
 
 import pytest
 
-from vhfi.dynamics.experiment import LOG_HZ, RunResult, board_safe_reasons, run_many
+from vhfi.dynamics.inprocess.experiment import LOG_HZ, RunResult, board_safe_reasons, run_many
 from vhfi.dynamics.metrics import percentiles, vibration_rms
 from vhfi.dynamics.plant_model import PlantProfile
 from vhfi.dynamics.run_config import RunConfig
-from vhfi.nodes.experiment_cmd import first_unstable_kp
+from vhfi.nodes.cli.experiment import first_unstable_kp
 
 BASE = RunConfig(duration_s=2.0, settle_s=0.5)
 KPS = (100.0, 500.0, 2000.0, 5000.0)

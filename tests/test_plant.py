@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from vhfi.boards.bank import BoardBank
-from vhfi.dynamics.fused import FusedLoop
+from vhfi.dynamics.inprocess.fused import FusedLoop
 from vhfi.dynamics.parameters import ActuatorParams
 from vhfi.dynamics.plant import Plant
 from vhfi.dynamics.plant_model import PlantProfile, build_model

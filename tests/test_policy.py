@@ -20,7 +20,7 @@ from vhfi.dynamics.controllers.policy import (
     save_policy,
 )
 from vhfi.dynamics.errors import ConfigError
-from vhfi.dynamics.experiment import board_safe_reasons
+from vhfi.dynamics.inprocess.experiment import board_safe_reasons
 from vhfi.dynamics.reference import CircleReference
 from vhfi.dynamics.robot import N_JOINTS, N_STATE, Q_HOME_RAD
 from vhfi.dynamics.run_config import RunConfig
@@ -137,7 +137,7 @@ def test_training_is_deterministic_for_a_seed(tmp_path):
 
 
 def test_a_policy_runs_in_the_in_process_executor(tmp_path):
-    from vhfi.dynamics.executor import InProcessExecutor
+    from vhfi.dynamics.inprocess.executor import InProcessExecutor
 
     weights, _ = random_mlp(5)
     small = MlpWeights(weights.weights[:-1] + (weights.weights[-1] * 1e-3,), weights.biases, 1.0)

@@ -9,10 +9,11 @@ import re
 import numpy as np
 import pytest
 
-from vhfi.dynamics.executor import InProcessExecutor, make_controller
+from vhfi.dynamics.controllers.factory import make_controller
+from vhfi.dynamics.inprocess.executor import InProcessExecutor
 from vhfi.dynamics.parameters import ActuatorParams
 from vhfi.dynamics.run_config import RunConfig
-from vhfi.nodes.cli import main
+from vhfi.nodes.cli.main import main
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 README = (REPO / "README.md").read_text()

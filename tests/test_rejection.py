@@ -19,9 +19,10 @@ import pytest
 
 from vhfi.boards.state import IDLE
 from vhfi.dynamics.errors import ConfigError
-from vhfi.dynamics.executor import InProcessExecutor, make_controller
+from vhfi.dynamics.controllers.factory import make_controller
+from vhfi.dynamics.inprocess.executor import InProcessExecutor
 from vhfi.dynamics.linearizer import RejectionRecord
-from vhfi.dynamics.experiment import run_one
+from vhfi.dynamics.inprocess.experiment import run_one
 from vhfi.dynamics.parameters import SafetyParams
 from vhfi.dynamics.run_config import RunConfig
 

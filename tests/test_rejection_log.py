@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import re
 
-from vhfi.dynamics.executor import REJECTION_LOG_EVERY_TICKS, InProcessExecutor
+from vhfi.dynamics.inprocess.executor import REJECTION_LOG_EVERY_TICKS, InProcessExecutor
 from vhfi.dynamics.run_config import RunConfig
 
 

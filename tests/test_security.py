@@ -14,8 +14,8 @@ from types import MappingProxyType
 import pytest
 import zenoh
 
-from vhfi.nodes.deploy_cmd import endpoint_address
-from vhfi.nodes.doctor_cmd import check_reachable
+from vhfi.nodes.cli.deploy import endpoint_address
+from vhfi.nodes.cli.doctor import check_reachable
 from vhfi.nodes.fleet.spec import load_fleet
 from vhfi.nodes.security import certs
 from vhfi.nodes.security.host_config import host_config, insert_tls

@@ -17,12 +17,13 @@ from vhfi.dynamics.linearizer import RejectionRecord
 from vhfi.schema import fleet_config_key
 from vhfi.schema.errors import VhfiError
 
-from vhfi.nodes.cpu_latency import requested_latency_us
+from vhfi.nodes.sched import requested_latency_us
 from vhfi.nodes.dataplane.layout import run_root
-from vhfi.nodes.runtime import run_config_from_table, set_thread_command_path
+from vhfi.nodes.context import run_config_from_table
+from vhfi.nodes.sched import set_thread_command_path
 from vhfi.nodes.security.certs import CA_KEY
 from vhfi.nodes.security.host_config import certs_dir_for, host_config, host_tls_files
-from vhfi.nodes.zenoh_config import make_config
+from vhfi.nodes.transport.config import make_config
 from vhfi.nodes.fleet.hosts import HostSync
 from vhfi.nodes.fleet.tracking import tracking_summary
 from vhfi.nodes.fleet.spec import FleetSpec, thaw, load_fleet

@@ -10,7 +10,7 @@ import numpy as np
 from vhfi.dynamics.metrics import foot_track, percentiles, vibration_rms
 from vhfi.dynamics.reference import CircleReference
 
-from vhfi.nodes.runtime import run_config_from_table
+from vhfi.nodes.context import run_config_from_table
 from vhfi.nodes.fleet.spec import thaw
 
 LOG_HZ = 1000.0

@@ -17,7 +17,7 @@ import zenoh
 from vhfi.schema import fleet_config_key
 from vhfi.schema.errors import VhfiError
 
-from vhfi.nodes.zenoh_config import make_config
+from vhfi.nodes.transport.config import make_config
 from vhfi.nodes.monitor.dashboard import render
 from vhfi.nodes.monitor.jsonwire import WireRejected, wire_to_json_dict
 from vhfi.nodes.monitor.readonly import ReadOnlySession

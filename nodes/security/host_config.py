@@ -14,7 +14,7 @@ import pathlib
 
 import zenoh
 
-from vhfi.nodes.zenoh_config import make_config
+from vhfi.nodes.transport.config import make_config
 from vhfi.nodes.security.certs import CertError, HostFiles
 
 CERTS_ENV = "VHFI_CERTS"

@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from vhfi.dynamics.executor import InProcessExecutor, Trajectory
+from vhfi.dynamics.inprocess.executor import InProcessExecutor, Trajectory
 from vhfi.dynamics.metrics import foot_track, percentiles, vibration_rms
 from vhfi.dynamics.reference import CircleReference
 from vhfi.dynamics.run_config import RunConfig

@@ -135,17 +135,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Each command's handler, imported only when run: `vhfi --help` must not load torch or MuJoCo.
 COMMANDS = {
-    ("experiment", "id"): ("experiment_cmd", "cmd_experiment_id"),
-    ("experiment", "rl"): ("experiment_cmd", "cmd_experiment_rl"),
-    ("experiment", "sensitivity"): ("experiment_cmd", "cmd_experiment_sensitivity"),
-    ("fleet", None): ("fleet.cli_cmd", "cmd_fleet"),
-    ("train", None): ("train_cmd", "cmd_train_rl"),
-    ("monitor", None): ("monitor.cli_cmd", "cmd_monitor"),
-    ("plot", None): ("plot_cmd", "cmd_plot"),
-    ("router", None): ("router_cmd", "cmd_router"),
-    ("relay", None): ("delay_relay", "cmd_relay"),
-    ("deploy", None): ("deploy_cmd", "cmd_deploy"),
-    ("doctor", None): ("doctor_cmd", "cmd_doctor"),
+    ("experiment", "id"): ("experiment", "cmd_experiment_id"),
+    ("experiment", "rl"): ("experiment", "cmd_experiment_rl"),
+    ("experiment", "sensitivity"): ("experiment", "cmd_experiment_sensitivity"),
+    ("fleet", None): ("fleet", "cmd_fleet"),
+    ("train", None): ("train", "cmd_train_rl"),
+    ("monitor", None): ("monitor", "cmd_monitor"),
+    ("plot", None): ("plot", "cmd_plot"),
+    ("router", None): ("router", "cmd_router"),
+    ("relay", None): ("relay", "cmd_relay"),
+    ("deploy", None): ("deploy", "cmd_deploy"),
+    ("doctor", None): ("doctor", "cmd_doctor"),
     ("bench", None): ("bench", "cmd_bench"),
 }
 
@@ -162,6 +162,3 @@ def main(argv: list[str] | None = None) -> int:
         print("vhfi: interrupted", file=sys.stderr)
         return 130
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -18,14 +18,13 @@ from vhfi.boards.bank import BoardBank
 from vhfi.boards.state import F_MODE, SAFE
 
 from vhfi.dynamics.controllers.base import TorqueController
-from vhfi.dynamics.controllers.plugin import is_user_controller, make_user_controller
+from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.errors import ConfigError, PhysicsError
-from vhfi.dynamics.fused import FusedLoop
+from vhfi.dynamics.inprocess.fused import FusedLoop
 from vhfi.dynamics.linearizer import LinearizationRejected, Linearizer, RejectionRecord
 from vhfi.dynamics.parameters import TICK_HZ, TICK_S
 from vhfi.dynamics.plant import Plant
-from vhfi.dynamics.reference import CircleReference
-from vhfi.dynamics.robot import N_JOINTS, pinocchio_model
+from vhfi.dynamics.robot import N_JOINTS
 from vhfi.dynamics.run_config import RunConfig
 
 log = logging.getLogger("vhfi.executor")
@@ -54,26 +53,6 @@ class Trajectory:
         h.update(np.ascontiguousarray(self.q_rad).tobytes())
         h.update(np.ascontiguousarray(self.v_rad_s).tobytes())
         return h.hexdigest()
-
-
-def make_controller(cfg: RunConfig) -> TorqueController:
-    if cfg.controller == "id":
-        from vhfi.dynamics.controllers.inverse_dynamics import InverseDynamicsController
-
-        model = pinocchio_model(cfg.urdf_path)
-        reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane, model=model)
-        return InverseDynamicsController(kp=cfg.kp, kd_rule=cfg.kd_rule, reference=reference, model=model,
-                                         rate_hz=cfg.controller_rate_hz)
-    if cfg.controller == "rl":
-        from vhfi.dynamics.controllers.policy import PolicyController, load_policy
-
-        weights, _meta = load_policy(cfg.policy_path)
-        reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane,
-                                                      model=pinocchio_model(cfg.urdf_path))  # fmt: skip
-        return PolicyController(weights, reference, rate_hz=cfg.controller_rate_hz)
-    if is_user_controller(cfg.controller):
-        return make_user_controller(cfg)
-    raise ConfigError(f"unknown controller {cfg.controller!r}")
 
 
 class InProcessExecutor:

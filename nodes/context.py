@@ -20,7 +20,8 @@ from vhfi.dynamics.parameters import SafetyParams
 from vhfi.dynamics.plant_model import PlantProfile
 from vhfi.dynamics.run_config import RunConfig
 
-from vhfi.nodes.zenoh_config import make_config
+from vhfi.nodes.sched import set_thread_command_path
+from vhfi.nodes.transport.config import make_config
 
 log = logging.getLogger("vhfi.node")
 
@@ -172,80 +173,6 @@ class NodeContext:
         tmp = results / f"{self.node_id}.json.tmp"
         tmp.write_text(json.dumps(payload, indent=2))
         os.replace(tmp, results / f"{self.node_id}.json")
-
-
-COMMAND_PATH_NICE = -10
-
-
-COMMAND_PATH_RT_PRIORITY = 10
-
-
-def set_thread_command_path(enable: bool = True) -> str:
-    """Put the calling thread (and the threads it starts later) on the command path's priority.
-
-    The command path (controller, linearizer, and the Zenoh threads that carry
-    states and laws) runs in short bursts and must not wait behind the four
-    40 kHz loops that keep both cores busy. SCHED_FIFO when permitted (root or
-    CAP_SYS_NICE; the kernel's RT throttling still bounds it), else a lower
-    nice value, else nothing. Returns what was applied.
-    """
-    if os.environ.get("VHFI_PRIORITY", "1") != "1":
-        return "default"
-    if not enable:
-        try:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        except (PermissionError, OSError):
-            pass
-        set_thread_nice(0)
-        return "default"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(COMMAND_PATH_RT_PRIORITY))
-        return "fifo"
-    except (PermissionError, OSError, AttributeError):
-        return "nice" if set_thread_nice(COMMAND_PATH_NICE) else "default"
-
-
-def set_thread_nice(nice: int) -> bool:
-    """Set the calling thread's nice value (Linux: nice is per thread; new threads inherit it).
-
-    The command path (controller, linearizer, and the Zenoh threads that carry
-    laws into a board) runs in short bursts and must not wait behind the four
-    40 kHz loops that keep both cores busy: it runs at COMMAND_PATH_NICE, and
-    the 40 kHz loops at the default. Needs CAP_SYS_NICE; without it nothing
-    changes and the fleet is only slower.
-    """
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, nice)
-        return True
-    except (PermissionError, OSError):
-        return False
-
-
-def pin_by_kind(kind: str) -> set[int] | None:
-    """Place the node on cores: the plant alone on one, the boards together on another.
-
-    Four 40 kHz loops hand the tick around 40 000 times a second. Boards that
-    share one core hand it over with a cheap sched_yield; spread over both,
-    each hand-off is a cross-core wake-up. The short command-path bursts go
-    with the plant, which yields while it waits for the boards.
-    """
-    global _cpus_before_pin
-    cpus = sorted(os.sched_getaffinity(0))
-    if len(cpus) < 2:
-        return None
-    _cpus_before_pin = set(cpus)
-    target = {cpus[-1]} if kind == "board" else {cpus[0]}
-    os.sched_setaffinity(0, target)
-    return target
-
-
-_cpus_before_pin: set[int] | None = None
-
-
-def release_thread_pin() -> None:
-    """Let the calling thread run on every core the process had before pin_by_kind (Linux: per thread)."""
-    if _cpus_before_pin is not None:
-        os.sched_setaffinity(0, _cpus_before_pin)
 
 
 def setup_logging(node_id: str) -> None:

@@ -11,7 +11,7 @@ from mcap.exceptions import McapError
 
 from vhfi.dynamics.parameters import TICK_S
 from vhfi.dynamics.robot import N_JOINTS
-from vhfi.dynamics.run_plots import MODE_CODES, RunLog, write_run_figures
+from vhfi.nodes.cli.run_plots import MODE_CODES, RunLog, write_run_figures
 from vhfi.schema.errors import VhfiError
 
 from vhfi.nodes.monitor.recording_reader import ReadStatus, iter_recorded_messages

@@ -21,11 +21,11 @@ from rich.console import Console
 
 from vhfi.schema import liveliness_key
 
-from vhfi.nodes.deploy_cmd import endpoint_address, endpoint_port
+from vhfi.nodes.cli.deploy import endpoint_address, endpoint_port
 from vhfi.nodes.fleet.spec import FleetSpecError, load_fleet
 from vhfi.nodes.security.certs import CA_KEY, CertError, HostFiles, inspect_host
 from vhfi.nodes.security.host_config import certs_dir_for, host_config
-from vhfi.nodes.zenoh_config import make_config
+from vhfi.nodes.transport.config import make_config
 
 CONNECT_TIMEOUT_S = 2.0
 POST_HANDSHAKE_WAIT_S = 0.5

@@ -9,8 +9,6 @@ added to whatever the link already costs. It reports the delay it actually added
 from __future__ import annotations
 
 import asyncio
-import json
-import signal
 import time
 
 import numpy as np
@@ -92,26 +90,3 @@ class DelayRelay:
         pct = np.percentile(held_ms, [50, 99]).tolist() if held_ms.size else [None, None]
         return {"delay_ms": self.delay_s * 1e3, "chunks": int(held_ms.size), "connections": self.connections,
                 "added_ms_p50": pct[0], "added_ms_p99": pct[1]}  # fmt: skip
-
-
-def cmd_relay(args) -> int:
-    listen = parse_addr(args.listen, "--listen")
-    relay = DelayRelay(parse_addr(args.to, "--to"), args.delay_ms / 1e3)
-
-    async def main() -> None:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        await relay.serve(listen, stop, args.duration)
-
-    try:
-        asyncio.run(main())
-    except OSError as exc:
-        raise RelayError(f"cannot listen on {args.listen}: {exc.strerror or exc}") from None
-    report = relay.report()
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=2)
-    print(json.dumps(report))
-    return 0

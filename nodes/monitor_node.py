@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 
-from vhfi.nodes.runtime import NodeContext
+from vhfi.nodes.context import NodeContext
 from vhfi.nodes.monitor.monitor import Monitor, open_monitor_session
 
 log = logging.getLogger("vhfi.monitor")

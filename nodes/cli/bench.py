@@ -21,7 +21,8 @@ from rich.table import Table
 from vhfi.boards.bank import BoardBank
 from vhfi.boards.tick import boards_tick
 from vhfi.dynamics.controllers.base import finite_difference_jacobian
-from vhfi.dynamics.executor import InProcessExecutor, make_controller
+from vhfi.dynamics.controllers.factory import make_controller
+from vhfi.dynamics.inprocess.executor import InProcessExecutor
 from vhfi.dynamics.parameters import TICK_HZ
 from vhfi.dynamics.plant import Plant
 from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
@@ -110,7 +111,7 @@ def bench_linearize(n: int, seed: int = 0) -> dict:
             "fd_over_analytic": f["p50"] / a["p50"]}  # fmt: skip
 
 
-SHIPPED_POLICY = pathlib.Path(__file__).resolve().parents[1] / "policies" / "circle"
+SHIPPED_POLICY = pathlib.Path(__file__).resolve().parents[2] / "policies" / "circle"
 
 
 def bench_rl(n: int, policy=SHIPPED_POLICY, seed: int = 0) -> dict:
@@ -171,7 +172,7 @@ def bench_fleet(duration_s: float) -> dict:
 
     from vhfi.nodes.fleet.launcher import fleet_up
 
-    fleet_file = pathlib.Path(__file__).resolve().parents[1] / "deploy" / "bolt-id.toml"
+    fleet_file = pathlib.Path(__file__).resolve().parents[2] / "deploy" / "bolt-id.toml"
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         lock = fleet_up(str(fleet_file), clock="lockstep", duration_s=duration_s, run_dir=f"{tmp}/lockstep", quiet=True)
@@ -213,7 +214,7 @@ def cmd_bench(args) -> int:
     if (SHIPPED_POLICY / "policy.json").is_file():
         result.update(bench_rl(args.samples))
     if not args.skip_fleet:
-        from vhfi.nodes.zenoh_ping import round_trip_us
+        from vhfi.nodes.transport.ping import round_trip_us
 
         console.print("fleet runs and the Zenoh round trip (about two minutes)...")
         result.update(bench_fleet(args.fleet_duration))

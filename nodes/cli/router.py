@@ -14,7 +14,7 @@ from rich.console import Console
 
 from vhfi.schema.errors import VhfiError
 
-from vhfi.nodes.zenoh_config import make_config
+from vhfi.nodes.transport.config import make_config
 
 console = Console(stderr=True)
 

@@ -10,9 +10,9 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from vhfi.dynamics import figures
+from vhfi.nodes.cli import figures
 from vhfi.dynamics.errors import ConfigError
-from vhfi.dynamics.experiment import run_many, sweep_configs
+from vhfi.dynamics.inprocess.experiment import run_many, sweep_configs
 from vhfi.dynamics.parameters import FrictionParams, TransmissionParams
 from vhfi.dynamics.plant_model import PlantProfile
 from vhfi.dynamics.run_config import RunConfig
@@ -150,7 +150,7 @@ def cmd_experiment_rl(args) -> int:
 def run_figures(results, kp: float, base, out: pathlib.Path) -> list[pathlib.Path]:
     """The same per-run figures `vhfi plot` draws from a recording, for the interp run at kp (else the first)."""
     from vhfi.dynamics.reference import CircleReference
-    from vhfi.dynamics.run_plots import RunLog, write_run_figures
+    from vhfi.nodes.cli.run_plots import RunLog, write_run_figures
 
     chosen = [r for r in results if r.record["mode"] == "interp" and abs(r.record["kp"] - kp) < 1e-9] or results[:1]
     if not chosen:

@@ -1,6 +1,6 @@
 """Zenoh round trip between two processes on this machine: the reference for the fleet's latencies.
 
-`python -m vhfi.nodes.zenoh_ping --echo --connect tcp/127.0.0.1:P` answers pings;
+`python -m vhfi.nodes.transport.ping --echo --connect tcp/127.0.0.1:P` answers pings;
 `round_trip_us()` starts one, pings it and returns the percentiles.
 """
 
@@ -15,7 +15,7 @@ import time
 import numpy as np
 import zenoh
 
-from vhfi.nodes.zenoh_config import make_config
+from vhfi.nodes.transport.config import make_config
 
 PING_KEY, PONG_KEY = "vhfi/bench/ping", "vhfi/bench/pong"
 
@@ -31,7 +31,7 @@ def echo(connect: str) -> None:
 def round_trip_us(n: int = 2000, port: int = 7491, payload_bytes: int = 300) -> dict:
     endpoint = f"tcp/127.0.0.1:{port}"
     router = zenoh.open(make_config("router", listen=[endpoint]))
-    child = subprocess.Popen([sys.executable, "-m", "vhfi.nodes.zenoh_ping", "--echo", "--connect", endpoint],
+    child = subprocess.Popen([sys.executable, "-m", "vhfi.nodes.transport.ping", "--echo", "--connect", endpoint],
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
     try:
         child.stdout.readline()

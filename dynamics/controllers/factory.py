@@ -1,0 +1,30 @@
+"""The controller a RunConfig names: inverse dynamics, the learned policy, or a user's class."""
+
+from __future__ import annotations
+
+from vhfi.dynamics.controllers.base import TorqueController
+from vhfi.dynamics.controllers.plugin import is_user_controller, make_user_controller
+from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.reference import CircleReference
+from vhfi.dynamics.robot import pinocchio_model
+from vhfi.dynamics.run_config import RunConfig
+
+
+def make_controller(cfg: RunConfig) -> TorqueController:
+    if cfg.controller == "id":
+        from vhfi.dynamics.controllers.inverse_dynamics import InverseDynamicsController
+
+        model = pinocchio_model(cfg.urdf_path)
+        reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane, model=model)
+        return InverseDynamicsController(kp=cfg.kp, kd_rule=cfg.kd_rule, reference=reference, model=model,
+                                         rate_hz=cfg.controller_rate_hz)
+    if cfg.controller == "rl":
+        from vhfi.dynamics.controllers.policy import PolicyController, load_policy
+
+        weights, _meta = load_policy(cfg.policy_path)
+        reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane,
+                                                      model=pinocchio_model(cfg.urdf_path))  # fmt: skip
+        return PolicyController(weights, reference, rate_hz=cfg.controller_rate_hz)
+    if is_user_controller(cfg.controller):
+        return make_user_controller(cfg)
+    raise ConfigError(f"unknown controller {cfg.controller!r}")

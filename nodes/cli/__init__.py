@@ -1,0 +1,1 @@
+"""The `vhfi` command: the parser, the command table, one module per subcommand."""
