@@ -31,12 +31,12 @@ def endpoint_port(endpoint: str) -> int | None:
 def cmd_deploy(args) -> int:
     spec = load_fleet(args.fleet_file)
     if not spec.hosts:
-        raise FleetSpecError(f"{spec.source}: no [hosts.<label>] tables; certificates are per host")
+        raise FleetSpecError(spec.source, "no [hosts.<label>] tables; certificates are per host")
     extra: dict[str, list[str]] = {}
     for item in args.san:
         label, sep, addr = item.partition("=")
         if not sep or label not in spec.hosts or not addr:
-            raise FleetSpecError(f"--san {item!r}: expected LABEL=ADDR with LABEL one of {sorted(spec.hosts)}")
+            raise FleetSpecError(f"--san {item!r}", f"expected LABEL=ADDR with LABEL one of {sorted(spec.hosts)}")
         extra.setdefault(label, []).append(addr)
     out = pathlib.Path(args.out)
     if (out / certs.CA_KEY).exists() and not args.force:

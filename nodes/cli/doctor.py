@@ -189,7 +189,7 @@ def _node_token(spec, node) -> str:
 def cmd_doctor(args) -> int:
     spec = load_fleet(args.fleet_file)
     if args.host not in spec.hosts:
-        raise FleetSpecError(f"{spec.source}: --host {args.host!r} has no [hosts.<label>] table; hosts: "
+        raise FleetSpecError(spec.source, f"--host {args.host!r} has no [hosts.<label>] table; hosts: "
                              f"{sorted(spec.hosts)}")  # fmt: skip
     certs_dir = certs_dir_for(spec, args.certs)
     h = spec.hosts[args.host]

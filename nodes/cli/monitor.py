@@ -60,7 +60,7 @@ def _from_fleet_file(args):
 
     spec = load_fleet(args.fleet)
     if args.host not in spec.hosts:
-        raise FleetSpecError(f"{spec.source}: --host {args.host!r} has no [hosts.<label>] table; hosts: "
+        raise FleetSpecError(spec.source, f"--host {args.host!r} has no [hosts.<label>] table; hosts: "
                              f"{sorted(spec.hosts)}")  # fmt: skip
     h = spec.hosts[args.host]
     connect = list(h.zenoh_connect) or [h.local_listen]

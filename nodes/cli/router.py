@@ -35,7 +35,7 @@ def _host_router_config(args) -> tuple[zenoh.Config, list[str]]:
     spec = load_fleet(args.fleet)
     if args.host not in spec.hosts or spec.hosts[args.host].zenoh_listen is None:
         runs = sorted(h for h, t in spec.hosts.items() if t.zenoh_listen)
-        raise FleetSpecError(f"{spec.source}: --host {args.host!r} has no router; hosts with one: {runs}")
+        raise FleetSpecError(spec.source, f"--host {args.host!r} has no router; hosts with one: {runs}")
     listen = router_listen(spec, args.host)
     return host_config(spec, args.host, "router", certs_dir_for(spec, args.certs), listen=listen), listen
 

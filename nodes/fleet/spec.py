@@ -1,4 +1,8 @@
-"""The declarative fleet file (TOML, in the manner of a dora dataflow), validated on load."""
+"""The declarative fleet file (TOML, in the manner of a dora dataflow), validated on load.
+
+Longer than 300 lines by choice: this is the fleet file's one schema, its types and the checks that
+define them, which a reader wants on one page. The generic typed field readers are in toml_fields.py.
+"""
 
 from __future__ import annotations
 
@@ -11,8 +15,23 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from vhfi.schema.errors import KeyExprError, VhfiError
+from vhfi.schema.errors import KeyExprError
 from vhfi.schema.keys import check_name
+
+from vhfi.nodes.fleet.toml_fields import (
+    FleetSpecError,
+    check_known,
+    check_required,
+    choice,
+    freeze,
+    integer,
+    is_number,
+    pattern,
+    positive,
+    string,
+    thaw,
+    tname,
+)
 
 KINDS: tuple[str, ...] = ("plant", "board", "controller", "linearizer", "monitor")
 RESTART_POLICIES: tuple[str, ...] = ("never", "on-failure", "always")
@@ -36,10 +55,6 @@ DEFAULT_STOP_ORDER = 100
 
 _FLEET_NAME = re.compile(r"[a-z0-9-]+")
 _NODE_ID = re.compile(r"[a-z0-9_-]+")
-
-
-class FleetSpecError(VhfiError, ValueError):
-    """A fleet file is invalid; the message names the file, the node and the field."""
 
 
 @dataclass(frozen=True)
@@ -101,7 +116,7 @@ class FleetSpec:
         for n in self.nodes:
             if n.id == node_id:
                 return n
-        raise FleetSpecError(f"{self.source}: no node {node_id!r}; nodes: {', '.join(self.node_ids())}")
+        raise FleetSpecError(self.source, f"no node {node_id!r}; nodes: {', '.join(self.node_ids())}")
 
     def node_ids(self) -> tuple[str, ...]:
         return tuple(n.id for n in self.nodes)
@@ -121,7 +136,7 @@ class FleetSpec:
         while remaining:
             nxt = next((n for n in remaining if placed.issuperset(n.depends_on)), None)
             if nxt is None:  # only reachable by constructing a FleetSpec by hand
-                raise FleetSpecError(f"{self.source}: depends_on forms a cycle among "
+                raise FleetSpecError(self.source, f"depends_on forms a cycle among "
                                      f"{', '.join(n.id for n in remaining)}")
             order.append(nxt)
             placed.add(nxt.id)
@@ -137,9 +152,9 @@ class FleetSpec:
         """The CLI's --clock and --duration, validated as the file's own fields are."""
         where = f"{self.source}: command line"
         if clock is not None and clock not in CLOCKS:
-            raise FleetSpecError(f"{where}: clock {clock!r} is not valid; expected one of: {', '.join(CLOCKS)}")
-        if duration_s is not None and not (_is_number(duration_s) and duration_s > 0):
-            raise FleetSpecError(f"{where}: duration {duration_s!r} is not valid; expected a number > 0 [s]")
+            raise FleetSpecError(where, f"clock {clock!r} is not valid; expected one of: {', '.join(CLOCKS)}")
+        if duration_s is not None and not (is_number(duration_s) and duration_s > 0):
+            raise FleetSpecError(where, f"duration {duration_s!r} is not valid; expected a number > 0 [s]")
         return dataclasses.replace(
             self,
             clock=self.clock if clock is None else clock,
@@ -149,7 +164,7 @@ class FleetSpec:
     def with_monitor(self, record_path: str) -> FleetSpec:
         """The CLI's --record: a monitor node that records everything, stopped after every other node."""
         if "monitor" in self.node_ids():
-            raise FleetSpecError(f"{self.source}: --record adds a node 'monitor', but the fleet already has one")
+            raise FleetSpecError(self.source, "--record adds a node 'monitor', but the fleet already has one")
         last = max((n.stop_order for n in self.nodes), default=DEFAULT_STOP_ORDER)
         node = NodeSpec(id="monitor", kind="monitor", host=self.nodes[0].host, stop_order=last + 10,
                         args=MappingProxyType({"record": str(Path(record_path).resolve())}))  # fmt: skip
@@ -167,7 +182,7 @@ def load_fleet(path: str | Path) -> FleetSpec:
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
-        raise FleetSpecError(f"{p}: cannot read the fleet file: {exc.strerror or exc}") from exc
+        raise FleetSpecError(p, f"cannot read the fleet file: {exc.strerror or exc}") from exc
     return loads_fleet(text, source=str(p))
 
 
@@ -175,22 +190,22 @@ def loads_fleet(text: str, source: str = "<string>") -> FleetSpec:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise FleetSpecError(f"{source}: not valid TOML: {exc}") from exc
+        raise FleetSpecError(source, f"not valid TOML: {exc}") from exc
     return parse_fleet(data, source)
 
 
 def parse_fleet(data: Mapping[str, Any], source: str = "<fleet>") -> FleetSpec:
     """Validate an already-parsed TOML document."""
-    _check_known(data, TOP_LEVEL_TABLES, f"{source}: top level", "table")
+    check_known(data, TOP_LEVEL_TABLES, f"{source}: top level", "table")
     fleet = data.get("fleet")
     if not isinstance(fleet, dict):
-        raise FleetSpecError(f"{source}: missing the [fleet] table (fields: {', '.join(FLEET_FIELDS)})")
+        raise FleetSpecError(source, f"missing the [fleet] table (fields: {', '.join(FLEET_FIELDS)})")
     run = data.get("run", {})
     if not isinstance(run, dict):
-        raise FleetSpecError(f"{source}: [run] must be a table of run parameters, got {_tname(run)}")
+        raise FleetSpecError(source, f"[run] must be a table of run parameters, got {tname(run)}")
     raw_nodes = data.get("node")
     if not isinstance(raw_nodes, list) or not raw_nodes or not all(isinstance(n, dict) for n in raw_nodes):
-        raise FleetSpecError(f"{source}: expected one or more [[node]] tables")
+        raise FleetSpecError(source, "expected one or more [[node]] tables")
 
     fields = _parse_fleet_table(fleet, f"{source}: [fleet]")
     nodes = tuple(_parse_node(raw, i, source) for i, raw in enumerate(raw_nodes))
@@ -199,12 +214,12 @@ def parse_fleet(data: Mapping[str, Any], source: str = "<fleet>") -> FleetSpec:
     hosts = _parse_hosts(data.get("hosts", {}), nodes, source, base)
     if "certs" in fields:
         fields["certs"] = (base / fields["certs"]).resolve()
-    return FleetSpec(nodes=nodes, run=_freeze(run), source=source, hosts=MappingProxyType(hosts), **fields)
+    return FleetSpec(nodes=nodes, run=freeze(run), source=source, hosts=MappingProxyType(hosts), **fields)
 
 
 def _endpoint(value: Any, where: str, name: str) -> str:
     if not isinstance(value, str) or "/" not in value:
-        raise FleetSpecError(f"{where}: field {name!r}: got {value!r}, expected a Zenoh endpoint "
+        raise FleetSpecError(where, f"field {name!r}: got {value!r}, expected a Zenoh endpoint "
                              "such as 'tcp/10.0.0.2:7447'")  # fmt: skip
     return value
 
@@ -216,26 +231,26 @@ def _parse_hosts(raw: Any, nodes: tuple[NodeSpec, ...], source: str, base: Path)
     with the monitor) needs only zenoh_connect. zenoh_config is relative to the fleet file.
     """
     if not isinstance(raw, dict):
-        raise FleetSpecError(f"{source}: [hosts] must hold one table per host label, got {_tname(raw)}")
+        raise FleetSpecError(source, f"[hosts] must hold one table per host label, got {tname(raw)}")
     hosts: dict[str, HostSpec] = {}
     for label, t in raw.items():
         where = f"{source}: [hosts.{label}]"
         if not isinstance(t, dict):
-            raise FleetSpecError(f"{where}: expected a table with fields {', '.join(HOST_FIELDS)}")
-        _check_known(t, HOST_FIELDS, where, "field")
+            raise FleetSpecError(where, f"expected a table with fields {', '.join(HOST_FIELDS)}")
+        check_known(t, HOST_FIELDS, where, "field")
         runs_nodes = any(n.host == label for n in nodes)
         if "zenoh_listen" not in t and runs_nodes:
-            raise FleetSpecError(f"{where}: missing field 'zenoh_listen' (this host's router endpoint)")
+            raise FleetSpecError(where, "missing field 'zenoh_listen' (this host's router endpoint)")
         connect = t.get("zenoh_connect", [])
         if not isinstance(connect, list):
-            raise FleetSpecError(f"{where}: field 'zenoh_connect': expected a list of endpoints, got {_tname(connect)}")
+            raise FleetSpecError(where, f"field 'zenoh_connect': expected a list of endpoints, got {tname(connect)}")
         if "zenoh_listen" not in t and not connect:
-            raise FleetSpecError(f"{where}: a host without zenoh_listen needs zenoh_connect (the routers it watches)")
+            raise FleetSpecError(where, "a host without zenoh_listen needs zenoh_connect (the routers it watches)")
         zconf = None
         if "zenoh_config" in t:
-            zconf = (base / _string(t, "zenoh_config", where)).resolve()
+            zconf = (base / string(t, "zenoh_config", where)).resolve()
             if not zconf.is_file():
-                raise FleetSpecError(f"{where}: field 'zenoh_config': {zconf} does not exist (paths are relative "
+                raise FleetSpecError(where, f"field 'zenoh_config': {zconf} does not exist (paths are relative "
                                      "to the fleet file)")  # fmt: skip
         listen = _endpoint(t["zenoh_listen"], where, "zenoh_listen") if "zenoh_listen" in t else None
         hosts[label] = HostSpec(label, listen, tuple(_endpoint(c, where, "zenoh_connect") for c in connect),
@@ -244,72 +259,72 @@ def _parse_hosts(raw: Any, nodes: tuple[NodeSpec, ...], source: str, base: Path)
     if hosts:
         missing = sorted({n.host for n in nodes} - set(hosts))
         if missing:
-            raise FleetSpecError(f"{source}: nodes run on host(s) {missing} that have no [hosts.<label>] table; "
+            raise FleetSpecError(source, f"nodes run on host(s) {missing} that have no [hosts.<label>] table; "
                                  f"tables exist for {sorted(hosts)}")  # fmt: skip
     return hosts
 
 
 def _parse_fleet_table(t: dict[str, Any], where: str) -> dict[str, Any]:
-    _check_known(t, FLEET_FIELDS, where, "field")
-    _check_required(t, FLEET_REQUIRED, where)
+    check_known(t, FLEET_FIELDS, where, "field")
+    check_required(t, FLEET_REQUIRED, where)
     out: dict[str, Any] = {}
-    out["name"] = _pattern(t, "name", _FLEET_NAME, "[a-z0-9-]+", where)
-    robot = _string(t, "robot", where)
+    out["name"] = pattern(t, "name", _FLEET_NAME, "[a-z0-9-]+", where)
+    robot = string(t, "robot", where)
     try:
         out["robot"] = check_name(robot, "robot")
     except KeyExprError as exc:
-        raise FleetSpecError(f"{where}: field 'robot': {exc}") from exc
+        raise FleetSpecError(where, f"field 'robot': {exc}") from exc
     if "clock" in t:
-        out["clock"] = _choice(t, "clock", CLOCKS, where)
+        out["clock"] = choice(t, "clock", CLOCKS, where)
     for name in ("duration_s", "health_timeout_s", "stop_grace_s"):
         if name in t:
-            out[name] = _positive(t, name, where)
+            out[name] = positive(t, name, where)
     if "zenoh_listen" in t:
-        ep = _string(t, "zenoh_listen", where)
+        ep = string(t, "zenoh_listen", where)
         if "/" not in ep:
-            raise FleetSpecError(f"{where}: field 'zenoh_listen': got {ep!r}, expected a Zenoh endpoint "
+            raise FleetSpecError(where, f"field 'zenoh_listen': got {ep!r}, expected a Zenoh endpoint "
                                  f"such as 'tcp/127.0.0.1:7447'")
         out["zenoh_listen"] = ep
     if "certs" in t:
-        out["certs"] = _string(t, "certs", where)
+        out["certs"] = string(t, "certs", where)
     return out
 
 
 def _parse_node(t: dict[str, Any], index: int, source: str) -> NodeSpec:
     raw_id = t.get("id")
     where = f"{source}: node {raw_id!r}" if isinstance(raw_id, str) else f"{source}: [[node]] #{index + 1}"
-    _check_known(t, NODE_FIELDS, where, "field")
-    _check_required(t, NODE_REQUIRED, where)
-    node_id = _pattern(t, "id", _NODE_ID, "[a-z0-9_-]+", where)
-    out: dict[str, Any] = {"id": node_id, "kind": _choice(t, "kind", KINDS, where)}
+    check_known(t, NODE_FIELDS, where, "field")
+    check_required(t, NODE_REQUIRED, where)
+    node_id = pattern(t, "id", _NODE_ID, "[a-z0-9_-]+", where)
+    out: dict[str, Any] = {"id": node_id, "kind": choice(t, "kind", KINDS, where)}
     if "host" in t:
-        host = _string(t, "host", where)
+        host = string(t, "host", where)
         if not host.strip():
-            raise FleetSpecError(f"{where}: field 'host': expected a non-empty host label")
+            raise FleetSpecError(where, "field 'host': expected a non-empty host label")
         out["host"] = host
     if "restart" in t:
-        out["restart"] = _choice(t, "restart", RESTART_POLICIES, where)
+        out["restart"] = choice(t, "restart", RESTART_POLICIES, where)
     if "max_restarts" in t:
-        out["max_restarts"] = _integer(t, "max_restarts", where, minimum=0)
+        out["max_restarts"] = integer(t, "max_restarts", where, minimum=0)
     if "stop_order" in t:
-        out["stop_order"] = _integer(t, "stop_order", where)
+        out["stop_order"] = integer(t, "stop_order", where)
     if "depends_on" in t:
         deps = t["depends_on"]
         if not isinstance(deps, list) or not all(isinstance(d, str) for d in deps):
-            raise FleetSpecError(f"{where}: field 'depends_on': expected a list of node ids, got {deps!r}")
+            raise FleetSpecError(where, f"field 'depends_on': expected a list of node ids, got {deps!r}")
         if len(set(deps)) != len(deps):
-            raise FleetSpecError(f"{where}: field 'depends_on': lists a node twice: {deps!r}")
+            raise FleetSpecError(where, f"field 'depends_on': lists a node twice: {deps!r}")
         out["depends_on"] = tuple(deps)
     if "args" in t:
         if not isinstance(t["args"], dict):
-            raise FleetSpecError(f"{where}: field 'args': expected a table, got {_tname(t['args'])}")
-        out["args"] = _freeze(t["args"])
+            raise FleetSpecError(where, f"field 'args': expected a table, got {tname(t['args'])}")
+        out["args"] = freeze(t["args"])
     if out["kind"] == "board":
         args = out.get("args", {})
         bid = args.get("board_id")
         if isinstance(bid, bool) or not isinstance(bid, int) or bid < 0:
             got = "it is missing" if "board_id" not in args else f"got {bid!r}"
-            raise FleetSpecError(f"{where}: field 'args.board_id': a board node needs an int >= 0; {got}")
+            raise FleetSpecError(where, f"field 'args.board_id': a board node needs an int >= 0; {got}")
     return NodeSpec(**out)
 
 
@@ -318,36 +333,36 @@ def _check_fleet_shape(nodes: tuple[NodeSpec, ...], source: str) -> None:
     seen: set[str] = set()
     for n in nodes:
         if n.id in seen:
-            raise FleetSpecError(f"{source}: node {n.id!r}: field 'id': duplicate node id (ids must be unique)")
+            raise FleetSpecError(source, f"node {n.id!r}: field 'id': duplicate node id (ids must be unique)")
         seen.add(n.id)
     for n in nodes:
         for d in n.depends_on:
             if d == n.id:
-                raise FleetSpecError(f"{source}: node {n.id!r}: field 'depends_on': a node cannot depend on itself")
+                raise FleetSpecError(source, f"node {n.id!r}: field 'depends_on': a node cannot depend on itself")
             if d not in seen:
-                raise FleetSpecError(f"{source}: node {n.id!r}: field 'depends_on': unknown node {d!r}; "
+                raise FleetSpecError(source, f"node {n.id!r}: field 'depends_on': unknown node {d!r}; "
                                      f"valid ids: {', '.join(ids)}")
     cycle = _find_cycle(nodes)
     if cycle:
-        raise FleetSpecError(f"{source}: node {cycle[0]!r}: field 'depends_on': dependency cycle "
+        raise FleetSpecError(source, f"node {cycle[0]!r}: field 'depends_on': dependency cycle "
                              f"{' -> '.join(cycle)}")
     plants = [n.id for n in nodes if n.kind == "plant"]
     if len(plants) != 1:
-        raise FleetSpecError(f"{source}: field 'kind': a fleet needs exactly one plant node, "
+        raise FleetSpecError(source, f"field 'kind': a fleet needs exactly one plant node, "
                              f"found {len(plants)}{': ' + ', '.join(plants) if plants else ''}")
     boards = [n for n in nodes if n.kind == "board"]
     if not boards:
-        raise FleetSpecError(f"{source}: field 'kind': a fleet needs at least one board node, found none")
+        raise FleetSpecError(source, "field 'kind': a fleet needs at least one board node, found none")
     by_bid: dict[int, str] = {}
     for b in boards:
         bid = b.args["board_id"]
         if bid in by_bid:
-            raise FleetSpecError(f"{source}: node {b.id!r}: field 'args.board_id': board_id {bid} is already "
+            raise FleetSpecError(source, f"node {b.id!r}: field 'args.board_id': board_id {bid} is already "
                                  f"used by node {by_bid[bid]!r}")
         by_bid[bid] = b.id
     expected = list(range(len(boards)))
     if sorted(by_bid) != expected:
-        raise FleetSpecError(f"{source}: field 'args.board_id': board ids must be contiguous from 0; "
+        raise FleetSpecError(source, f"field 'args.board_id': board ids must be contiguous from 0; "
                              f"got {sorted(by_bid)}, expected {expected}")
 
 
@@ -377,77 +392,3 @@ def _find_cycle(nodes: tuple[NodeSpec, ...]) -> list[str]:
             if found:
                 return found
     return []
-
-
-def _check_known(t: Mapping[str, Any], valid: tuple[str, ...], where: str, what: str) -> None:
-    for key in t:
-        if key not in valid:
-            raise FleetSpecError(f"{where}: unknown {what} {key!r}; valid {what}s: {', '.join(valid)}")
-
-
-def _check_required(t: Mapping[str, Any], required: tuple[str, ...], where: str) -> None:
-    for key in required:
-        if key not in t:
-            raise FleetSpecError(f"{where}: missing required field {key!r}")
-
-
-def _tname(v: object) -> str:
-    return {dict: "a table", list: "an array", str: "a string", bool: "a boolean",
-            int: "an integer", float: "a float"}.get(type(v), type(v).__name__)
-
-
-def _string(t: Mapping[str, Any], key: str, where: str) -> str:
-    v = t[key]
-    if not isinstance(v, str):
-        raise FleetSpecError(f"{where}: field {key!r}: expected a string, got {_tname(v)} {v!r}")
-    return v
-
-
-def _pattern(t: Mapping[str, Any], key: str, rx: re.Pattern[str], rule: str, where: str) -> str:
-    v = _string(t, key, where)
-    if not rx.fullmatch(v):
-        raise FleetSpecError(f"{where}: field {key!r}: got {v!r}, expected characters from {rule}")
-    return v
-
-
-def _choice(t: Mapping[str, Any], key: str, choices: tuple[str, ...], where: str) -> str:
-    v = t[key]
-    if v not in choices or not isinstance(v, str):
-        raise FleetSpecError(f"{where}: field {key!r}: got {v!r}, expected one of: {', '.join(choices)}")
-    return v
-
-
-def _is_number(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _positive(t: Mapping[str, Any], key: str, where: str) -> float:
-    v = t[key]
-    if not _is_number(v) or not v > 0 or v == float("inf"):
-        raise FleetSpecError(f"{where}: field {key!r}: expected a finite number > 0 [s], got {v!r}")
-    return float(v)
-
-
-def _integer(t: Mapping[str, Any], key: str, where: str, minimum: int | None = None) -> int:
-    v = t[key]
-    if isinstance(v, bool) or not isinstance(v, int) or (minimum is not None and v < minimum):
-        bound = f" >= {minimum}" if minimum is not None else ""
-        raise FleetSpecError(f"{where}: field {key!r}: expected an integer{bound}, got {v!r}")
-    return v
-
-
-def _freeze(v: Any) -> Any:
-    """Read-only view of a TOML value, so a spec cannot be mutated through its args."""
-    if isinstance(v, dict):
-        return MappingProxyType({k: _freeze(x) for k, x in v.items()})
-    if isinstance(v, list):
-        return tuple(_freeze(x) for x in v)
-    return v
-
-
-def thaw(v: Any) -> Any:
-    if isinstance(v, Mapping):
-        return {k: thaw(x) for k, x in v.items()}
-    if isinstance(v, tuple):
-        return [thaw(x) for x in v]
-    return v

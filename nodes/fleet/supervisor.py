@@ -3,6 +3,10 @@
 Children each lead their own process group and get SIGKILL from the kernel
 when the launcher dies (see `procs` for the limits of that). Call everything
 from the launcher's main thread; the class is not thread-safe.
+
+Longer than 300 lines by choice: it is one state machine, a node's lifecycle
+(pending, starting, ready, restarting, then stopped, exited or failed), and its transitions
+read best in one class; process-group and reaping helpers live in procs.py.
 """
 
 from __future__ import annotations
