@@ -11,10 +11,40 @@ from vhfi.schema.errors import VhfiError
 
 from vhfi.boards.ring import ring_delay_ticks
 
-TICK_HZ = 40_000
+# The firmware's numbers live here, each once with its source; dynamics/parameters.py imports the ones the
+# plant shares (the actuator behind the clamp, the watchdog's SafetyParams) and the run configuration.
+TICK_HZ = 40_000  # uOmodri control loop rate, the paper's "up to 40 kHz"
+TICK_S = 1.0 / TICK_HZ
 
-VELOCITY_FILTERS = ("lpf", "diff")
-SAFE_MODES = ("damping", "zero")
+# ODRI actuator module (T-Motor Antigravity 4004 + 9:1 belt drive), as the firmware's current loop sees it.
+KT_NM_PER_A = 0.025  # source: ODRI open_robot_actuator_hardware
+GEAR_RATIO = 9.0  # source: ODRI actuator, two-stage 3:1 belts
+CURRENT_LIMIT_A = 12.0  # source: ODRI uOmodri / Bolt configs
+TORQUE_LIMIT_NM = CURRENT_LIMIT_A * KT_NM_PER_A * GEAR_RATIO  # joint side: 12 A * 0.025 Nm/A * 9 = 2.7 Nm
+
+PUBLISH_EVERY_TICKS = 40  # BoardState at 1 kHz
+RING_HOP_TICKS = 1  # H: DESIGN.md default, one tick per board-to-board hop
+# estimate: the firmware's velocity low-pass (first order on the encoder difference); the uOmodri's own
+# filter is not published. Swept in the sensitivity experiment.
+VELOCITY_CUTOFF_HZ = 1000.0
+
+# Watchdog and SAFE law. Sources: the uOmodri SPI timeout is 5 ms; odri_control_interface's safety
+# controller damps with Kd = 0.3 Nm.s/rad on Bolt.
+LAW_TIMEOUT_S = 0.005  # source: uOmodri SPI timeout
+PEER_STALE_S = 0.001  # estimate: 40 ticks of ring silence
+LAW_TIMEOUT_TICKS = round(LAW_TIMEOUT_S * TICK_HZ)  # 200
+PEER_STALE_TICKS = round(PEER_STALE_S * TICK_HZ)  # 40
+SAFE_DAMPING_NMS_PER_RAD = 0.3  # source: odri_control_interface, Bolt
+# estimate: a joint spinning this fast is out of control on a leg this size; crossing it is the
+# "prevent hardware damage" cutoff of the paper.
+JOINT_VELOCITY_LIMIT_RAD_S = 30.0
+
+# Velocity estimate: the low-pass above, or the raw encoder difference.
+VELOCITY_LPF, VELOCITY_DIFF = "lpf", "diff"
+VELOCITY_FILTERS = (VELOCITY_LPF, VELOCITY_DIFF)
+# The SAFE law: damping with SAFE_DAMPING_NMS_PER_RAD, or zero torque.
+SAFE_DAMPING, SAFE_ZERO = "damping", "zero"
+SAFE_MODES = (SAFE_DAMPING, SAFE_ZERO)
 
 
 class FirmwareConfigError(VhfiError, ValueError):
@@ -27,26 +57,24 @@ class FirmwareConfig:
 
     ``joint_index[b]`` lists the robot joints (indices into the 6-joint vector)
     that board ``b`` drives; the full state x = (q, v) has 2 * n_joints entries.
-    The defaults mirror dynamics/parameters.py, which gives each value's
-    source; RunConfig.firmware_config() passes them explicitly.
+    The defaults are this module's constants, each with its source;
+    RunConfig.firmware_config() passes them explicitly.
     """
 
     joint_index: tuple[tuple[int, int], ...]
     n_joints: int = 6
     tick_hz: int = TICK_HZ
     decimation: int = 1  # D: the law runs every D ticks (40 kHz / D)
-    hop_ticks: int = 1  # H: one ring hop takes H ticks
-    publish_every_ticks: int = 40  # BoardState at 1 kHz
-    velocity_filter: str = "lpf"
-    # estimate: first-order low-pass on the encoder difference; the
-    # sensitivity sweep varies it.
-    velocity_cutoff_hz: float = 1000.0
-    torque_limit_nm: float = 2.7  # 12 A * 0.025 Nm/A * 9 (joint side)
-    law_timeout_ticks: int = 200  # 5 ms: uOmodri SPI timeout
-    peer_stale_ticks: int = 40  # 1 ms of ring silence
-    safe_mode: str = "damping"
-    safe_damping_nms_per_rad: float = 0.3  # odri_control_interface on Bolt
-    joint_velocity_limit_rad_s: float = 30.0
+    hop_ticks: int = RING_HOP_TICKS  # H: one ring hop takes H ticks
+    publish_every_ticks: int = PUBLISH_EVERY_TICKS
+    velocity_filter: str = VELOCITY_LPF
+    velocity_cutoff_hz: float = VELOCITY_CUTOFF_HZ
+    torque_limit_nm: float = TORQUE_LIMIT_NM
+    law_timeout_ticks: int = LAW_TIMEOUT_TICKS
+    peer_stale_ticks: int = PEER_STALE_TICKS
+    safe_mode: str = SAFE_DAMPING
+    safe_damping_nms_per_rad: float = SAFE_DAMPING_NMS_PER_RAD
+    joint_velocity_limit_rad_s: float = JOINT_VELOCITY_LIMIT_RAD_S
 
     def __post_init__(self) -> None:
         _positive_int(self, "tick_hz")
@@ -110,7 +138,7 @@ class FirmwareConfig:
     @property
     def velocity_alpha(self) -> float:
         """Discrete first-order low-pass gain; 1.0 means the raw difference."""
-        if self.velocity_filter == "diff":
+        if self.velocity_filter == VELOCITY_DIFF:
             return 1.0
         return 1.0 - math.exp(-2.0 * math.pi * self.velocity_cutoff_hz * self.dt_s)
 

@@ -11,26 +11,36 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from vhfi.boards.config import (
+    CURRENT_LIMIT_A,
+    GEAR_RATIO,
+    JOINT_VELOCITY_LIMIT_RAD_S,
+    KT_NM_PER_A,
+    LAW_TIMEOUT_S,
+    PEER_STALE_S,
+    RING_HOP_TICKS,  # noqa: F401  (re-exported: the run configuration's default H)
+    SAFE_DAMPING,
+    SAFE_DAMPING_NMS_PER_RAD,
+    SAFE_MODES,
+    TICK_HZ,  # noqa: F401  (re-exported: the plant steps at the firmware's tick)
+    TICK_S,  # noqa: F401  (re-exported: the plant's MuJoCo timestep)
+    VELOCITY_CUTOFF_HZ,  # noqa: F401  (re-exported: the run configuration's default)
+)
+
 from vhfi.dynamics.errors import ConfigError
 
-TICK_HZ = 40_000  # uOmodri control loop rate, the paper's "up to 40 kHz"
-TICK_S = 1.0 / TICK_HZ
-
-# estimate: the firmware's velocity low-pass (first order on the encoder
-# difference); the uOmodri's own filter is not published. Swept in the
-# sensitivity experiment.
-VELOCITY_CUTOFF_HZ = 1000.0
+# The firmware's numbers (tick, actuator constants behind the torque clamp, watchdog) live in
+# boards/config.py with their sources; this module holds the plant's physics and the host link.
 HOST_LINK_LATENCY_TICKS = 40  # estimate: 1 ms Pi <-> board link (DESIGN.md default)
-RING_HOP_TICKS = 1  # DESIGN.md default: one tick per board-to-board hop
 
 
 @dataclasses.dataclass(frozen=True)
 class ActuatorParams:
-    """ODRI actuator module (T-Motor Antigravity 4004 + 9:1 belt drive)."""
+    """ODRI actuator module (T-Motor Antigravity 4004 + 9:1 belt drive); defaults from boards/config.py."""
 
-    kt_nm_per_a: float = 0.025  # source: ODRI open_robot_actuator_hardware
-    gear_ratio: float = 9.0  # source: ODRI actuator, two-stage 3:1 belts
-    current_limit_a: float = 12.0  # source: ODRI uOmodri / Bolt configs
+    kt_nm_per_a: float = KT_NM_PER_A
+    gear_ratio: float = GEAR_RATIO
+    current_limit_a: float = CURRENT_LIMIT_A
     rotor_inertia_kgm2: float = 4.5e-6  # motor side; source: ODRI actuator docs
     encoder_counts_per_motor_turn: int = 20_000  # 5000-line quadrature x4; source: ODRI
 
@@ -87,27 +97,21 @@ class FrictionParams:
 
 @dataclasses.dataclass(frozen=True)
 class SafetyParams:
-    """Board watchdog thresholds and the SAFE law.
+    """Board watchdog thresholds and the SAFE law, in seconds; the defaults and their sources are
+    the firmware's (boards/config.py). RunConfig.firmware_config() turns them into ticks."""
 
-    Sources: the ODRI master board disables motors after 20 ms without a
-    packet, the uOmodri SPI timeout is 5 ms, and odri_control_interface's
-    safety controller damps with Kd = 0.3 Nm.s/rad on Bolt.
-    """
-
-    law_timeout_s: float = 0.005  # source: uOmodri SPI timeout
-    peer_stale_s: float = 0.001  # estimate: 40 ticks of ring silence
-    safe_damping_nms_per_rad: float = 0.3  # source: odri_control_interface, Bolt
-    safe_mode: str = "damping"  # "damping" or "zero"
-    # estimate: a joint spinning this fast is out of control on a leg this size;
-    # crossing it is the "prevent hardware damage" cutoff of the paper.
-    joint_velocity_limit_rad_s: float = 30.0
+    law_timeout_s: float = LAW_TIMEOUT_S
+    peer_stale_s: float = PEER_STALE_S
+    safe_damping_nms_per_rad: float = SAFE_DAMPING_NMS_PER_RAD
+    safe_mode: str = SAFE_DAMPING  # one of boards.config.SAFE_MODES
+    joint_velocity_limit_rad_s: float = JOINT_VELOCITY_LIMIT_RAD_S
 
     def __post_init__(self) -> None:
         for name in ("law_timeout_s", "peer_stale_s", "joint_velocity_limit_rad_s"):
             _require_positive(self, name)
         _require_non_negative(self, "safe_damping_nms_per_rad")
-        if self.safe_mode not in ("damping", "zero"):
-            raise ConfigError(f"safe_mode must be 'damping' or 'zero', got {self.safe_mode!r}")
+        if self.safe_mode not in SAFE_MODES:
+            raise ConfigError(f"safe_mode must be one of {', '.join(SAFE_MODES)}, got {self.safe_mode!r}")
 
 
 def _require_positive(obj: object, name: str) -> None:

@@ -1,14 +1,22 @@
-"""Closed vocabularies carried in messages: board modes, SAFE reasons, law modes, health statuses."""
+"""Closed vocabularies carried in messages: board modes, SAFE reasons, law modes, health statuses.
+
+This is their one home: boards/state.py numbers the board modes and SAFE reasons in this order (the code a
+board's status row holds is the index here), and the linearizer builds the LINEARIZER_MODES. Recordings
+carry these strings, so renaming one breaks every recording made before; tests/test_vocabularies.py ties
+every layer to this module and pins the strings.
+"""
 
 from __future__ import annotations
 
-# Board mode (BoardState.mode). IDLE: never armed since boot; ARMED: applying a law; SAFE: latched.
+# Board mode (BoardState.mode, a board's Health.mode); the firmware's code is the index.
+# IDLE: never armed since boot; ARMED: applying a law; SAFE: latched.
 MODE_IDLE = "idle"
 MODE_ARMED = "armed"
 MODE_SAFE = "safe"
 BOARD_MODES: tuple[str, ...] = (MODE_IDLE, MODE_ARMED, MODE_SAFE)
 
-# Why a board latched SAFE (BoardState.safe_reason). Empty exactly when the mode is not SAFE.
+# Why a board latched SAFE (BoardState.safe_reason); the firmware's code is the index.
+# Empty exactly when the mode is not SAFE.
 SAFE_NONE = ""
 SAFE_LAW_TIMEOUT = "law_timeout"  # no valid law within the watchdog timeout
 SAFE_STALE_PEER = "stale_peer"  # a peer's ring state went stale past the threshold
@@ -23,7 +31,9 @@ LAW_DIAG = "diag"  # per-joint blocks only: the stock joint-impedance baseline
 # No law for this apply tick (the linearization was rejected): A_rows = 0, b = 0, never applied. A lockstep
 # board stops waiting for the tick and keeps its current law; its watchdog decides, as in-process.
 LAW_WITHHELD = "withheld"
-LAW_MODES: tuple[str, ...] = (LAW_INTERP, LAW_ZOH, LAW_DIAG, LAW_WITHHELD)
+# The modes a linearizer builds laws in (RunConfig.mode, `--modes`); a withheld law is no mode to choose.
+LINEARIZER_MODES: tuple[str, ...] = (LAW_INTERP, LAW_ZOH, LAW_DIAG)
+LAW_MODES: tuple[str, ...] = (*LINEARIZER_MODES, LAW_WITHHELD)
 
 # Node health (Health.status).
 STATUS_STARTING = "starting"
