@@ -1,0 +1,46 @@
+"""Bolt's default run, as a user starts it, gives the pinned trajectory bits in both executors.
+
+The golden value is the SHA-256 of the 1 kHz true-state log of ID, Kp 1000, interp, 2 s, RunConfig
+defaults. A change that moves it must say why in its commit (and change DEFAULT_RUN_SHA256 with it).
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import subprocess
+import sys
+import tomllib
+
+from .fleet_helpers import FleetRun
+from .test_executor import DEFAULT_RUN_SHA256
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+def test_the_cli_experiment_gives_the_golden_trajectory(tmp_path):
+    out = tmp_path / "results.json"
+    cmd = [sys.executable, "-m", "vhfi.nodes.cli", "experiment", "id", "--kp", "1000", "--modes", "interp",
+           "--duration", "2", "--out", str(tmp_path / "figs"), "--json", str(out)]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert res.returncode == 0, res.stderr[-2000:]
+    runs = json.loads(out.read_text())["runs"]
+    assert [(r["kp"], r["mode"]) for r in runs] == [(1000.0, "interp")], runs
+    assert runs[0]["trajectory_sha256"] == DEFAULT_RUN_SHA256
+
+
+def test_the_lockstep_fleet_of_deploy_bolt_id_gives_the_golden_trajectory(tmp_path):
+    # deploy/bolt-id.toml as shipped, but on a port of its own: tests may run beside a user's fleet.
+    shipped = (REPO / "deploy" / "bolt-id.toml").read_text()
+    assert tomllib.loads(shipped)["fleet"]["clock"] == "lockstep"
+    fleet_file = tmp_path / "bolt-id.toml"
+    fleet_file.write_text(shipped.replace("tcp/127.0.0.1:7447", "tcp/127.0.0.1:7689"))
+    assert fleet_file.read_text() != shipped, "the shipped fleet file's endpoint changed: update this test"
+    run = FleetRun(fleet_file, tmp_path / "run")
+    try:
+        summary = run.wait(timeout_s=600)
+        assert run.leftovers == [], run.leftovers
+    finally:
+        run.close()
+    assert summary["completed"], summary["events"]
+    assert summary["trajectory_sha256"] == DEFAULT_RUN_SHA256
