@@ -1,14 +1,10 @@
-"""The robotics core's errors: one base class, messages that say what to fix."""
+"""The robotics core's errors: the root's two branches (from schema/errors.py) and the core's own failures."""
 
 from __future__ import annotations
 
-from vhfi.schema.errors import VhfiError
+from vhfi.schema.errors import ConfigError, RejectedData, UnknownKeysError, VhfiError
 
-__all__ = ["VhfiError", "ConfigError", "ModelError", "PhysicsError"]
-
-
-class ConfigError(VhfiError, ValueError):
-    """A configuration value is invalid; the message names it and what is expected."""
+__all__ = ["VhfiError", "ConfigError", "UnknownKeysError", "RejectedData", "ModelError", "PhysicsError"]
 
 
 class ModelError(VhfiError):

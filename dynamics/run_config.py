@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 
 from vhfi.boards.config import FirmwareConfig
 
@@ -13,68 +14,101 @@ from vhfi.dynamics.linearizer import MODES
 from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS, RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ, SafetyParams
 from vhfi.dynamics.plant_model import PlantProfile
 from vhfi.dynamics.robot import BoardMap, find_bolt_urdf
+from vhfi.dynamics.run_options import board_map_from, kwargs_from_table, option, safety_from, show_board_map, show_safety
 
 CONTROLLERS = ("id", "rl")
 KD_RULES = ("paper", "critical")
 
 
+def default_settle_s(duration_s: float) -> float:
+    """The metrics' settle time when none is given: 0.5 s, or a quarter of a short run."""
+    return min(0.5, duration_s / 4)
+
+
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
-    """Everything that decides a trajectory. Two equal configs give equal bits."""
+    """Everything that decides a trajectory. Two equal configs give equal bits.
 
-    controller: str = "id"  # "id", "rl", or a user's "package.module:Class" (controllers/plugin.py)
-    kp: float = 500.0  # [1/s^2]
-    kd_rule: str = "paper"  # Kd = sqrt(2 Kp) as in the paper, or "critical": 2 sqrt(Kp)
-    mode: str = "interp"
-    duration_s: float = 5.0
-    profile: PlantProfile = PlantProfile()
-    safety: SafetyParams = SafetyParams()
-    board_map: BoardMap = BoardMap()
-    controller_rate_hz: float = 500.0  # the paper's ID rate
-    latency_ticks: int = HOST_LINK_LATENCY_TICKS  # L
-    decimation: int = 1  # D: law evaluated at 40 kHz / D
-    hop_ticks: int = RING_HOP_TICKS  # H
-    velocity_filter: str = "lpf"
-    velocity_cutoff_hz: float = VELOCITY_CUTOFF_HZ
-    radius_m: float = 0.04
-    frequency_hz: float = 1.0
-    plane: str = "xz"
-    settle_s: float = 0.5  # metrics ignore the start-up transient
-    urdf_path: str | None = None  # None: example-robot-data's bolt.urdf
-    policy_path: str | None = None  # controller "rl": a folder written by `vhfi train rl`
+    Each field is a run option (run_options.option): its help, unit and flag live here, and `vhfi experiment`'s
+    flags and a fleet file's [run] keys are generated from them.
+    """
+
+    controller: str = option("id", "id, rl, or a user controller 'package.module:Class' (controllers/plugin.py)")
+    kp: float = option(500.0, "task-space stiffness Kp", unit="1/s^2")
+    kd_rule: str = option("paper", "paper: Kd = sqrt(2 Kp); critical: 2 sqrt(Kp)")
+    mode: str = option("interp", f"linearizer mode: {', '.join(MODES)}", flag="--modes")
+    duration_s: float = option(5.0, "simulated seconds per run", unit="s", flag="--duration",
+                               run_key=False)  # a fleet file sets it in [fleet] duration_s  # fmt: skip
+    profile: PlantProfile = option(PlantProfile(), "plant profile: hardware or nominal", parse=PlantProfile,
+                                   show=lambda p: p.name)  # fmt: skip
+    safety: SafetyParams = option(SafetyParams(), "board watchdog and SAFE law, KEY=VALUE items ([run.safety])",
+                                  parse=safety_from, show=show_safety)  # fmt: skip
+    board_map: BoardMap = option(BoardMap(), "joints per board, board 0 first", parse=board_map_from,
+                                 show=show_board_map)  # fmt: skip
+    controller_rate_hz: float = option(500.0, "controller rate (the paper's: ID 500, RL 200)", unit="Hz",
+                                       flag="--rate")  # fmt: skip
+    latency_ticks: int = option(HOST_LINK_LATENCY_TICKS, "host-link latency L", unit="ticks of 25 us")
+    decimation: int = option(1, "board feedback decimation D (law rate 40 kHz / D)")
+    hop_ticks: int = option(RING_HOP_TICKS, "ring hop delay H", unit="ticks of 25 us")
+    velocity_filter: str = option("lpf", "board velocity estimate: lpf or diff")
+    velocity_cutoff_hz: float = option(VELOCITY_CUTOFF_HZ, "velocity low-pass cutoff", unit="Hz")
+    radius_m: float = option(0.04, "circle radius", unit="m", flag="--radius")
+    frequency_hz: float = option(1.0, "circle frequency", unit="Hz", flag="--frequency")
+    plane: str = option("xz", "circle plane: xz, yz or xy")
+    # Metrics ignore the start-up transient. None: DEFAULT_SETTLE_S(duration_s), resolved in __post_init__.
+    settle_s: float | None = option(None, "seconds ignored by the metrics", unit="s", flag="--settle",
+                                    cli_type=float, default_text="min(0.5, duration / 4)")  # fmt: skip
+    urdf_path: str | None = option(None, "Bolt URDF", flag="--urdf", default_text="example-robot-data's bolt.urdf")
+    policy_path: str | None = option(None, "controller rl: a folder written by `vhfi train rl`", flag="--policy")
+
+    @classmethod
+    def from_table(cls, table: Mapping, duration_s: float) -> "RunConfig":
+        """A fleet file's [run] table (its [run.safety] sub-table included); an unknown key names the valid ones."""
+        return cls(duration_s=duration_s, **kwargs_from_table(cls, table))
 
     def __post_init__(self) -> None:
         if is_user_controller(self.controller):
             load_controller_class(self.controller)  # a bad name or class fails here, not at the first tick
         elif self.controller not in CONTROLLERS:
-            raise ConfigError(f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}, "
-                              "or a user controller 'package.module:Class'")  # fmt: skip
+            raise self._bad("controller", f"one of {', '.join(CONTROLLERS)}, or 'package.module:Class'",
+                            f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}, "
+                            "or a user controller 'package.module:Class'")  # fmt: skip
         if not (isinstance(self.kp, (int, float)) and math.isfinite(self.kp) and self.kp > 0):
-            raise ConfigError(f"kp must be a finite number > 0 [1/s^2], got {self.kp!r}")
+            raise self._bad("kp", "a finite number > 0 [1/s^2]", f"kp must be a finite number > 0 [1/s^2], got {self.kp!r}")
         if self.kd_rule not in KD_RULES:
-            raise ConfigError(f"unknown kd_rule {self.kd_rule!r}; valid: {', '.join(KD_RULES)}")
+            raise self._bad("kd_rule", f"one of {', '.join(KD_RULES)}",
+                            f"unknown kd_rule {self.kd_rule!r}; valid: {', '.join(KD_RULES)}")  # fmt: skip
         if self.mode not in MODES:
-            raise ConfigError(f"unknown mode {self.mode!r}; valid modes: {', '.join(MODES)}")
+            raise self._bad("mode", f"one of {', '.join(MODES)}",
+                            f"unknown mode {self.mode!r}; valid modes: {', '.join(MODES)}")  # fmt: skip
         if not (isinstance(self.duration_s, (int, float)) and math.isfinite(self.duration_s) and self.duration_s > 0):
-            raise ConfigError(f"duration_s must be a finite number > 0, got {self.duration_s!r}")
-        if not (0 <= self.settle_s < self.duration_s):
-            raise ConfigError(f"settle_s must be in [0, duration_s={self.duration_s}), got {self.settle_s!r}")
+            raise self._bad("duration_s", "a finite number > 0 [s]",
+                            f"duration_s must be a finite number > 0, got {self.duration_s!r}")  # fmt: skip
+        if self.settle_s is None:
+            object.__setattr__(self, "settle_s", default_settle_s(self.duration_s))
+        if not (isinstance(self.settle_s, (int, float)) and 0 <= self.settle_s < self.duration_s):
+            raise self._bad("settle_s", f"a number in [0, duration_s={self.duration_s}) [s]",
+                            f"settle_s must be in [0, duration_s={self.duration_s}), got {self.settle_s!r}")  # fmt: skip
         if isinstance(self.latency_ticks, bool) or not isinstance(self.latency_ticks, int) or self.latency_ticks < 1:
-            raise ConfigError(f"host-link latency L must be an integer >= 1 tick, got {self.latency_ticks!r}")
+            raise self._bad("latency_ticks", "an integer >= 1 [ticks]",
+                            f"host-link latency L must be an integer >= 1 tick, got {self.latency_ticks!r}")  # fmt: skip
         period = TICK_HZ / self.controller_rate_hz if self.controller_rate_hz > 0 else 0.0
         publish = self.firmware_config().publish_every_ticks
         if not (period >= publish and abs(period - round(period)) < 1e-9 and round(period) % publish == 0):
-            raise ConfigError(
-                f"controller_rate_hz={self.controller_rate_hz} must give a period that is a whole multiple of "
-                f"the {publish}-tick state publication (e.g. 1000, 500, 250, 200 Hz)"
-            )
+            raise self._bad("controller_rate_hz", f"a rate whose period is a whole multiple of {publish} ticks [Hz]",
+                            f"controller_rate_hz={self.controller_rate_hz} must give a period that is a whole "
+                            f"multiple of the {publish}-tick state publication (e.g. 1000, 500, 250, 200 Hz)")  # fmt: skip
         find_bolt_urdf(self.urdf_path)  # a missing URDF fails here, not mid-run
         if self.controller == "rl":
             from vhfi.dynamics.controllers.policy import load_policy
 
             if self.policy_path is None:
-                raise ConfigError("controller 'rl' needs policy_path: a folder written by `vhfi train rl`")
+                raise self._bad("policy_path", "a folder written by `vhfi train rl`",
+                                "controller 'rl' needs policy_path: a folder written by `vhfi train rl`")  # fmt: skip
             load_policy(self.policy_path)  # a missing, corrupt or misfit policy fails here, not at the first tick
+
+    def _bad(self, field: str, expected: str, message: str) -> ConfigError:
+        return ConfigError(message, field=field, value=getattr(self, field), expected=expected)
 
     @property
     def n_ticks(self) -> int:
@@ -105,12 +139,6 @@ class RunConfig:
             safe_damping_nms_per_rad=s.safe_damping_nms_per_rad,
             joint_velocity_limit_rad_s=s.joint_velocity_limit_rad_s,
         )
-
-    @staticmethod
-    def parse_board_map(text: str) -> BoardMap:
-        """'FL_HAA,FR_HAA;FL_HFE,FL_KFE;FR_HFE,FR_KFE' -> BoardMap (board 0 first)."""
-        boards = tuple(tuple(name.strip() for name in part.split(",") if name.strip()) for part in text.split(";"))
-        return BoardMap(boards)
 
     def replace(self, **changes) -> "RunConfig":
         return dataclasses.replace(self, **changes)

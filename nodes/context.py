@@ -16,8 +16,6 @@ from collections.abc import Mapping
 import zenoh
 
 from vhfi.dynamics.errors import ConfigError
-from vhfi.dynamics.parameters import SafetyParams
-from vhfi.dynamics.plant_model import PlantProfile
 from vhfi.dynamics.run_config import RunConfig
 
 from vhfi.nodes.sched import set_thread_command_path
@@ -25,44 +23,17 @@ from vhfi.nodes.transport.config import make_config
 
 log = logging.getLogger("vhfi.node")
 
-# RunConfig fields a fleet file's [run] table may set.
-RUN_KEYS = (
-    "controller", "kp", "kd_rule", "mode", "latency_ticks", "decimation", "hop_ticks", "velocity_filter",
-    "velocity_cutoff_hz", "radius_m", "frequency_hz", "plane", "settle_s", "urdf_path", "controller_rate_hz", "policy_path",
-)  # fmt: skip
-
 
 def first_seq() -> int:
     """Where a publisher's seq starts: wall-clock µs, so a restarted node is never 'stale'."""
     return time.time_ns() // 1000
 
 
-def run_config_from_table(table: dict, duration_s: float) -> RunConfig:
-    """The [run] table of a fleet file as a RunConfig; unknown keys are errors.
-
-    [run.safety] sets the boards' watchdog (SafetyParams), e.g. law_timeout_s for a slow link or a 200 Hz
-    controller in realtime.
-    """
-    unknown = sorted(set(table) - set(RUN_KEYS) - {"profile", "safety"})
-    if unknown:
-        raise ConfigError(f"[run] has unknown keys {unknown}; valid keys: {', '.join(RUN_KEYS + ('profile', 'safety'))}")
-    kwargs = {k: table[k] for k in RUN_KEYS if k in table}
-    if "profile" in table:
-        kwargs["profile"] = PlantProfile(table["profile"])
-    if "safety" in table:
-        kwargs["safety"] = _safety_from_table(table["safety"])
-    kwargs.setdefault("settle_s", min(0.5, duration_s / 4))
-    return RunConfig(duration_s=duration_s, **kwargs)
-
-
-def _safety_from_table(table) -> SafetyParams:
-    fields = [f.name for f in dataclasses.fields(SafetyParams)]
-    if not isinstance(table, Mapping):
-        raise ConfigError(f"[run.safety] must be a table with keys {', '.join(fields)}, got {type(table).__name__}")
-    unknown = sorted(set(table) - set(fields))
-    if unknown:
-        raise ConfigError(f"[run.safety] has unknown keys {unknown}; valid keys: {', '.join(fields)}")
-    return SafetyParams(**table)
+def run_config_from_table(table: Mapping, duration_s: float) -> RunConfig:
+    """The [run] table of a fleet file (run.json's "run") as a RunConfig: its keys are RunConfig's fields, its
+    [run.safety] sets the boards' watchdog (e.g. law_timeout_s for a slow link), and an unknown key is an error
+    that names the valid ones. The parser is RunConfig.from_table, generated from the fields."""
+    return RunConfig.from_table(table, duration_s)
 
 
 @dataclasses.dataclass
@@ -91,7 +62,8 @@ class NodeContext:
         run_dir = pathlib.Path(args.run_dir)
         meta = json.loads((run_dir / "run.json").read_text())
         if args.node not in meta["nodes"]:
-            raise ConfigError(f"node {args.node!r} is not in {run_dir / 'run.json'}; nodes: {sorted(meta['nodes'])}")
+            raise ConfigError(f"node {args.node!r} is not in {run_dir / 'run.json'}; nodes: {sorted(meta['nodes'])}",
+                              field="--node", value=args.node, expected=f"one of {sorted(meta['nodes'])}")  # fmt: skip
         node = meta["nodes"][args.node]
         return cls(
             run_dir=run_dir,

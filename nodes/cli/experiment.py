@@ -17,6 +17,8 @@ from vhfi.dynamics.parameters import FrictionParams, TransmissionParams
 from vhfi.dynamics.plant_model import PlantProfile
 from vhfi.dynamics.run_config import RunConfig
 
+from vhfi.nodes.cli.run_flags import run_config_from_args
+
 console = Console(stderr=True)
 
 
@@ -24,41 +26,26 @@ def parse_floats(text: str, what: str) -> list[float]:
     try:
         values = [float(part) for part in text.split(",") if part.strip()]
     except ValueError:
-        raise ConfigError(f"{what} must be a comma-separated list of numbers, got {text!r}") from None
+        raise ConfigError(f"{what} must be a comma-separated list of numbers, got {text!r}",
+                          field=what, value=text, expected="a comma-separated list of numbers") from None
     if not values or not all(math.isfinite(v) for v in values):
-        raise ConfigError(f"{what} must hold finite numbers, got {text!r}")
+        raise ConfigError(f"{what} must hold finite numbers, got {text!r}", field=what, value=text,
+                          expected="one or more finite numbers, comma-separated")  # fmt: skip
     return values
 
 
 def parse_modes(text: str) -> list[str]:
     modes = [m.strip() for m in text.split(",") if m.strip()]
     if not modes:
-        raise ConfigError("--modes must name at least one of interp, zoh, diag")
+        raise ConfigError("--modes must name at least one of interp, zoh, diag", field="--modes", value=text,
+                          expected="at least one of interp, zoh, diag")  # fmt: skip
     return modes
-
-
-def base_config(args, **overrides) -> RunConfig:
-    return RunConfig(
-        **{"controller": "id", **overrides},
-        kd_rule=args.kd_rule,
-        duration_s=args.duration,
-        settle_s=min(0.5, args.duration / 4) if args.settle is None else args.settle,
-        latency_ticks=args.latency_ticks,
-        decimation=args.decimation,
-        velocity_filter=args.velocity_filter,
-        velocity_cutoff_hz=args.velocity_cutoff_hz,
-        radius_m=args.radius,
-        frequency_hz=args.frequency,
-        plane=args.plane,
-        profile=PlantProfile(args.profile),
-        urdf_path=args.urdf,
-        **({"board_map": RunConfig.parse_board_map(args.board_map)} if args.board_map else {}),
-    )
 
 
 def run_with_progress(configs: list[RunConfig], workers: int | None, label: str):
     if workers is not None and workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {workers}")
+        raise ConfigError(f"--workers must be >= 1, got {workers}", field="--workers", value=workers,
+                          expected="an integer >= 1")  # fmt: skip
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
         TextColumn("{task.fields[last]}"), console=console,
@@ -96,10 +83,10 @@ def print_table(records: list[dict], title: str, extra_cols: tuple[str, ...] = (
 
 def cmd_experiment_id(args) -> int:
     kps = parse_floats(args.kp, "--kp")
-    modes = parse_modes(args.modes)
-    base = base_config(args)
+    modes = parse_modes(args.mode)
+    base = run_config_from_args(args)
     configs = sweep_configs(base, kps, modes)  # validates every Kp and mode before any run
-    results = run_with_progress(configs, args.workers, f"ID sweep, {len(configs)} runs of {args.duration:g} s")
+    results = run_with_progress(configs, args.workers, f"ID sweep, {len(configs)} runs of {base.duration_s:g} s")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     fig2 = figures.position_error_vs_kp(results, out / "fig2_position_error_vs_kp.png")
@@ -111,7 +98,7 @@ def cmd_experiment_id(args) -> int:
     if onset is not None and onset != args.fig3_kp:
         fig3_onset = figures.velocity_error_over_time(results, onset, out / f"fig3_velocity_error_kp{onset:g}.png")
     run_figs = run_figures(results, args.fig3_kp, base, out)
-    print_table(records, f"ID experiment, {base.profile.name} profile, {args.duration:g} s per run")
+    print_table(records, f"ID experiment, {base.profile.name} profile, {base.duration_s:g} s per run")
     payload = {"experiment": "id", "profile": base.profile.name, "runs": records,
                "zoh_unstable_from_kp": onset,
                "figures": [str(p) for p in (fig2, fig3, fig3_onset, *run_figs) if p is not None]}  # fmt: skip
@@ -125,21 +112,21 @@ def cmd_experiment_rl(args) -> int:
     """The learned policy on the hardware profile, zoh against interp: paper Fig. 4 and the ID experiment's JSON."""
     import dataclasses
 
-    modes = parse_modes(args.modes)
-    base = base_config(args, controller="rl", policy_path=args.policy, controller_rate_hz=args.rate)
+    modes = parse_modes(args.mode)
+    base = run_config_from_args(args, controller="rl")
     configs = [dataclasses.replace(base, mode=m) for m in modes]  # each validated on construction
-    results = run_with_progress(configs, args.workers, f"RL policy, {len(configs)} runs of {args.duration:g} s")
+    results = run_with_progress(configs, args.workers, f"RL policy, {len(configs)} runs of {base.duration_s:g} s")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for r in results:
-        r.record["policy"] = str(args.policy)
-        r.record["controller_rate_hz"] = args.rate
+        r.record["policy"] = str(base.policy_path)
+        r.record["controller_rate_hz"] = base.controller_rate_hz
     fig4 = figures.foot_speed_over_time(results, out / "fig4_foot_velocity.png",
-                                        f"Learned policy at {args.rate:g} Hz, {base.profile.name} profile")  # fmt: skip
+                                        f"Learned policy at {base.controller_rate_hz:g} Hz, {base.profile.name} profile")  # fmt: skip
     run_figs = run_figures(results, base.kp, base, out)
     records = [r.record for r in results]
-    print_table(records, f"RL policy {args.policy}, {base.profile.name} profile, {args.duration:g} s per run")
-    payload = {"experiment": "rl", "profile": base.profile.name, "policy": str(args.policy), "runs": records,
+    print_table(records, f"RL policy {base.policy_path}, {base.profile.name} profile, {base.duration_s:g} s per run")
+    payload = {"experiment": "rl", "profile": base.profile.name, "policy": str(base.policy_path), "runs": records,
                "figures": [str(p) for p in (fig4, *run_figs)]}  # fmt: skip
     if args.json:
         _write_json(args.json, payload)
@@ -205,8 +192,8 @@ def sensitivity_configs(base: RunConfig, kps, modes) -> list[tuple[str, float, R
 
 def cmd_experiment_sensitivity(args) -> int:
     kps = parse_floats(args.kp, "--kp")
-    modes = parse_modes(args.modes)
-    triples = sensitivity_configs(base_config(args), kps, modes)
+    modes = parse_modes(args.mode)
+    triples = sensitivity_configs(run_config_from_args(args), kps, modes)
     results = run_with_progress([c for _, _, c in triples], args.workers, f"sensitivity, {len(triples)} runs")
     records = []
     for (name, value, _), result in zip(triples, results):

@@ -9,26 +9,34 @@ import sys
 from vhfi.schema.errors import VhfiError
 
 
-def _add_run_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--kp", default="100,200,500,1000,2000,5000", help="comma-separated Kp values [1/s^2]")
-    p.add_argument("--modes", default="zoh,interp", help="comma-separated: interp, zoh, diag")
-    p.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
-    p.add_argument("--settle", type=float, default=None,
-                   help="seconds ignored by the metrics (default: min(0.5, duration / 4))")
-    p.add_argument("--kd-rule", default="paper", help="paper: Kd = sqrt(2 Kp); critical: 2 sqrt(Kp)")
-    p.add_argument("--profile", default="hardware", help="plant profile: hardware or nominal")
-    p.add_argument("--latency-ticks", type=int, default=40, help="host-link latency L [ticks of 25 us]")
-    p.add_argument("--decimation", type=int, default=1, help="board feedback decimation D (rate 40 kHz / D)")
-    p.add_argument("--velocity-filter", default="lpf", help="lpf or diff")
-    p.add_argument("--velocity-cutoff-hz", type=float, default=1000.0)
-    p.add_argument("--radius", type=float, default=0.04, help="circle radius [m]")
-    p.add_argument("--frequency", type=float, default=1.0, help="circle frequency [Hz]")
-    p.add_argument("--plane", default="xz", help="circle plane: xz, yz or xy")
-    p.add_argument("--board-map", default=None,
-                   help="joints per board, e.g. 'FL_HAA,FR_HAA;FL_HFE,FL_KFE;FR_HFE,FR_KFE' (the default)")
-    p.add_argument("--urdf", default=None, help="Bolt URDF (default: example-robot-data's)")
-    p.add_argument("--workers", type=int, default=None, help="parallel runs (default: up to 2 cores)")
-    p.add_argument("--json", default=None, help="write machine-readable results here")
+class _FilledOnUse(argparse.ArgumentParser):
+    """An experiment command's parser, whose flags are added when that command is parsed: they are generated
+    from RunConfig, and importing it loads MuJoCo, which `vhfi --help` must not."""
+
+    def __init__(self, *args, fill=None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._fill = fill
+
+    def parse_known_args(self, args=None, namespace=None):
+        if self._fill is not None:
+            fill, self._fill = self._fill, None
+            fill(self)
+        return super().parse_known_args(args, namespace)
+
+
+def _experiment_options(*extra: tuple[tuple, dict], **run_flags):
+    """The fill of an experiment parser: the generated run flags, --workers, --json, then the command's own."""
+
+    def fill(p: argparse.ArgumentParser) -> None:
+        from vhfi.nodes.cli.run_flags import add_run_flags
+
+        add_run_flags(p, **run_flags)  # one flag per RunConfig field (run_flags.py)
+        p.add_argument("--workers", type=int, default=None, help="parallel runs (default: up to 2 cores)")
+        p.add_argument("--json", default=None, help="write machine-readable results here")
+        for args, kwargs in extra:
+            p.add_argument(*args, **kwargs)
+
+    return fill
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,20 +44,19 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     exp = sub.add_parser("experiment", help="run the paper's experiments in-process")
-    exp_sub = exp.add_subparsers(dest="experiment", required=True)
-    id_p = exp_sub.add_parser("id", help="inverse-dynamics circle tracking, Kp sweep (paper Fig. 2, 3)")
-    _add_run_options(id_p)
-    id_p.add_argument("--out", default="out/experiment-id", help="folder for the figures")
-    id_p.add_argument("--fig3-kp", type=float, default=500.0, help="Kp of the velocity-error figure")
-    rl_p = exp_sub.add_parser("rl", help="learned torque policy, zoh against interp (paper Fig. 4)")
-    _add_run_options(rl_p)
-    rl_p.add_argument("--policy", required=True, help="a folder written by `vhfi train rl`")
-    rl_p.add_argument("--rate", type=float, default=200.0, help="policy rate [Hz] (the paper's: 200)")
-    rl_p.add_argument("--out", default="out/experiment-rl", help="folder for the figures")
-    rl_p.set_defaults(modes="zoh,interp")
-    sens = exp_sub.add_parser("sensitivity", help="sweep the estimated plant/firmware parameters")
-    _add_run_options(sens)
-    sens.set_defaults(kp="500,2000", duration=2.0)
+    exp_sub = exp.add_subparsers(dest="experiment", required=True, parser_class=_FilledOnUse)
+    exp_sub.add_parser("id", help="inverse-dynamics circle tracking, Kp sweep (paper Fig. 2, 3)",
+                       fill=_experiment_options((("--out",), {"default": "out/experiment-id",
+                                                              "help": "folder for the figures"}),
+                                                (("--fig3-kp",), {"type": float, "default": 500.0,
+                                                                  "help": "Kp of the velocity-error figure"})))  # fmt: skip
+    exp_sub.add_parser("rl", help="learned torque policy, zoh against interp (paper Fig. 4)",
+                       fill=_experiment_options((("--out",), {"default": "out/experiment-rl",
+                                                              "help": "folder for the figures"}),
+                                                exclude=("controller",), required=("policy_path",),
+                                                defaults={"controller_rate_hz": 200.0}))  # the paper's policy rate  # fmt: skip
+    exp_sub.add_parser("sensitivity", help="sweep the estimated plant/firmware parameters",
+                       fill=_experiment_options(defaults={"kp": "500,2000", "duration_s": 2.0}))
 
     fleet = sub.add_parser("fleet", help="run the system as one OS process per part")
     fleet_sub = fleet.add_subparsers(dest="fleet_command", required=True)

@@ -18,7 +18,12 @@ from vhfi.nodes.monitor.recording_reader import ReadStatus, iter_recorded_messag
 
 
 class PlotError(VhfiError):
-    """The recording cannot be plotted; the message says why and what was expected."""
+    """The recording cannot be plotted: `problem` says why and what was expected, `path` names the file."""
+
+    def __init__(self, problem: str, *, path: pathlib.Path | None = None) -> None:
+        self.problem = problem
+        self.path = path
+        super().__init__(f"{path}: {problem}" if path is not None else problem)
 
 
 class Recording(NamedTuple):
@@ -31,7 +36,7 @@ class Recording(NamedTuple):
 def read_recording(path: pathlib.Path) -> Recording:
     """The BoardStates and run.json of a recording, finalized or cut short."""
     if not path.is_file():
-        raise PlotError(f"{path}: no such file; expected an MCAP recording from `vhfi monitor --record`")
+        raise PlotError("no such file; expected an MCAP recording from `vhfi monitor --record`", path=path)
     states: dict[int, dict[int, dict]] = {}
     status = ReadStatus()
     try:
@@ -41,10 +46,10 @@ def read_recording(path: pathlib.Path) -> Recording:
                     msg = json.loads(message.data)
                     states.setdefault(int(msg["tick"]), {})[int(msg["board_id"])] = msg
     except (McapError, ValueError, KeyError, TypeError, OSError) as exc:
-        raise PlotError(f"{path}: not a readable MCAP recording ({type(exc).__name__}: {exc}); expected a file "
-                        "written by `vhfi monitor --record` (a recording cut short is read up to the cut)") from None  # fmt: skip
+        raise PlotError(f"not a readable MCAP recording ({type(exc).__name__}: {exc}); expected a file written by "
+                        "`vhfi monitor --record` (a recording cut short is read up to the cut)", path=path) from None  # fmt: skip
     except Exception as exc:  # noqa: BLE001 - the mcap reader raises struct/lz4/zstd errors on corrupt bytes
-        raise PlotError(f"{path}: corrupt MCAP data ({type(exc).__name__}: {exc})") from None
+        raise PlotError(f"corrupt MCAP data ({type(exc).__name__}: {exc})", path=path) from None
     run = status.metadata.get("vhfi.run")
     config = {k: _maybe_json(v) for k, v in run.items()} if run is not None else None
     return Recording(states, config, status.complete, status.messages)

@@ -20,7 +20,12 @@ console = Console(stderr=True)
 
 
 class RouterError(VhfiError):
-    """The router could not start; the message names the endpoint."""
+    """The router could not start: `problem` says why, `listen` holds the endpoints it tried, if any."""
+
+    def __init__(self, problem: str, *, listen: list[str] | tuple[str, ...] = ()) -> None:
+        self.problem = problem
+        self.listen = tuple(listen)
+        super().__init__(problem)
 
 
 def _host_router_config(args) -> tuple[zenoh.Config, list[str]]:
@@ -52,7 +57,7 @@ def cmd_router(args) -> int:
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
-        raise RouterError(f"cannot start a router listening on {', '.join(listen)}: {exc}") from None
+        raise RouterError(f"cannot start a router listening on {', '.join(listen)}: {exc}", listen=listen) from None
     try:
         console.print(f"vhfi router: listening on {', '.join(listen)}; Ctrl-C stops it")
         stop.wait(args.duration)

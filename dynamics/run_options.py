@@ -1,0 +1,134 @@
+"""How a RunConfig field is declared as a run option: its help, unit and flag, and how a fleet file's [run]
+table or a CLI string becomes its value. RunConfig is the single source; the CLI's flags (nodes/cli/run_flags.py)
+and the [run] parser (RunConfig.from_table) are generated from its fields, never listed again by hand."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple
+
+from vhfi.dynamics.errors import ConfigError, UnknownKeysError
+from vhfi.dynamics.parameters import SafetyParams
+from vhfi.dynamics.robot import BoardMap
+
+OPTION = "vhfi.option"  # the dataclasses.field metadata key
+
+
+@dataclasses.dataclass(frozen=True)
+class OptionSpec:
+    """What the CLI and the fleet file need to know about one RunConfig field."""
+
+    help: str
+    unit: str | None = None  # e.g. "1/s^2", "ticks of 25 us"; shown in --help as "[unit]"
+    flag: str | None = None  # None: "--" + the field name with dashes
+    parse: Callable[[Any], Any] | None = None  # a nested field's value from a [run] value or a CLI string
+    cli_type: Callable[[str], Any] | None = None  # a scalar's CLI string to its value (None: the default's type)
+    show: Callable[[Any], str] = str  # the default as --help shows it (and as a CLI string)
+    default_text: str | None = None  # --help's words for a default that is derived (e.g. settle_s)
+    run_key: bool = True  # False: the fleet file sets it elsewhere (duration_s: [fleet] duration_s)
+
+
+def option(default: Any, help: str, **spec: Any) -> Any:
+    """A RunConfig field that is also a CLI flag and a [run] key (see OptionSpec for the keywords)."""
+    return dataclasses.field(default=default, metadata={OPTION: OptionSpec(help, **spec)})
+
+
+class RunOption(NamedTuple):
+    name: str  # the field, and its [run] key
+    default: Any
+    spec: OptionSpec
+
+    @property
+    def flag(self) -> str:
+        return self.spec.flag or "--" + self.name.replace("_", "-")
+
+    def from_table(self, value: Any) -> Any:
+        """A [run] value as the field's value: nested fields parsed, scalars as given (RunConfig checks them)."""
+        return self.spec.parse(value) if self.spec.parse is not None else value
+
+    def from_cli(self, text: str) -> Any:
+        """A flag's string as the field's value."""
+        if self.spec.parse is not None:
+            return self.spec.parse(text)
+        return (self.spec.cli_type or (type(self.default) if self.default is not None else str))(text)
+
+    def help_text(self, default: Any = None) -> str:
+        """--help's line; default: a command's own default, shown instead of the field's."""
+        unit = f" [{self.spec.unit}]" if self.spec.unit else ""
+        if default is None:
+            default = self.spec.default_text or (self.spec.show(self.default) if self.default is not None else "none")
+        return f"{self.spec.help}{unit} (default: {default})"
+
+
+def run_options(cls) -> tuple[RunOption, ...]:
+    """Every field of cls, each declared with option(); a field without one is an error."""
+    out = []
+    for f in dataclasses.fields(cls):
+        spec = f.metadata.get(OPTION)
+        if spec is None:
+            raise TypeError(f"{cls.__name__}.{f.name} is not declared with run_options.option()")
+        out.append(RunOption(f.name, f.default, spec))
+    return tuple(out)
+
+
+def kwargs_from_table(cls, table: Mapping[str, Any], where: str = "[run]") -> dict[str, Any]:
+    """A fleet file's [run] table as keyword arguments of cls; an unknown key names every valid one."""
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{where} must be a table of run options, got {type(table).__name__}",
+                          field=where, value=table, expected="a table")  # fmt: skip
+    options = {o.name: o for o in run_options(cls) if o.spec.run_key}
+    unknown = set(table) - set(options)
+    if unknown:
+        raise UnknownKeysError(where, unknown, options)
+    return {k: options[k].from_table(v) for k, v in table.items()}
+
+
+# Values of the nested fields, from a [run] sub-table or a CLI string.
+
+
+def safety_from(value: Mapping | str) -> SafetyParams:
+    """[run.safety] = {law_timeout_s = 0.02}, or the flag's 'law_timeout_s=0.02,safe_mode=zero'."""
+    fields = {f.name: f for f in dataclasses.fields(SafetyParams)}
+    if isinstance(value, str):
+        table = {}
+        for item in (p.strip() for p in value.split(",") if p.strip()):
+            key, sep, text = (part.strip() for part in item.partition("="))
+            if not sep:
+                raise ConfigError(field="--safety", value=item, expected="KEY=VALUE items, e.g. law_timeout_s=0.02")
+            if key not in fields:
+                raise UnknownKeysError("--safety", [key], fields)
+            table[key] = text if isinstance(fields[key].default, str) else _number(key, text)
+        value = table
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"[run.safety] must be a table with keys {', '.join(fields)}, got {type(value).__name__}",
+                          field="[run.safety]", value=value, expected=f"a table with keys {', '.join(fields)}")  # fmt: skip
+    unknown = set(value) - set(fields)
+    if unknown:
+        raise UnknownKeysError("[run.safety]", unknown, fields)
+    return SafetyParams(**value)
+
+
+def show_safety(safety: SafetyParams) -> str:
+    return ",".join(f"{k}={v}" for k, v in dataclasses.asdict(safety).items())
+
+
+def board_map_from(value: str | list) -> BoardMap:
+    """'FL_HAA,FR_HAA;FL_HFE,FL_KFE;FR_HFE,FR_KFE' (board 0 first), or in a fleet file a list of joint lists."""
+    if isinstance(value, str):
+        return BoardMap(tuple(tuple(n.strip() for n in part.split(",") if n.strip()) for part in value.split(";")))
+    if isinstance(value, (list, tuple)) and all(isinstance(b, (list, tuple)) for b in value):
+        return BoardMap(tuple(tuple(str(n) for n in b) for b in value))
+    raise ConfigError(field="board_map", value=value,
+                      expected="'J,J;J,J;J,J' (joints per board, board 0 first) or a list of joint lists")  # fmt: skip
+
+
+def show_board_map(board_map: BoardMap) -> str:
+    return ";".join(",".join(b) for b in board_map.boards)
+
+
+def _number(key: str, text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ConfigError(field=key, value=text, expected="a number") from None

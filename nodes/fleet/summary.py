@@ -1,0 +1,46 @@
+"""A fleet run's summary (the --json payload of `vhfi fleet up`), from the nodes' result files."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+
+from vhfi.dynamics.linearizer import RejectionRecord
+
+from vhfi.nodes.fleet.spec import FleetSpec
+
+
+def summarize(rd: pathlib.Path, spec: FleetSpec, events: list[str], run_wall_s: float | None) -> dict:
+    results = {}
+    for f in sorted((rd / "results").glob("*.json")):
+        results[f.stem] = json.loads(f.read_text())
+    plant = results.get("plant", {})
+    boards = {k: v for k, v in results.items() if v.get("kind") == "board"}
+    lat = np.concatenate([np.asarray(b.get("latency_us", [])) for b in boards.values()]) if boards else np.zeros(0)
+    latency = None
+    if spec.clock == "realtime" and lat.size:
+        p50, p99, p999 = np.percentile(lat, [50, 99, 99.9])
+        latency = {"p50": float(p50), "p99": float(p99), "p999": float(p999), "samples": int(lat.size)}
+    return {
+        "fleet": spec.name,
+        "clock": spec.clock,
+        "duration_s": spec.duration_s,
+        "completed": bool(plant) and not plant.get("stopped_early", True),
+        "rtf": plant.get("rtf"),
+        "trajectory_sha256": plant.get("trajectory_sha256"),
+        "latency_us": latency,
+        "overruns": plant.get("overruns"),
+        "time_dilation": plant.get("time_dilation"),
+        "cpu_s": {k: v.get("cpu_s") for k, v in results.items()},
+        "recording": results.get("monitor", {}).get("recording"),
+        # Linearizations refused (a withheld law sent instead), counted once, by the linearizer: the controller
+        # forwards its own refusals to it (Linearization.withheld).
+        **RejectionRecord.from_dict(results.get("linearizer", {})).as_dict(),
+        "boards": {k: {f: v.get(f) for f in ("mode", "safe_reason", "safe_tick", "laws_applied", "exit_reason", "health")}
+                   for k, v in boards.items()},  # fmt: skip
+        "events": events,
+        "run_wall_s": run_wall_s,
+        "run_dir": str(rd),
+    }
