@@ -1,4 +1,4 @@
-"""The linearizer: from (τ_k, ∂τ/∂x, x_k) to one validated feedback law per board.
+"""The linearizer: from (τ_k, ∂τ/∂x, x_k) to one feedback law per board, and when boards are armed.
 
 τ(x) ≈ τ_k + A (x − x_k) = A x + b, with b = τ_k − A x_k. The mode chooses A:
 
@@ -7,21 +7,45 @@
 - ``diag``: only each joint's own ∂τ_j/∂q_j and ∂τ_j/∂v_j, the joint-impedance
   law that stock firmware can run.
 
-A controller output that cannot become a law (wrong shape, NaN or inf, |A| above
-the sanity bound) is rejected: counted, its reason kept, and no law is built.
-Both executors then apply no law and let the boards' law watchdog decide.
+The route of a law, and the one check made at each step:
+
+1. controller output (x_k, τ_k, A): ``output_problem`` asks whether it is something the wire can carry
+   (shapes, finite). The fleet's controller node asks before it sends (and sends only the reason when
+   not); the in-process executor asks in place of the wire. Either way the linearizer counts the refusal.
+2. linearizer (``Linearizer.build``): its own policy only, the sanity bound |A| <= max_gain on the
+   controller's output; a breach is a ``LinearizationRejected``, counted, and no law is built. Then A by
+   mode, b = τ_k − A x_k, and the rows of each board in board-map order (``BoardLaw``).
+3. wire: ``feedback_law`` is the one conversion BoardLaw -> FeedbackLaw; ``encode`` makes the bytes.
+4. inbox (``schema/inbox.py``): the strict decoder checks format (shapes, dtypes, finite, vocabulary)
+   and the Inbox per-sender order and the addressee. In-process there are no bytes and no inbox.
+5. queue: the board's mailbox (fleet) or the host link's in-flight queue (in-process) holds the law
+   until due. The firmware's limits (the board's row count, apply tick) are checked once, statelessly,
+   in ``boards/``.
+6. stage: the one compiled writer of firmware memory puts it in the pending buffer.
+7. tick: the firmware swaps it in at its apply tick and applies τ_rows = A_rows x + b_rows.
+
+A rejection at step 1 or 2 sends no law; both executors then let the boards' law watchdog decide, and the
+fleet tells each board that no law comes for that apply tick (``Linearizer.withheld_laws``). ``ArmPolicy``
+is when boards are armed, the same for both executors.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
-from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.errors import ConfigError, RejectedData
+from vhfi.schema.messages import FeedbackLaw
+from vhfi.schema.modes import LAW_INTERP, LAW_WITHHELD, LAW_ZOH, LINEARIZER_MODES, SAFE_LAW_TIMEOUT
 
-MODES = ("interp", "zoh", "diag")
+MODES = LINEARIZER_MODES  # interp, zoh, diag
+REJECTED_OUTPUT = "controller_output"  # not what the wire can carry (shape, NaN): refused before the wire
+REJECTED_GAIN = "max_gain"  # |A| above the linearizer's sanity bound
+REARM_REASONS = (SAFE_LAW_TIMEOUT,)  # only a lapse of laws is the linearizer's to repair
+REARM_HOLDOFF_S = 0.1  # [s] wall time between two re-arms of one board
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,11 +53,17 @@ class BoardLaw:
     """τ_rows = A_rows · x + b_rows for one board, active from apply_tick."""
 
     board_id: int
-    A_rows: np.ndarray  # (2, 2n) [Nm/rad | Nm.s/rad]
-    b_nm: np.ndarray  # (2,)
+    A_rows: np.ndarray  # (k, 2n) [Nm/rad | Nm.s/rad], read-only
+    b_nm: np.ndarray  # (k,) [Nm], read-only
     apply_tick: int
     state_tick: int
-    mode: str
+    mode: str  # one of MODES, or LAW_WITHHELD: no law for this apply tick
+
+
+def feedback_law(law: BoardLaw, *, sender: str, seq: int) -> FeedbackLaw:
+    """The one conversion of a board's law to its wire message; the header's tick is the law's state tick."""
+    return FeedbackLaw(sender=sender, seq=seq, tick=law.state_tick, board_id=law.board_id, A_rows=law.A_rows,
+                       b_nm=law.b_nm, apply_tick=law.apply_tick, state_tick=law.state_tick, mode=law.mode)  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +77,7 @@ class RejectionRecord:
     last_reason: str = ""
 
     def added(self, state_tick: int, problem: str) -> "RejectionRecord":
-        reason = f"linearization at tick {state_tick} rejected: {problem}"
+        reason = rejection_text(state_tick, problem)
         if self.count == 0:
             return RejectionRecord(1, int(state_tick), reason, int(state_tick), reason)
         return RejectionRecord(self.count + 1, self.first_tick, self.first_reason, int(state_tick), reason)
@@ -67,10 +97,15 @@ class RejectionRecord:
                    int(d["last_rejection_tick"]), str(d["last_rejection"]))  # fmt: skip
 
 
+def rejection_text(state_tick: int, problem: str) -> str:
+    return f"linearization at tick {state_tick} rejected: {problem}"
+
+
 def output_problem(x_k, tau_k, A_full, n_joints: int) -> str | None:
     """Why a controller output is not (x (2n,), τ (n,), A (n, 2n)) of finite numbers, or None.
 
-    The wire cannot carry such an output either: the fleet's controller node checks this before sending.
+    This is what the wire can carry (step 1 of the route): the fleet's controller node asks before it sends,
+    the in-process executor in place of the wire.
     """
     try:
         x_k, tau_k, A_full = (np.asarray(a, dtype=float) for a in (x_k, tau_k, A_full))
@@ -84,14 +119,28 @@ def output_problem(x_k, tau_k, A_full, n_joints: int) -> str | None:
     return None
 
 
-class LinearizationRejected(ConfigError):
-    """The controller output cannot become a law; the message says why."""
+class LinearizationRejected(RejectedData):
+    """A controller output that cannot become a law; the message says why.
+
+    Attributes: reason (REJECTED_OUTPUT or REJECTED_GAIN), state_tick, problem (the message without the
+    tick), and, for the sanity bound, value (the largest |A|) and bound (max_gain); None where they do not
+    apply. No board: a linearization is refused whole.
+    """
+
+    def __init__(self, state_tick: int, problem: str, *, reason: str = REJECTED_OUTPUT, value: float | None = None,
+                 bound: float | None = None):  # fmt: skip
+        field = "A" if reason == REJECTED_GAIN else None
+        super().__init__(rejection_text(state_tick, problem), reason=reason, field=field)
+        self.state_tick = int(state_tick)
+        self.problem = problem
+        self.value = value
+        self.bound = bound
 
 
 class Linearizer:
     """Builds and splits laws; the only component allowed to command boards."""
 
-    def __init__(self, joint_index, mode: str = "interp", latency_ticks: int = 40, max_gain: float = 1e6):
+    def __init__(self, joint_index, mode: str = LAW_INTERP, latency_ticks: int = 40, max_gain: float = 1e6):
         if mode not in MODES:
             raise ConfigError(f"unknown linearizer mode {mode!r}; valid modes: {', '.join(MODES)}")
         if isinstance(latency_ticks, bool) or not isinstance(latency_ticks, (int, np.integer)) or latency_ticks < 1:
@@ -101,8 +150,9 @@ class Linearizer:
         self.mode = mode
         self.latency_ticks = int(latency_ticks)
         self.max_gain = float(max_gain)
-        self.joint_index = np.asarray(joint_index, dtype=np.int64)
-        self.n_joints = int(self.joint_index.size)
+        # Board b's joints, in board-map order: its law's rows.
+        self.board_rows = tuple(np.asarray(rows, dtype=np.int64) for rows in joint_index)
+        self.n_joints = int(sum(rows.size for rows in self.board_rows))
         self._diag_mask = self._make_diag_mask(self.n_joints)
         self.rejections = RejectionRecord()
 
@@ -120,40 +170,99 @@ class Linearizer:
 
     def feedback_matrix(self, A_full: np.ndarray) -> np.ndarray:
         """A as the mode wants it."""
-        if self.mode == "interp":
+        if self.mode == LAW_INTERP:
             return A_full.copy()
-        if self.mode == "zoh":
+        if self.mode == LAW_ZOH:
             return np.zeros_like(A_full)
         return np.where(self._diag_mask, A_full, 0.0)
 
-    def problem(self, x_k, tau_k, A_full) -> str | None:
-        """Why (x_k, τ_k, A) cannot become a law, or None."""
-        problem = output_problem(x_k, tau_k, A_full, self.n_joints)
-        if problem is None:
-            gain = np.max(np.abs(A_full))
-            if gain > self.max_gain:
-                problem = f"|A| reaches {gain:.3g}, above the sanity bound {self.max_gain:.3g}"
-        return problem
-
-    def reject(self, state_tick: int, problem: str) -> LinearizationRejected:
-        """Count a linearization that cannot become a law (here, or refused by the controller); returns the error."""
+    def reject(self, state_tick: int, problem: str, **fields) -> LinearizationRejected:
+        """Count a linearization that cannot become a law (here, or refused before the wire); returns the error."""
         self.rejections = self.rejections.added(state_tick, problem)
-        return LinearizationRejected(self.rejections.last_reason)
+        return LinearizationRejected(state_tick, problem, **fields)
 
     def build(self, x_k: np.ndarray, tau_k: np.ndarray, A_full: np.ndarray, state_tick: int) -> list[BoardLaw]:
-        """Validate, form A and b, split per board. Raises LinearizationRejected (counted, reason kept)."""
-        problem = self.problem(x_k, tau_k, A_full)
-        if problem is not None:
-            raise self.reject(state_tick, problem)
+        """Form A and b and split them per board, from an output the wire can carry (``output_problem``).
+
+        Raises LinearizationRejected (counted, reason kept) when |A| is above max_gain.
+        """
         x_k, tau_k, A_full = (np.asarray(a, dtype=float) for a in (x_k, tau_k, A_full))
+        gain = np.max(np.abs(A_full))
+        if not gain <= self.max_gain:  # written so that a NaN, which output_problem refuses first, fails too
+            problem = f"|A| reaches {gain:.3g}, above the sanity bound {self.max_gain:.3g}"
+            raise self.reject(state_tick, problem, reason=REJECTED_GAIN, value=float(gain), bound=self.max_gain)
         A = self.feedback_matrix(A_full)
         b = tau_k - A @ x_k  # b = τ_k − A·x_k
         apply_tick = int(state_tick) + self.latency_ticks
-        laws = []
-        for board_id, rows in enumerate(self.joint_index):
-            A_rows = A[rows].copy()
-            b_rows = b[rows].copy()
-            A_rows.setflags(write=False)
-            b_rows.setflags(write=False)
-            laws.append(BoardLaw(board_id, A_rows, b_rows, apply_tick, int(state_tick), self.mode))
-        return laws
+        return [self._board_law(board_id, A[rows], b[rows], apply_tick, state_tick, self.mode)
+                for board_id, rows in enumerate(self.board_rows)]  # fmt: skip
+
+    def withheld_laws(self, state_tick: int) -> list[BoardLaw]:
+        """No law for this state's apply tick, per board (A_rows = 0, b = 0): what the fleet sends on a rejection."""
+        apply_tick = int(state_tick) + self.latency_ticks
+        n_state = 2 * self.n_joints
+        return [self._board_law(board_id, np.zeros((rows.size, n_state)), np.zeros(rows.size), apply_tick,
+                                state_tick, LAW_WITHHELD)
+                for board_id, rows in enumerate(self.board_rows)]  # fmt: skip
+
+    @staticmethod
+    def _board_law(board_id: int, A_rows, b_nm, apply_tick: int, state_tick: int, mode: str) -> BoardLaw:
+        A_rows, b_nm = A_rows.copy(), b_nm.copy()
+        A_rows.setflags(write=False)
+        b_nm.setflags(write=False)
+        return BoardLaw(board_id, A_rows, b_nm, apply_tick, int(state_tick), mode)
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmOrder:
+    """Arm (or disarm) one board from the first tick >= at_tick."""
+
+    board_id: int
+    at_tick: int
+    arm: bool = True
+    rearm_reason: str = ""  # for a re-arm: the SAFE reason it repairs
+
+
+class ArmPolicy:
+    """When the linearizer arms and disarms boards; both executors follow it.
+
+    - Every board is armed for the tick its first law applies (lockstep boards wait for both).
+    - A board latched SAFE for a reason in REARM_REASONS (a lapse of laws) is re-armed with the next laws,
+      at most once per rearm_holdoff_s of wall time. A stale peer or a limit violation is a hardware matter
+      for the operator: never re-armed here. (In-process a latch ends the run, so no board is reported.)
+    - On stop, every board is disarmed if any was armed.
+    """
+
+    def __init__(self, n_boards: int, rearm_holdoff_s: float = REARM_HOLDOFF_S):
+        self.n_boards = int(n_boards)
+        self.rearm_holdoff_s = float(rearm_holdoff_s)
+        self.armed = False
+        self.rearms = 0
+        self._safe_reason: dict[int, str] = {}  # boards last reported SAFE, and why
+        self._rearmed_at_s: dict[int, float] = {}
+
+    def note_board(self, board_id: int, safe: bool, reason: str) -> None:
+        """A board's latest reported mode: SAFE (and why) or not."""
+        if safe:
+            self._safe_reason[board_id] = reason
+        else:
+            self._safe_reason.pop(board_id, None)
+
+    def orders_for(self, laws: Sequence[BoardLaw], now_s: float = 0.0) -> list[ArmOrder]:
+        """The arm orders to send before these laws (all for the laws' apply tick); now_s is the wall clock [s]."""
+        apply_tick = laws[0].apply_tick
+        orders = []
+        if not self.armed:
+            orders = [ArmOrder(law.board_id, law.apply_tick) for law in laws]
+            self.armed = True
+        for b, reason in list(self._safe_reason.items()):
+            if reason in REARM_REASONS and now_s - self._rearmed_at_s.get(b, -math.inf) > self.rearm_holdoff_s:
+                orders.append(ArmOrder(b, apply_tick, rearm_reason=reason))
+                self.rearms += 1
+                self._rearmed_at_s[b] = now_s
+                del self._safe_reason[b]
+        return orders
+
+    def disarm_orders(self) -> list[ArmOrder]:
+        """On stop: every board to its safe law, if any was armed."""
+        return [ArmOrder(b, 0, arm=False) for b in range(self.n_boards)] if self.armed else []

@@ -9,13 +9,12 @@ import time
 
 import numpy as np
 
-from vhfi.dynamics.linearizer import LinearizationRejected, Linearizer
+from vhfi.dynamics.linearizer import ArmOrder, ArmPolicy, BoardLaw, LinearizationRejected, Linearizer, feedback_law
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import (
-    LAW_WITHHELD,
+    MODE_SAFE,
     ArmCommand,
     Health,
-    FeedbackLaw,
     Inbox,
     Linearization,
     board_arm_key,
@@ -31,136 +30,132 @@ from vhfi.nodes.context import NodeContext, first_seq
 from vhfi.nodes.sched import set_thread_command_path
 
 log = logging.getLogger("vhfi.linearizer")
+SENDER = "linearizer"
 
 
-REARM_REASONS = ("law_timeout",)
-REARM_HOLDOFF_S = 0.1
+class LinearizerLoop:
+    """Everything the linearizer does with one Linearization payload; called from the subscriber's callback.
 
+    One Linearization in, one FeedbackLaw per board out (and the arm orders of the ArmPolicy before them), in
+    the callback: a thread hand-off here would cost as much as the work (see ControllerLoop in
+    controller_node). Board health (10 Hz) is queued by its own callback and read here, under the lock that
+    also orders the callbacks against the go and the disarm: nothing is commanded outside them.
+    """
 
-def _take_states(states: queue.SimpleQueue, inbox: Inbox, safe_reason: dict[int, str]) -> None:
-    while True:
-        try:
-            msg = inbox.accept(states.get_nowait())
-        except queue.Empty:
-            return
+    def __init__(self, cfg, law_pubs, arm_pubs, clock=time.monotonic):
+        fw = cfg.firmware_config()
+        self.lin = Linearizer(fw.joint_index, cfg.mode, cfg.latency_ticks)
+        self.arm_policy = ArmPolicy(fw.n_boards)
+        self.inbox = Inbox(Linearization, n_joints=N_JOINTS, name="linearizer/linearization")
+        self.health_inbox = Inbox(Health, name="linearizer/health")
+        self.health: queue.SimpleQueue = queue.SimpleQueue()
+        self.law_pubs, self.arm_pubs = law_pubs, arm_pubs
+        self.clock = clock
+        self.seq = first_seq()
+        self.laws_sent = 0
+        self.laws_withheld = 0
+        self.transit_us: list[float] = []
+        self.lock = threading.Lock()
+        self.commanding = False  # from the go until the disarm, under the lock
+
+    # -- callbacks -------------------------------------------------------------------------------------------
+    def on_health(self, payload: bytes) -> None:
+        self.health.put(payload)
+
+    def on_payload(self, payload: bytes) -> None:
+        with self.lock:
+            if self.commanding:  # not before the go, nor for a callback still running after the disarm
+                self._step(payload)
+
+    # -- go and stop -----------------------------------------------------------------------------------------
+    def start(self) -> None:
+        with self.lock:
+            self.commanding = True
+
+    def stop(self) -> None:
+        """A callback still running finishes its laws first; then the boards go to their safe law."""
+        with self.lock:
+            self.commanding = False
+            for order in self.arm_policy.disarm_orders():
+                self._send_arm(order)
+
+    # -- work ------------------------------------------------------------------------------------------------
+    def _step(self, payload: bytes) -> None:
+        msg = self.inbox.accept(payload)
         if msg is None:
-            continue
-        board_id = int(msg.node.removeprefix("board"))
-        if msg.mode == "safe":
-            safe_reason[board_id] = msg.safe_reason or ""
-        else:
-            safe_reason.pop(board_id, None)
+            return
+        self.transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
+        try:
+            if msg.withheld:  # the controller refused its output: its reason is the rejection, counted here
+                raise self.lin.reject(msg.state_tick, msg.withheld)
+            laws = self.lin.build(msg.x, msg.tau_nm, msg.A, msg.state_tick)
+        except LinearizationRejected as exc:
+            # No law goes out, and the boards' law watchdog decides (as in-process). The boards hear that none
+            # comes for this apply tick, so a lockstep board runs on instead of waiting for it.
+            log.warning("%s", exc)
+            withheld = self.lin.withheld_laws(msg.state_tick)
+            self._send_laws(withheld)
+            self.laws_withheld += len(withheld)
+            return
+        self._take_health()
+        for order in self.arm_policy.orders_for(laws, self.clock()):
+            if order.rearm_reason:
+                log.warning("re-arming board %d after %s", order.board_id, order.rearm_reason)
+            self._send_arm(order)
+        self._send_laws(laws)
+        self.laws_sent += len(laws)
+
+    def _take_health(self) -> None:
+        """Which boards sit in SAFE, and why, from the health queued since the last law."""
+        while True:
+            try:
+                msg = self.health_inbox.accept(self.health.get_nowait())
+            except queue.Empty:
+                return
+            if msg is not None:
+                self.arm_policy.note_board(int(msg.node.removeprefix("board")), msg.mode == MODE_SAFE,
+                                           msg.safe_reason or "")  # fmt: skip
+
+    def _send_laws(self, laws: list[BoardLaw]) -> None:
+        for law in laws:
+            self.law_pubs[law.board_id].put(encode(feedback_law(law, sender=SENDER, seq=self.seq)))
+            self.seq += 1
+
+    def _send_arm(self, order: ArmOrder) -> None:
+        self.arm_pubs[order.board_id].put(encode(ArmCommand(sender=SENDER, seq=self.seq, tick=order.at_tick,
+                                                            board_id=order.board_id, arm=order.arm)))  # fmt: skip
+        self.seq += 1
+
+    def result(self) -> dict:
+        with self.lock:
+            return {"rearms": self.arm_policy.rearms,
+                    "linearization_transit_us_p50": float(np.median(self.transit_us)) if self.transit_us else None,
+                    "laws_sent": self.laws_sent, "laws_withheld": self.laws_withheld, **self.lin.rejections.as_dict(),
+                    "rejected": self.inbox.rejected}  # fmt: skip
 
 
 def main(ctx: NodeContext) -> int:
-    cfg = ctx.run
-    fw = cfg.firmware_config()
-    lin = Linearizer(fw.joint_index, cfg.mode, cfg.latency_ticks)
-    inbox = Inbox(Linearization, n_joints=N_JOINTS, name="linearizer/linearization")
+    robot, n_boards = ctx.robot, ctx.run.firmware_config().n_boards
     ctx.install_signal_handlers()
-
-    # Board health (10 Hz) tells the linearizer which boards sit in SAFE, and why.
-    state_inbox = Inbox(Health, name="linearizer/health")
-    board_safe_reason: dict[int, str] = {}
-    rearmed_at_s: dict[int, float] = {}
-
-    def on_state(sample) -> None:
-        states.put(sample.payload.to_bytes())
-
-    states: queue.SimpleQueue = queue.SimpleQueue()
-
-    seq, laws_sent, laws_withheld, armed = first_seq(), 0, 0, False
-    transit_us: list[float] = []
-    rearms = 0
-    lock = threading.Lock()
-    commanding = False  # from the go until the disarm, under the lock: nothing is commanded outside it
     set_thread_command_path(True)  # the whole process is command path
     with ctx.open_session() as session:
-        law_pubs = [session.declare_publisher(board_law_key(ctx.robot, b), **COMMAND) for b in range(fw.n_boards)]
-        arm_pubs = [session.declare_publisher(board_arm_key(ctx.robot, b), **COMMAND) for b in range(fw.n_boards)]
-
-        def arm_all(arm: bool, tick: int) -> None:
-            nonlocal seq
-            for b, pub in enumerate(arm_pubs):
-                pub.put(encode(ArmCommand(sender="linearizer", seq=seq, tick=tick, board_id=b, arm=arm)))
-                seq += 1
-
-        def withhold_all(state_tick: int) -> None:
-            nonlocal seq, laws_withheld
-            apply_tick = state_tick + lin.latency_ticks
-            for b, pub in enumerate(law_pubs):
-                rows = len(fw.joint_index[b])
-                pub.put(encode(FeedbackLaw(
-                    sender="linearizer", seq=seq, tick=state_tick, board_id=b, A_rows=np.zeros((rows, fw.n_state)),
-                    b_nm=np.zeros(rows), apply_tick=apply_tick, state_tick=state_tick, mode=LAW_WITHHELD)))  # fmt: skip
-                seq += 1
-                laws_withheld += 1
-
-        def on_linearization(sample) -> None:
-            """One Linearization in, one FeedbackLaw per board out, in the callback: a thread hand-off here
-            would cost as much as the work (see ControllerLoop in controller_node)."""
-            nonlocal seq, laws_sent, armed, rearms
-            payload = sample.payload.to_bytes()
-            with lock:
-                if not commanding:  # before the go, or a callback still running after the disarm
-                    return
-                msg = inbox.accept(payload)
-                if msg is None:
-                    return
-                transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
-                try:
-                    if msg.withheld:  # the controller refused its output: its reason is the rejection, counted here
-                        raise lin.reject(msg.state_tick, msg.withheld)
-                    laws = lin.build(msg.x, msg.tau_nm, msg.A, msg.state_tick)
-                except LinearizationRejected as exc:
-                    # No law goes out, and the boards' law watchdog decides (as in-process). The boards hear that
-                    # none comes for this apply tick, so a lockstep board runs on instead of waiting for it.
-                    log.warning("%s", exc)
-                    withhold_all(msg.state_tick)
-                    return
-                if not armed:
-                    # Armed for the tick the first law applies; boards in lockstep wait for both.
-                    arm_all(True, laws[0].apply_tick)
-                    armed = True
-                _take_states(states, state_inbox, board_safe_reason)
-                now = time.monotonic()
-                for b, reason in list(board_safe_reason.items()):
-                    # Only a lapse of laws is ours to repair: a stale peer or a limit
-                    # violation is a hardware matter for the operator.
-                    if reason in REARM_REASONS and now - rearmed_at_s.get(b, -1e9) > REARM_HOLDOFF_S:
-                        arm_pubs[b].put(encode(ArmCommand(sender="linearizer", seq=seq, tick=laws[0].apply_tick,
-                                                          board_id=b, arm=True)))  # fmt: skip
-                        seq += 1
-                        rearms += 1
-                        rearmed_at_s[b] = now
-                        log.warning("re-arming board %d after %s", b, reason)
-                        del board_safe_reason[b]
-                for law, pub in zip(laws, law_pubs):
-                    pub.put(encode(FeedbackLaw(sender="linearizer", seq=seq, tick=law.state_tick, board_id=law.board_id,
-                                               A_rows=law.A_rows, b_nm=law.b_nm, apply_tick=law.apply_tick,
-                                               state_tick=law.state_tick, mode=law.mode)))  # fmt: skip
-                    seq += 1
-                    laws_sent += 1
-
-        sub = session.declare_subscriber(linearization_key(ctx.robot), ctx.in_callback(on_linearization))
-        sub_state = session.declare_subscriber(topic_pattern(ctx.robot, "board", "health"), on_state)
-        token = session.liveliness().declare_token(liveliness_key(ctx.robot, "linearizer", 0))
+        law_pubs = [session.declare_publisher(board_law_key(robot, b), **COMMAND) for b in range(n_boards)]
+        arm_pubs = [session.declare_publisher(board_arm_key(robot, b), **COMMAND) for b in range(n_boards)]
+        loop = LinearizerLoop(ctx.run, law_pubs, arm_pubs)
+        sub = session.declare_subscriber(linearization_key(robot),
+                                         ctx.in_callback(lambda sample: loop.on_payload(sample.payload.to_bytes())))  # fmt: skip
+        sub_health = session.declare_subscriber(topic_pattern(robot, "board", "health"),
+                                                lambda sample: loop.on_health(sample.payload.to_bytes()))  # fmt: skip
+        token = session.liveliness().declare_token(liveliness_key(robot, "linearizer", 0))
         ctx.mark_ready()
         ctx.wait_go()
-        with lock:
-            commanding = True
-        while not ctx.stop_event.wait(0.1):
+        loop.start()
+        while not ctx.stop_event.wait(0.1):  # the work happens in Zenoh's callback (LinearizerLoop)
             pass
-        with lock:  # a callback still running finishes its laws first; none commands after the disarm
-            commanding = False
-            # Stopping: boards go to their safe law before anything else stops.
-            if armed:
-                arm_all(False, 0)
+        loop.stop()
         sub.undeclare()
-        ctx.write_result({"rearms": rearms, "linearization_transit_us_p50": float(np.median(transit_us)) if transit_us else None,
-                          "laws_sent": laws_sent, "laws_withheld": laws_withheld, **lin.rejections.as_dict(),
-                          "rejected": inbox.rejected})
-        sub_state.undeclare()
+        ctx.write_result(loop.result())
+        sub_health.undeclare()
         token.undeclare()
     ctx.raise_callback_error()
     return 0

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from typing import Generic, TypeVar
 
 from vhfi.schema.codec import decode
-from vhfi.schema.errors import DECODE_REASONS, REASON_MALFORMED, DecodeError
+from vhfi.schema.errors import DECODE_REASONS, REASON_MALFORMED, ConfigError, DecodeError
 from vhfi.schema.header import Message
 from vhfi.schema.messages import MESSAGE_TYPES, validate_n_joints
 
@@ -53,13 +53,14 @@ class Inbox(Generic[M]):
             raise TypeError(f"expected_kind: got {expected_kind!r}, expected one of {names}")
         if board_id is not None:
             if "board_id" not in expected_kind.__dataclass_fields__:
-                raise ValueError(f"board_id: {expected_kind.__name__} has no board_id field to filter on")
+                raise ConfigError(f"board_id: {expected_kind.__name__} has no board_id field to filter on",
+                                  field="board_id", value=board_id, expected="None")
             if isinstance(board_id, bool) or not isinstance(board_id, int) or board_id < 0:
-                raise ValueError(f"board_id: got {board_id!r}, expected an int >= 0 or None")
+                raise ConfigError(field="board_id", value=board_id, expected="an int >= 0 or None")
         if n_joints is not None:
             validate_n_joints(n_joints)
         if max_senders < 1:
-            raise ValueError(f"max_senders: got {max_senders}, expected >= 1")
+            raise ConfigError(field="max_senders", value=max_senders, expected="an int >= 1")
         self.expected_kind = expected_kind
         self.board_id = board_id
         self.n_joints = n_joints

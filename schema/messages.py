@@ -18,7 +18,7 @@ from vhfi.schema.checks import (
     check_optional_str,
     check_str,
 )
-from vhfi.schema.errors import REASON_INVALID, REASON_SHAPE, DecodeError
+from vhfi.schema.errors import REASON_INVALID, REASON_SHAPE, ConfigError, DecodeError
 from vhfi.schema.fields import omitted_at_default
 from vhfi.schema.header import SEQ_LIMIT, Message
 from vhfi.schema.modes import BOARD_MODES, HEALTH_STATUSES, LAW_MODES, LAW_WITHHELD, LAW_ZOH, MODE_SAFE, SAFE_NONE, SAFE_REASONS
@@ -31,9 +31,9 @@ def _shape_error(field: str, got: tuple[int, ...], expected: str) -> DecodeError
 
 
 def validate_n_joints(n_joints: int) -> int:
-    """The receiver's n_joints argument; a bad one is a programming error, so ValueError, not DecodeError."""
+    """The receiver's n_joints argument; a bad one is the receiver's setup, so a ConfigError, not a DecodeError."""
     if isinstance(n_joints, bool) or not isinstance(n_joints, int) or n_joints < 1:
-        raise ValueError(f"n_joints: got {n_joints!r}, expected an int >= 1")
+        raise ConfigError(field="n_joints", value=n_joints, expected="an int >= 1")
     return n_joints
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from vhfi.boards.config import FirmwareConfig, FirmwareConfigError
 from vhfi.dynamics.errors import ConfigError, ModelError
-from vhfi.dynamics.linearizer import LinearizationRejected, Linearizer
+from vhfi.dynamics.linearizer import LinearizationRejected, Linearizer, output_problem
 from vhfi.dynamics.robot import BoardMap, find_bolt_urdf
 from vhfi.dynamics.run_config import RunConfig
 from vhfi.nodes.cli.main import main
@@ -67,11 +67,13 @@ def test_missing_urdf_is_a_model_error():
 
 
 def test_linearizer_rejects_non_finite_and_misshapen_output():
+    # The format is the wire's check (output_problem before the wire, or in place of it); the linearizer counts it.
     lin = Linearizer(BOLT_MAP, "interp", 40)
     x, tau, A = np.zeros(12), np.zeros(6), np.zeros((6, 12))
-    with pytest.raises(LinearizationRejected, match="NaN or inf"):
-        lin.build(x, tau, np.full((6, 12), np.nan), 0)
-    with pytest.raises(LinearizationRejected, match=r"expected x \(12,\)"):
-        lin.build(np.zeros(11), tau, A, 0)
-    assert lin.rejected == 2
+    assert "NaN or inf" in output_problem(x, tau, np.full((6, 12), np.nan), 6)
+    assert "expected x (12,)" in output_problem(np.zeros(11), tau, A, 6)
+    assert output_problem(x, tau, A, 6) is None
+    with pytest.raises(LinearizationRejected, match="above the sanity bound"):
+        lin.build(x, tau, np.full((6, 12), 2e6), 0)
+    assert lin.rejected == 1
     assert len(lin.build(x, tau, A, 0)) == 3

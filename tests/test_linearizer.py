@@ -1,12 +1,23 @@
-"""The linearizer's identity A·x_k + b = τ_k in every mode, its per-board split, bound, apply tick and copies."""
+"""The linearizer's identity A·x_k + b = τ_k in every mode, its per-board split, bound, apply tick and copies;
+the controller output's format check; the arm policy both executors follow."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from vhfi.dynamics.errors import ConfigError
-from vhfi.dynamics.linearizer import MODES, LinearizationRejected, Linearizer, RejectionRecord
+from vhfi.dynamics.errors import ConfigError, RejectedData
+from vhfi.dynamics.linearizer import (
+    MODES,
+    REJECTED_GAIN,
+    REJECTED_OUTPUT,
+    ArmOrder,
+    ArmPolicy,
+    LinearizationRejected,
+    Linearizer,
+    RejectionRecord,
+    output_problem,
+)
 
 N = 6
 # Not the identity and not Bolt's: each board's rows come from both halves of the joint order.
@@ -124,6 +135,14 @@ def test_bad_max_gain_is_a_config_error(max_gain):
         Linearizer(BOARD_MAP, "interp", 40, max_gain=max_gain)
 
 
+def laws_or_rejection(lin: Linearizer, x, tau, A, state_tick: int):
+    """As the in-process executor goes: the output's format check (the wire's, in the fleet), then build."""
+    problem = output_problem(x, tau, A, lin.n_joints)
+    if problem is not None:
+        raise lin.reject(state_tick, problem)
+    return lin.build(x, tau, A, state_tick)
+
+
 def test_rejections_are_counted_with_first_and_last_reason():
     x, tau, A = controller_output()
     lin = Linearizer(BOARD_MAP, "interp", 40)
@@ -132,8 +151,8 @@ def test_rejections_are_counted_with_first_and_last_reason():
            (x, tau, A * 1e5, "above the sanity bound"), (x, [[1.0], [1.0, 2.0]], A, "not numeric arrays")]  # fmt: skip
     for tick, (x_bad, tau_bad, A_bad, reason) in enumerate(bad):
         with pytest.raises(LinearizationRejected, match=reason):
-            lin.build(x_bad, tau_bad, A_bad, 80 * tick)
-        lin.build(x, tau, A, 80 * tick + 40)  # a good one between does not reset the record
+            laws_or_rejection(lin, x_bad, tau_bad, A_bad, 80 * tick)
+        laws_or_rejection(lin, x, tau, A, 80 * tick + 40)  # a good one between does not reset the record
     rec = lin.rejections
     assert rec.count == lin.rejected == 4
     assert rec.first_reason == "linearization at tick 0 rejected: controller output holds NaN or inf"
@@ -141,6 +160,71 @@ def test_rejections_are_counted_with_first_and_last_reason():
     assert (rec.first_tick, rec.last_tick) == (0, 240)
     assert RejectionRecord.from_dict(rec.as_dict()) == rec
     assert RejectionRecord.from_dict({}) == RejectionRecord()
+
+
+@pytest.mark.parametrize(
+    ("x", "tau", "A", "problem"),
+    [
+        (np.zeros(12), np.zeros(6), np.full((6, 12), np.inf), "controller output holds NaN or inf"),
+        (np.zeros(11), np.zeros(6), np.zeros((6, 12)), "expected x (12,), tau (6,), A (6, 12); got (11,), (6,), (6, 12)"),
+        (np.zeros(12), np.zeros(6), np.zeros((6, 12)), None),
+    ],
+)
+def test_output_problem_is_the_format_the_wire_carries(x, tau, A, problem):
+    assert output_problem(x, tau, A, 6) == problem
+
+
+def test_a_rejection_is_runtime_data_with_its_fields_as_attributes():
+    x, tau, A = controller_output()
+    lin = Linearizer(BOARD_MAP, "interp", 40, max_gain=10.0)
+    with pytest.raises(LinearizationRejected) as info:
+        lin.build(x, tau, A, 400)
+    exc = info.value
+    assert isinstance(exc, RejectedData) and not isinstance(exc, ConfigError)
+    assert (exc.reason, exc.state_tick, exc.bound) == (REJECTED_GAIN, 400, 10.0)
+    assert exc.value == np.max(np.abs(A))
+    assert exc.problem == f"|A| reaches {exc.value:.3g}, above the sanity bound 10"
+    assert str(exc) == f"linearization at tick 400 rejected: {exc.problem}" == lin.rejections.last_reason
+    refused = lin.reject(480, "controller output holds NaN or inf")  # refused before the wire
+    assert (refused.reason, refused.state_tick, refused.value, refused.bound) == (REJECTED_OUTPUT, 480, None, None)
+
+
+def test_withheld_laws_are_zero_rows_for_each_board_at_the_apply_tick():
+    lin = Linearizer(BOARD_MAP, "diag", 40)
+    laws = lin.withheld_laws(800)
+    assert [law.board_id for law in laws] == [0, 1, 2]
+    for law in laws:
+        assert (law.mode, law.state_tick, law.apply_tick) == ("withheld", 800, 840)
+        np.testing.assert_array_equal(law.A_rows, np.zeros((2, 12)))
+        np.testing.assert_array_equal(law.b_nm, np.zeros(2))
+
+
+# -- the arm policy ---------------------------------------------------------------------------------------
+def test_first_laws_arm_every_board_for_their_apply_tick_once():
+    lin, policy = Linearizer(BOARD_MAP, "interp", 40), ArmPolicy(3)
+    assert policy.disarm_orders() == []  # nothing armed: nothing to disarm
+    first = policy.orders_for(lin.build(*controller_output(), 80))
+    assert first == [ArmOrder(0, 120), ArmOrder(1, 120), ArmOrder(2, 120)]
+    assert policy.orders_for(lin.build(*controller_output(), 160)) == []
+    assert policy.disarm_orders() == [ArmOrder(b, 0, arm=False) for b in range(3)]
+    assert policy.rearms == 0
+
+
+def test_only_a_law_timeout_is_re_armed_and_at_most_once_per_holdoff():
+    lin, policy = Linearizer(BOARD_MAP, "interp", 40), ArmPolicy(3, rearm_holdoff_s=0.1)
+    laws = lin.build(*controller_output(), 0)
+    policy.orders_for(laws, now_s=0.0)
+    policy.note_board(0, True, "law_timeout")
+    policy.note_board(1, True, "stale_peer")  # the operator's: a hardware matter
+    policy.note_board(2, True, "limit")
+    assert policy.orders_for(laws, now_s=1.0) == [ArmOrder(0, 40, rearm_reason="law_timeout")]
+    policy.note_board(0, True, "law_timeout")  # latched again at once
+    assert policy.orders_for(laws, now_s=1.05) == []  # within the holdoff: not yet
+    assert policy.orders_for(laws, now_s=1.2) == [ArmOrder(0, 40, rearm_reason="law_timeout")]
+    policy.note_board(0, True, "law_timeout")
+    policy.note_board(0, False, "")  # recovered before the next laws: nothing to repair
+    assert policy.orders_for(laws, now_s=2.0) == []
+    assert policy.rearms == 2
 
 
 def test_laws_are_read_only_copies():

@@ -476,6 +476,20 @@ def test_inbox_rejects_bad_configuration() -> None:
     assert inbox.rejected[s.REASON_MALFORMED] == 0
 
 
+@pytest.mark.parametrize("n_joints", [0, -3, True, 6.0, "6"])
+def test_a_bad_n_joints_is_the_receivers_config_error_with_its_fields(n_joints: Any) -> None:
+    from vhfi.schema.errors import ConfigError
+
+    golden = golden_path("feedback_law").read_bytes()
+    for make in (lambda: decode(golden, n_joints=n_joints), lambda: Inbox(FeedbackLaw, n_joints=n_joints)):
+        with pytest.raises(ConfigError) as info:
+            make()
+        err = info.value
+        assert isinstance(err, s.VhfiError) and not isinstance(err, DecodeError)  # the setup, not the message
+        assert (err.field, err.value, err.expected) == ("n_joints", n_joints, "an int >= 1")
+        assert str(err) == f"n_joints: got {n_joints!r}, expected an int >= 1"
+
+
 # ---- keys ---------------------------------------------------------------------------------------
 
 def test_key_helpers() -> None:

@@ -11,6 +11,7 @@ import collections
 import dataclasses
 import hashlib
 import logging
+from typing import NamedTuple
 
 import numpy as np
 
@@ -21,7 +22,14 @@ from vhfi.dynamics.controllers.base import TorqueController
 from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.errors import ConfigError, PhysicsError
 from vhfi.dynamics.inprocess.fused import FusedLoop
-from vhfi.dynamics.linearizer import LinearizationRejected, Linearizer, RejectionRecord
+from vhfi.dynamics.linearizer import (
+    ArmPolicy,
+    BoardLaw,
+    LinearizationRejected,
+    Linearizer,
+    RejectionRecord,
+    output_problem,
+)
 from vhfi.dynamics.parameters import TICK_HZ, TICK_S
 from vhfi.dynamics.plant import Plant
 from vhfi.dynamics.robot import N_JOINTS
@@ -55,6 +63,13 @@ class Trajectory:
         return h.hexdigest()
 
 
+class LawsInFlight(NamedTuple):
+    """One linearization's laws on the host link, with the seq the boards see for them."""
+
+    seq: int
+    laws: list[BoardLaw]
+
+
 class InProcessExecutor:
     """Builds every part of a run from one RunConfig and steps them in order."""
 
@@ -70,14 +85,14 @@ class InProcessExecutor:
             raise ConfigError(f"controller rate {self.controller.rate_hz} Hz must divide the {TICK_HZ} Hz tick")
         self.controller_period_ticks = int(round(period))
         self.linearizer = Linearizer(self.fw.joint_index, cfg.mode, cfg.latency_ticks)
+        self.arm_policy = ArmPolicy(self.fw.n_boards)
         self._seq = 0
         self._rejection_logged_tick: int | None = None
         self._rejections_not_logged = 0
         self.x_published = np.zeros(2 * N_JOINTS)
         # Laws on the host link: they reach the boards' pending buffer when
         # due, so a law in flight never overwrites one about to swap in.
-        self.in_flight: collections.deque = collections.deque()
-        self.armed = False
+        self.in_flight: collections.deque[LawsInFlight] = collections.deque()
 
     def assemble_published_state(self) -> int:
         """x from the boards' last publications; returns their common tick."""
@@ -101,11 +116,15 @@ class InProcessExecutor:
         state_tick = self.assemble_published_state()
         tau_k, A = self.controller.evaluate(state_tick * TICK_S, self.x_published)
         try:
+            # What the fleet's controller node refuses to send (there is no wire here), then the linearizer's bound.
+            problem = output_problem(self.x_published, tau_k, A, self.linearizer.n_joints)
+            if problem is not None:
+                raise self.linearizer.reject(state_tick, problem)
             laws = self.linearizer.build(self.x_published, tau_k, A, state_tick)
         except LinearizationRejected as exc:
             self.log_rejection(state_tick, exc)
             return
-        self.in_flight.append((self._seq, laws))
+        self.in_flight.append(LawsInFlight(self._seq, laws))
         self._seq += 1
 
     def log_rejection(self, state_tick: int, exc: LinearizationRejected) -> None:
@@ -121,14 +140,12 @@ class InProcessExecutor:
 
     def deliver_laws(self, last_tick: int) -> None:
         """Hand the boards every law whose apply tick is at or before last_tick."""
-        while self.in_flight and self.in_flight[0][1][0].apply_tick <= last_tick:
+        while self.in_flight and self.in_flight[0].laws[0].apply_tick <= last_tick:
             seq, laws = self.in_flight.popleft()
+            for order in self.arm_policy.orders_for(laws):  # a run ends at a latch: only the first arm comes
+                self.bank.request_arm(order.board_id, at_tick=order.at_tick)
             for law in laws:
-                if not self.armed:
-                    # The linearizer arms each board for the tick its first law applies.
-                    self.bank.request_arm(law.board_id, at_tick=law.apply_tick)
                 self.bank.install_law(law.board_id, law.A_rows, law.b_nm, law.apply_tick, seq, law.state_tick)
-            self.armed = True
 
     def run(self, progress=None) -> Trajectory:
         """Run cfg.duration_s; ``progress(done_ticks, total_ticks)`` is called now and then."""
