@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from vhfi.schema.errors import VhfiError
+from vhfi.schema.errors import ConfigError
 
 from vhfi.boards.ring import ring_delay_ticks
 
@@ -23,6 +23,7 @@ CURRENT_LIMIT_A = 12.0  # source: ODRI uOmodri / Bolt configs
 TORQUE_LIMIT_NM = CURRENT_LIMIT_A * KT_NM_PER_A * GEAR_RATIO  # joint side: 12 A * 0.025 Nm/A * 9 = 2.7 Nm
 
 PUBLISH_EVERY_TICKS = 40  # BoardState at 1 kHz
+PUBLISH_HZ = TICK_HZ / PUBLISH_EVERY_TICKS  # 1 kHz: BoardState, and the 1 kHz trajectory log of every run
 RING_HOP_TICKS = 1  # H: DESIGN.md default, one tick per board-to-board hop
 # estimate: the firmware's velocity low-pass (first order on the encoder difference); the uOmodri's own
 # filter is not published. Swept in the sensitivity experiment.
@@ -47,8 +48,8 @@ SAFE_DAMPING, SAFE_ZERO = "damping", "zero"
 SAFE_MODES = (SAFE_DAMPING, SAFE_ZERO)
 
 
-class FirmwareConfigError(VhfiError, ValueError):
-    """A firmware setting is invalid; the message names it and the valid range."""
+class FirmwareConfigError(ConfigError):
+    """A firmware setting is invalid: `field` and `value` name it; the message also gives the valid range."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,36 +88,43 @@ class FirmwareConfig:
         if self.tick_hz % self.decimation:
             raise FirmwareConfigError(
                 f"decimation D={self.decimation} does not divide the {self.tick_hz} Hz tick; "
-                f"the feedback rate {self.tick_hz}/D must be an integer number of ticks"
+                f"the feedback rate {self.tick_hz}/D must be an integer number of ticks",
+                field="decimation", value=self.decimation, expected=f"a divisor of {self.tick_hz}",
             )
         if self.velocity_filter not in VELOCITY_FILTERS:
             raise FirmwareConfigError(
-                f"velocity_filter {self.velocity_filter!r} unknown; valid: {', '.join(VELOCITY_FILTERS)}"
+                f"velocity_filter {self.velocity_filter!r} unknown; valid: {', '.join(VELOCITY_FILTERS)}",
+                field="velocity_filter", value=self.velocity_filter, expected=f"one of {', '.join(VELOCITY_FILTERS)}",
             )
         if self.safe_mode not in SAFE_MODES:
-            raise FirmwareConfigError(f"safe_mode {self.safe_mode!r} unknown; valid: {', '.join(SAFE_MODES)}")
+            raise FirmwareConfigError(f"safe_mode {self.safe_mode!r} unknown; valid: {', '.join(SAFE_MODES)}",
+                                      field="safe_mode", value=self.safe_mode, expected=f"one of {', '.join(SAFE_MODES)}")  # fmt: skip
         for name in ("velocity_cutoff_hz", "torque_limit_nm", "joint_velocity_limit_rad_s"):
             _positive_float(self, name)
         if not (math.isfinite(self.safe_damping_nms_per_rad) and self.safe_damping_nms_per_rad >= 0):
             raise FirmwareConfigError(
-                f"safe_damping_nms_per_rad must be finite and >= 0, got {self.safe_damping_nms_per_rad!r}"
+                f"safe_damping_nms_per_rad must be finite and >= 0, got {self.safe_damping_nms_per_rad!r}",
+                field="safe_damping_nms_per_rad", value=self.safe_damping_nms_per_rad, expected="finite and >= 0",
             )
         if self.velocity_cutoff_hz >= self.tick_hz / 2:
             raise FirmwareConfigError(
-                f"velocity_cutoff_hz={self.velocity_cutoff_hz} must be below the Nyquist rate {self.tick_hz / 2} Hz"
+                f"velocity_cutoff_hz={self.velocity_cutoff_hz} must be below the Nyquist rate {self.tick_hz / 2} Hz",
+                field="velocity_cutoff_hz", value=self.velocity_cutoff_hz, expected=f"< {self.tick_hz / 2} Hz",
             )
         seen = [j for pair in self.joint_index for j in pair]
         if any(len(pair) != 2 for pair in self.joint_index) or sorted(seen) != list(range(self.n_joints)):
             raise FirmwareConfigError(
                 f"joint_index {self.joint_index} must give each board 2 joints and cover joints "
-                f"0..{self.n_joints - 1} exactly once"
+                f"0..{self.n_joints - 1} exactly once",
+                field="joint_index", value=self.joint_index, expected="2 joints per board covering every joint once",
             )
 
         ring_delay = ring_delay_ticks(self.hop_ticks, self.n_boards)
         if self.peer_stale_ticks <= ring_delay:
             raise FirmwareConfigError(
                 f"peer_stale_ticks={self.peer_stale_ticks} must exceed the ring's own delay "
-                f"hop_ticks * (n_boards - 1) = {ring_delay}, or a healthy ring would latch stale_peer"
+                f"hop_ticks * (n_boards - 1) = {ring_delay}, or a healthy ring would latch stale_peer",
+                field="peer_stale_ticks", value=self.peer_stale_ticks, expected=f"> {ring_delay}",
             )
 
     @property
@@ -153,10 +161,12 @@ class FirmwareConfig:
 def _positive_int(cfg: FirmwareConfig, name: str) -> None:
     value = getattr(cfg, name)
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
-        raise FirmwareConfigError(f"{name} must be a positive integer, got {value!r}")
+        raise FirmwareConfigError(f"{name} must be a positive integer, got {value!r}", field=name, value=value,
+                                  expected="a positive integer")  # fmt: skip
 
 
 def _positive_float(cfg: FirmwareConfig, name: str) -> None:
     value = getattr(cfg, name)
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise FirmwareConfigError(f"{name} must be a finite positive number, got {value!r}")
+        raise FirmwareConfigError(f"{name} must be a finite positive number, got {value!r}", field=name, value=value,
+                                  expected="a finite positive number")  # fmt: skip

@@ -19,10 +19,13 @@ import logging
 import os
 import struct
 
+from vhfi.schema.errors import ConfigError
+
 log = logging.getLogger("vhfi.sched")
 
 PM_QOS_DEVICE = "/dev/cpu_dma_latency"
 ENV = "VHFI_CPU_LATENCY_US"  # "off", or the longest wake-up latency to allow [µs]; default 0
+LATENCY_EXPECTED = "'off' or a whole number of microseconds >= 0"
 
 
 def requested_latency_us() -> int | None:
@@ -33,9 +36,9 @@ def requested_latency_us() -> int | None:
     try:
         value = int(raw)
     except ValueError:
-        raise ValueError(f"{ENV}={raw!r}: expected 'off' or a whole number of microseconds >= 0") from None
+        raise ConfigError(field=ENV, value=raw, expected=LATENCY_EXPECTED) from None
     if value < 0:
-        raise ValueError(f"{ENV}={raw!r}: expected 'off' or a whole number of microseconds >= 0")
+        raise ConfigError(field=ENV, value=raw, expected=LATENCY_EXPECTED)
     return value
 
 

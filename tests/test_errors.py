@@ -16,9 +16,7 @@ from vhfi.schema.errors import ConfigError, DecodeError, RejectedData, UnknownKe
 PACKAGES = ("vhfi.schema", "vhfi.boards", "vhfi.dynamics", "vhfi.nodes")
 
 # Classes another slice of issue 12 reparents; each entry must still be an offender (remove it once fixed).
-PENDING: dict[str, str] = {
-    "vhfi.nodes.monitor.jsonwire.WireRejected": "derive from RejectedData (it is refused wire data)",
-}
+PENDING: dict[str, str] = {}
 
 
 def exception_classes() -> dict[str, type]:

@@ -9,12 +9,13 @@ import time
 
 import numpy as np
 
+from vhfi.boards.config import PUBLISH_HZ
 from vhfi.dynamics.inprocess.executor import InProcessExecutor, Trajectory
 from vhfi.dynamics.metrics import foot_track, percentiles, vibration_rms
 from vhfi.dynamics.reference import CircleReference
 from vhfi.dynamics.run_config import RunConfig
 
-LOG_HZ = 1000.0
+LOG_HZ = PUBLISH_HZ  # the trajectory is logged at each state publication
 
 
 @dataclasses.dataclass(frozen=True)

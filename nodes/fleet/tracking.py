@@ -7,13 +7,14 @@ import pathlib
 
 import numpy as np
 
+from vhfi.boards.config import PUBLISH_HZ
 from vhfi.dynamics.metrics import foot_track, percentiles, vibration_rms
 from vhfi.dynamics.reference import CircleReference
 
 from vhfi.nodes.context import run_config_from_table
 from vhfi.nodes.fleet.spec import thaw
 
-LOG_HZ = 1000.0
+LOG_HZ = PUBLISH_HZ  # the trajectory is logged at each state publication
 
 
 def tracking_summary(run_dir: pathlib.Path, run_table: dict, duration_s: float,

@@ -19,18 +19,17 @@ import msgpack
 
 from vhfi.schema.arrays import decode_array, is_array_field
 from vhfi.schema.codec import KINDS, optional_wire_fields, wire_fields
-from vhfi.schema.errors import REASON_MALFORMED, REASON_NON_FINITE, REASON_UNKNOWN_KIND, REASON_VERSION, DecodeError
+from vhfi.schema.errors import REASON_MALFORMED, REASON_NON_FINITE, REASON_UNKNOWN_KIND, REASON_VERSION, DecodeError, RejectedData
 from vhfi.schema.header import SCHEMA_VERSION, Message
 
 KIND_FIELD = "kind"
 
 
-class WireRejected(ValueError):
+class WireRejected(RejectedData):
     """A payload the monitor cannot record; ``reason`` as the schema's rejection reasons."""
 
     def __init__(self, reason: str, detail: str):
-        super().__init__(detail)
-        self.reason = reason
+        super().__init__(detail, reason=reason)
 
 
 @functools.cache
