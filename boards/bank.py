@@ -1,8 +1,10 @@
 """A bank of boards: the boundary where laws and arm requests enter the firmware.
 
-Bad input is rejected here, counted per board and reason, and never reaches
-the tick. One bank holds all three boards in-process, or one board in a
-fleet process; the tick code is the same.
+Bad input is rejected here (boards/limits.py), counted per board and reason,
+and never reaches the tick; what passes is written by the stager
+(boards/stage.py), the one writer of pending laws and arm requests. One bank
+holds all three boards in-process, or one board in a fleet process; the tick
+code is the same.
 """
 
 from __future__ import annotations
@@ -14,11 +16,11 @@ import logging
 import numpy as np
 
 from vhfi.boards.config import FirmwareConfig, FirmwareConfigError
+from vhfi.boards.limits import law_problem
+from vhfi.boards.stage import PendingView, stage_arm, stage_law
 from vhfi.boards.state import (
     ARM_ARM,
     ARM_DISARM,
-    F_ARM_REQ,
-    F_ARM_TICK,
     F_LAST_TICK,
     F_LAW_ACTIVE,
     F_LAW_SEQ,
@@ -27,9 +29,7 @@ from vhfi.boards.state import (
     F_N_LATCH,
     F_N_SATURATED,
     F_N_SWAPS,
-    F_PEND_APPLY,
     F_PEND_SEQ,
-    F_PEND_STATE_TICK,
     F_PEND_VALID,
     F_PUB_TICK,
     F_REASON,
@@ -39,6 +39,8 @@ from vhfi.boards.state import (
     FirmwareMemory,
 )
 from vhfi.boards.tick import boards_tick
+
+REASON_STALE_SEQ = "stale_seq"  # in-process only: a fleet board's Inbox checks order per sender
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +73,10 @@ class BoardBank:
             self._check_board(b)
         self.local_ids = np.array(ids, dtype=np.int64)
         self.mem = memory if memory is not None else FirmwareMemory.allocate(cfg)
-        self._args = self.mem.as_args()
+        self._pending = PendingView.of(self.mem)  # what the stager writes, cheap to hand to it from Python
+        # The newest seq staged per board; a bank over memory another bank staged into starts from its laws.
+        st = self.mem.status
+        self._newest_seq = np.maximum(st[:, F_LAW_SEQ], np.where(st[:, F_PEND_VALID] == 1, st[:, F_PEND_SEQ], -1))
         # Every board of the ring, local or not: a bad law addressed to a
         # remote board is still counted, never raised.
         self.rejected: dict[int, collections.Counter] = {b: collections.Counter() for b in range(cfg.n_boards)}
@@ -80,53 +85,38 @@ class BoardBank:
     def install_law(self, board_id: int, A_rows, b_nm, apply_tick: int, seq: int, state_tick: int = -1) -> bool:
         """Stage a law in the pending buffer; it swaps in at ``apply_tick``.
 
-        Returns False (and counts the reason) when the law is malformed; the
-        active law is never touched by a rejected one.
+        The in-process boundary: the firmware limits, then order (seq above
+        every law staged for this board before; in the fleet the Inbox checks
+        order instead, per sender). Returns False (and counts the reason) when
+        the law is refused; the active law is never touched by a refused one.
         """
-        if not self.check_law(board_id, A_rows, b_nm, apply_tick, seq):
+        if not self.check_law(board_id, A_rows, b_nm, apply_tick):
             return False
-        st = self.mem.status[board_id]
-        self.mem.pend_A[board_id] = A_rows
-        self.mem.pend_b[board_id] = b_nm
-        st[F_PEND_APPLY] = int(apply_tick)
-        st[F_PEND_SEQ] = int(seq)
-        st[F_PEND_STATE_TICK] = int(state_tick)
-        st[F_PEND_VALID] = 1
+        newest = int(self._newest_seq[board_id])
+        if not isinstance(seq, (int, np.integer)) or seq <= newest:
+            self._reject(board_id, REASON_STALE_SEQ, f"seq {seq!r} is not newer than {newest}")
+            return False
+        self._newest_seq[board_id] = seq
+        A = np.ascontiguousarray(A_rows, dtype=np.float64)  # the stager takes float64, as the buffer holds
+        b = np.ascontiguousarray(b_nm, dtype=np.float64)
+        stage_law(self._pending, board_id, A, b, int(apply_tick), int(seq), int(state_tick))
         return True
 
-    def check_law(self, board_id: int, A_rows, b_nm, apply_tick: int, seq: int) -> bool:
-        """The boundary's checks without staging (for a caller that queues laws itself).
+    def check_law(self, board_id: int, A_rows, b_nm, apply_tick: int) -> bool:
+        """The firmware limits (boards/limits.py), without staging, for a caller that queues laws itself.
 
-        False counts the reason: the law must then never be applied.
+        Reads no firmware memory. False counts the reason: the law must then never be applied.
         """
         self._check_board(board_id)
-        reason = self._law_problem(board_id, A_rows, b_nm, apply_tick, seq)
-        if reason is not None:
-            self.rejected[board_id][reason[0]] += 1
-            log.warning("board %d rejected a law: %s", board_id, reason[1])
+        problem = law_problem(A_rows, b_nm, apply_tick, self.cfg.n_state)
+        if problem is not None:
+            self._reject(board_id, problem.reason, problem.text)
             return False
         return True
 
-    def _law_problem(self, board_id, A_rows, b_nm, apply_tick, seq):
-        S = self.cfg.n_state
-        try:
-            A_rows = np.asarray(A_rows)
-            b_nm = np.asarray(b_nm)
-        except (ValueError, TypeError) as exc:
-            return "shape", f"A_rows/b are not rectangular arrays: {exc}"
-        if A_rows.shape != (2, S) or b_nm.shape != (2,):
-            return "shape", f"expected A_rows (2, {S}) and b (2,), got {A_rows.shape} and {b_nm.shape}"
-        if A_rows.dtype.kind not in "fi" or b_nm.dtype.kind not in "fi":
-            return "dtype", f"expected real arrays, got {A_rows.dtype} and {b_nm.dtype}"
-        if not (np.all(np.isfinite(A_rows)) and np.all(np.isfinite(b_nm))):
-            return "non_finite", "A_rows or b holds NaN or inf"
-        if not isinstance(apply_tick, (int, np.integer)) or apply_tick < 0:
-            return "apply_tick", f"apply_tick must be an integer >= 0, got {apply_tick!r}"
-        st = self.mem.status[board_id]
-        newest = max(st[F_LAW_SEQ], st[F_PEND_SEQ] if st[F_PEND_VALID] else -1)
-        if not isinstance(seq, (int, np.integer)) or seq <= newest:
-            return "stale_seq", f"seq {seq!r} is not newer than {newest}"
-        return None
+    def _reject(self, board_id: int, reason: str, text: str) -> None:
+        self.rejected[board_id][reason] += 1
+        log.warning("board %d rejected a law: %s", board_id, text)
 
     def request_arm(self, board_id: int, at_tick: int = 0) -> None:
         """Arm (or re-arm after SAFE) at the first tick >= at_tick; a fresh law must follow.
@@ -134,23 +124,16 @@ class BoardBank:
         A tick lets both executors arm at the same tick whatever the transport did.
         """
         self._check_board(board_id)
-        self.mem.status[board_id, F_ARM_TICK] = int(at_tick)
-        self.mem.status[board_id, F_ARM_REQ] = ARM_ARM
+        stage_arm(self._pending, board_id, ARM_ARM, int(at_tick))
 
     def request_disarm(self, board_id: int, at_tick: int = 0) -> None:
         self._check_board(board_id)
-        self.mem.status[board_id, F_ARM_TICK] = int(at_tick)
-        self.mem.status[board_id, F_ARM_REQ] = ARM_DISARM
-
+        stage_arm(self._pending, board_id, ARM_DISARM, int(at_tick))
 
     # -- tick ---------------------------------------------------------------
     def tick(self, k: int, enc_rad: np.ndarray, tau_out_nm: np.ndarray) -> None:
         """Slow path: one Python call per tick. Fused executors call boards_tick directly."""
-        boards_tick(self.local_ids, k, enc_rad, tau_out_nm, *self._args)
-
-    @property
-    def tick_args(self) -> tuple:
-        return self._args
+        boards_tick(self.local_ids, k, enc_rad, tau_out_nm, self.mem)
 
     # -- readout ------------------------------------------------------------
     def status(self, board_id: int) -> BoardStatus:

@@ -59,21 +59,22 @@ from vhfi.boards.state import (
     REASON_NONE,
     REASON_STALE_PEER,
     SAFE,
+    RingLink,
 )
 
 
 @numba.njit(cache=True)
-def board_tick(
-    b, k, enc_rad,
-    ip, fp, jidx, st, q_prev, v_est, known_x, known_tick, tau_cmd,
-    law_A, law_b, pend_A, pend_b, pub_x,
-    in_x, in_tick, in_sent, out_x, out_tick, out_sent,
-):  # fmt: skip
+def board_tick(b, k, enc_rad, mem, inl, outl):
     """Advance board ``b`` through tick ``k``; enc_rad holds every joint's encoder angle.
 
-    ``in_*`` is the link from the ring predecessor, ``out_*`` the link to the
-    successor; each has S = H + 2 slots (see FirmwareMemory).
+    ``mem`` is the FirmwareMemory, ``inl`` the RingLink from the ring
+    predecessor, ``outl`` the RingLink to the successor.
     """
+    ip, fp, jidx, st = mem.int_params, mem.float_params, mem.joint_index, mem.status
+    q_prev, v_est, known_x, known_tick = mem.q_prev_rad, mem.v_est_rad_s, mem.known_x, mem.known_tick
+    tau_cmd, law_A, law_b, pend_A, pend_b, pub_x = mem.tau_cmd_nm, mem.law_A, mem.law_b, mem.pend_A, mem.pend_b, mem.pub_x
+    in_x, in_tick, in_sent = inl.x, inl.tick, inl.sent
+    out_x, out_tick, out_sent = outl.x, outl.tick, outl.sent
     n_boards = ip[P_N_BOARDS]
     hop = ip[P_HOP]
     n = known_x.shape[1] // 2
@@ -205,26 +206,21 @@ def board_tick(
 
 
 @numba.njit(cache=True)
-def boards_tick(
-    local, k, enc_rad, tau_out,
-    ip, fp, jidx, st, q_prev, v_est, known_x, known_tick, tau_cmd,
-    law_A, law_b, pend_A, pend_b, link_x, link_tick, link_sent, pub_x,
-):  # fmt: skip
+def boards_tick(local, k, enc_rad, tau_out, mem):
     """Tick every board listed in ``local`` and write their torques into tau_out (per joint).
 
-    All links live in one (B, S, ...) array here; row b is board b's outgoing link.
+    Every link lives in mem.link_* here; row b is board b's outgoing link.
     """
-    n_boards = ip[P_N_BOARDS]
+    n_boards = mem.int_params[P_N_BOARDS]
+    jidx = mem.joint_index
     for i in range(local.shape[0]):
         b = local[i]
         pred = (b - 1 + n_boards) % n_boards
-        board_tick(
-            b, k, enc_rad, ip, fp, jidx, st, q_prev, v_est, known_x, known_tick, tau_cmd,
-            law_A, law_b, pend_A, pend_b, pub_x,
-            link_x[pred], link_tick[pred], link_sent[pred], link_x[b], link_tick[b], link_sent[b],
-        )  # fmt: skip
-        tau_out[jidx[b, 0]] = tau_cmd[b, 0]
-        tau_out[jidx[b, 1]] = tau_cmd[b, 1]
+        inl = RingLink(x=mem.link_x[pred], tick=mem.link_tick[pred], sent=mem.link_sent[pred])
+        outl = RingLink(x=mem.link_x[b], tick=mem.link_tick[b], sent=mem.link_sent[b])
+        board_tick(b, k, enc_rad, mem, inl, outl)
+        tau_out[jidx[b, 0]] = mem.tau_cmd_nm[b, 0]
+        tau_out[jidx[b, 1]] = mem.tau_cmd_nm[b, 1]
 
 
 flush_stale_caches(globals(), (BOARDS_FOLDER,))

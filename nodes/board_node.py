@@ -43,9 +43,19 @@ from vhfi.schema import (
 
 from vhfi.nodes.board_record import AppliedLawRecord, LatencyPairing
 from vhfi.nodes.dataplane.atomics import WAIT_OK, WAIT_STOP, atomic_load, publish
-from vhfi.nodes.dataplane.layout import PLANT_PID, link_fields, link_path, pid_index, plant_fields, plant_path
-from vhfi.nodes.dataplane.loops import RUN_HALTED, board_run
+from vhfi.nodes.dataplane.layout import (
+    PLANT_PID,
+    PlantShm,
+    link_fields,
+    link_path,
+    pid_index,
+    plant_fields,
+    plant_path,
+    ring_link,
+)
+from vhfi.nodes.dataplane.loops import RUN_HALTED, board_run, new_run_state
 from vhfi.nodes.dataplane.mailbox import (
+    ARM_NEXT_TICK,
     HOT_EXITED,
     LAW_WAITS_GIVEN_UP,
     LAWS_SUPERSEDED,
@@ -99,16 +109,11 @@ class BoardNode:
         self.exit_reason = "never started"
         # The status row keeps the latest latch only; the first is what a fault test checks against the watchdog.
         self.first_safe: tuple[int, str] | None = None  # (safe_tick, safe_reason)
-        # The firmware thread's resumable loop state: next tick, next due law, waiting, give-up mark, swaps seen.
-        self.hot = np.array([0, self.cfg.latency_ticks, 1, -2, 0], dtype=np.int64)
-        mem = self.bank.mem
-        self.args = (
-            self.ctr, self.plant["sleepers"], self.plant["enc"], self.plant["tau"], self.fw.hop_ticks,
-            mem.int_params, mem.float_params, mem.joint_index, mem.status, mem.q_prev_rad, mem.v_est_rad_s,
-            mem.known_x, mem.known_tick, mem.tau_cmd_nm, mem.law_A, mem.law_b, mem.pend_A, mem.pend_b, mem.pub_x,
-            self.inl["x"], self.inl["tick"], self.inl["sent"], self.out["x"], self.out["tick"], self.out["sent"],
-            *self.mb.arrays,
-        )  # fmt: skip
+        # The firmware thread's resumable loop state (the first law is due L ticks in).
+        self.run_state = new_run_state(self.cfg.latency_ticks)
+        # What the compiled loop takes beyond the board, the clock and the state; by name, never by position.
+        self.memory = dict(plant=PlantShm.of(self.plant), fw=self.bank.mem, inl=ring_link(self.inl),
+                           outl=ring_link(self.out), mb=self.mb.memory)  # fmt: skip
 
     # -- Zenoh's threads: validate into the mailbox ------------------------------
     def on_law(self, sample) -> None:
@@ -122,8 +127,8 @@ class BoardNode:
                 if not self.realtime:
                     self.mb.post_withheld(msg.apply_tick)  # lockstep: stop waiting for it
                 return
-            if not self.bank.check_law(self.b, msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq):
-                return
+            if not self.bank.check_law(self.b, msg.A_rows, msg.b_nm, msg.apply_tick):
+                return  # the firmware limits; the Inbox checked order
             self.law_transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
             self.applied_laws.note_accepted(msg.seq, msg.sender, msg.A_rows, msg.b_nm)
             while not self.mb.post_law(msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq, msg.state_tick):
@@ -138,7 +143,7 @@ class BoardNode:
             if msg is None:
                 return
             # Lockstep: the command's tick, so both executors arm at the same tick.
-            at_tick = -1 if self.realtime else msg.tick
+            at_tick = ARM_NEXT_TICK if self.realtime else msg.tick
             if not self.mb.post_arm(ARM_ARM if msg.arm else ARM_DISARM, at_tick):
                 self.mailbox_full += 1
 
@@ -147,7 +152,7 @@ class BoardNode:
         period = self.cfg.controller_period_ticks
         try:
             while True:
-                status = board_run(self.b, k_last, self.realtime, period, self.hot, *self.args)
+                status = board_run(self.b, k_last, self.realtime, period, self.run_state, **self.memory)
                 if status == WAIT_OK:
                     self.exit_reason = "finished"
                 elif status == WAIT_STOP:
@@ -168,16 +173,16 @@ class BoardNode:
 
     # -- communication thread ----------------------------------------------------
     def publish_sample(self, pub_state, pub_health, sample) -> None:
-        tick, mode_i, reason_i, law_seq, wall_ns, q, v, tau = sample
-        self.latency.note_sample(tick, wall_ns)
-        mode = MODE_NAMES[mode_i]
+        tick, q, v, tau = sample.tick, sample.q_rad, sample.v_rad_s, sample.tau_nm
+        self.latency.note_sample(tick, sample.wall_ns)
+        mode = MODE_NAMES[sample.mode]
         if mode == "safe" and self.first_safe is None:
             status = self.bank.status(self.b)  # re-arming takes a Health round trip: still this latch
             self.first_safe = (status.safe_tick, status.safe_reason)
         pub_state.put(encode(BoardState(
             sender=f"board{self.b}", seq=self.seq, tick=tick, board_id=self.b,
             joint_index=tuple(int(j) for j in self.fw.joint_index[self.b]), q_rad=q, v_rad_s=v, tau_nm=tau,
-            mode=mode, safe_reason=REASON_NAMES[reason_i] if mode == "safe" else "", law_seq=law_seq,
+            mode=mode, safe_reason=REASON_NAMES[sample.reason] if mode == "safe" else "", law_seq=sample.law_seq,
         )))  # fmt: skip
         self.seq += 1
         if tick % HEALTH_EVERY_TICKS == 0:
@@ -216,8 +221,8 @@ class BoardNode:
 
     def run(self) -> int:
         ctx, cfg, b = self.ctx, self.cfg, self.b
-        probe = self.hot.copy()
-        board_run(b, -1, self.realtime, cfg.controller_period_ticks, probe, *self.args)  # compile before ready
+        probe = self.run_state.copy()
+        board_run(b, -1, self.realtime, cfg.controller_period_ticks, probe, **self.memory)  # compile before ready
         k_last = cfg.last_tick
         with ctx.open_session() as session:
             token = session.liveliness().declare_token(liveliness_key(ctx.robot, "board", b))

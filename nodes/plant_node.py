@@ -15,7 +15,18 @@ from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import Telemetry, encode, liveliness_key, telemetry_key
 
 from vhfi.nodes.dataplane.atomics import WAIT_STOP, WAIT_TIMEOUT
-from vhfi.nodes.dataplane.layout import DONE0, PLANT_PID, PLANT_TICK, STOP, dead_index, pid_index, plant_fields, plant_path
+from vhfi.dynamics.inprocess.fused import PlantHandles
+from vhfi.nodes.dataplane.layout import (
+    DONE0,
+    PLANT_PID,
+    PLANT_TICK,
+    STOP,
+    PlantShm,
+    dead_index,
+    pid_index,
+    plant_fields,
+    plant_path,
+)
 from vhfi.nodes.dataplane.loops import plant_loop
 from vhfi.nodes.dataplane.shm import ShmRegion
 from vhfi.nodes.plant_pacing import Pacer, time_dilation
@@ -49,9 +60,8 @@ def main(ctx: NodeContext) -> int:
     live = np.ones(n_boards, dtype=np.int64)
     ctx.install_signal_handlers(on_stop=lambda: ctr.__setitem__(STOP, 1))
     run = plant_loop()
-    m_addr, d_addr = plant.addresses
-    args = (m_addr, d_addr, plant.qpos, plant.ctrl, plant.encoder_first, plant.encoder_res_rad, plant.quantize, ctr, region["sleepers"], enc, tau)
-    run(0, 0, *args, live)  # compile before declaring ready
+    handles, shm = PlantHandles.of(plant), PlantShm.of(region)
+    run(0, 0, handles, shm, live)  # compile before declaring ready
 
     publish = fw.publish_every_ticks
     n_total = cfg.n_ticks
@@ -77,7 +87,7 @@ def main(ctx: NodeContext) -> int:
         while True:
             k0, n = chunk
             while n > 0:
-                done, status, who = run(k0, n, *args, live)
+                done, status, who = run(k0, n, handles, shm, live)
                 k0, n = k0 + done, n - done
                 if status == WAIT_STOP:
                     stopped = True

@@ -111,14 +111,14 @@ def test_record_keeps_the_newest_laws_and_counts_the_dropped_oldest():
 def test_swap_log_carries_seq_and_tick_and_counts_drops_when_full():
     mb = Mailbox(12)
     timespec = np.zeros(2, dtype=np.int64)
-    log_swap(mb.ctr, mb.swap, 800, 123456789, 840, timespec)
-    log_swap(mb.ctr, mb.swap, 880, 123456790, 920, timespec)
+    log_swap(mb.memory, 800, 123456789, 840, timespec)
+    log_swap(mb.memory, 880, 123456790, 920, timespec)
     swaps = mb.take_swaps()
     assert [(s.state_tick, s.seq, s.tick) for s in swaps] == [(800, 123456789, 840), (880, 123456790, 920)]
     assert all(isinstance(s, Swap) for s in swaps) and swaps[0].wall_ns <= swaps[1].wall_ns
     assert mb.take_swaps() == []
     for n in range(SWAP_SLOTS + 5):  # nobody takes them: the log fills, and the firmware never waits
-        log_swap(mb.ctr, mb.swap, n, n, n, timespec)
+        log_swap(mb.memory, n, n, n, timespec)
     assert mb.ctr[SWAPS_DROPPED] == 5 and mb.ctr[SWAPS_OUT] == 2 + SWAP_SLOTS
     assert [s.seq for s in mb.take_swaps()] == list(range(SWAP_SLOTS))
 

@@ -54,15 +54,16 @@ def test_without_the_guard_numba_serves_the_stale_constant(tmp_path):
 
 def test_the_board_loops_are_cached_and_guarded():
     """The 40 kHz loops load from disk (a warm fleet starts in seconds) and each has a sources stamp."""
-    from vhfi.boards import tick
+    from vhfi.boards import stage, tick
     from vhfi.boards.jit_cache import BOARDS_FOLDER, sources_digest
     from vhfi.nodes.dataplane import atomics, loops, mailbox
 
     dataplane = pathlib.Path(loops.__file__).resolve().parent
-    folders = {tick: (BOARDS_FOLDER,), loops: (BOARDS_FOLDER, dataplane), mailbox: (BOARDS_FOLDER, dataplane),
+    folders = {tick: (BOARDS_FOLDER,), stage: (BOARDS_FOLDER,), loops: (BOARDS_FOLDER, dataplane), mailbox: (BOARDS_FOLDER, dataplane),
                atomics: (dataplane,)}  # fmt: skip
 
-    for module, names in ((tick, ("board_tick", "boards_tick")), (loops, ("board_run",)),
+    for module, names in ((tick, ("board_tick", "boards_tick")), (stage, ("stage_law", "stage_arm", "law_pending")),
+                          (loops, ("board_run",)),
                           (mailbox, ("take_laws", "take_arms", "put_sample", "log_swap", "monotonic_ns")),
                           (atomics, ("publish", "wait_at_least", "sleep_until_at_least"))):  # fmt: skip
         for name in names:
@@ -70,3 +71,56 @@ def test_the_board_loops_are_cached_and_guarded():
             assert dispatcher._cache.__class__.__name__ == "FunctionCache", f"{module.__name__}.{name} is not cached"
             stamp = pathlib.Path(dispatcher._cache.cache_path) / f"{module.__name__}.{name}.sources"
             assert stamp.read_text() == sources_digest(folders[module]), f"{module.__name__}.{name} is not guarded"
+
+
+WARM_START = """
+import json, pathlib, sys
+import numpy as np
+from vhfi.boards.bank import BoardBank
+from vhfi.boards.config import FirmwareConfig
+from vhfi.boards import stage, tick
+from vhfi.nodes.dataplane import loops, mailbox
+from vhfi.nodes.dataplane.layout import PlantShm, link_fields, plant_fields, ring_link
+from vhfi.nodes.dataplane.shm import ShmRegion
+
+folder = pathlib.Path(sys.argv[1])
+bank = BoardBank(FirmwareConfig(joint_index=((0, 3), (1, 2), (4, 5))))
+bank.request_arm(0)
+bank.install_law(0, np.zeros((2, 12)), np.zeros(2), apply_tick=0, seq=0)
+bank.tick(0, np.zeros(6), np.zeros(6))
+mb = mailbox.Mailbox(12)
+mailbox.take_laws(0, 0, False, mb.memory, bank.mem)
+mailbox.take_arms(0, 0, mb.memory, bank.mem)
+timespec = np.zeros(2, dtype=np.int64)
+mailbox.put_sample(mb.memory, True, 0, 0, 0, -1, np.zeros(4), np.zeros(2), timespec, 1)
+mailbox.log_swap(mb.memory, 0, 0, 0, timespec)
+plant = ShmRegion(folder / "plant", plant_fields(6, 3), owner=True)
+links = [ShmRegion(folder / f"link{b}", link_fields(6, 3, 1), owner=True) for b in range(3)]
+loops.board_run(0, -1, False, 20, loops.new_run_state(40), plant=PlantShm.of(plant), fw=bank.mem,
+                inl=ring_link(links[2]), outl=ring_link(links[0]), mb=mb.memory)
+called = {"tick": (tick, ["boards_tick"]), "stage": (stage, ["stage_law", "stage_arm"]),
+          "mailbox": (mailbox, ["take_laws", "take_arms", "put_sample", "log_swap"]), "loops": (loops, ["board_run"])}
+print(json.dumps({f"{m}.{n}": [sum(getattr(mod, n).stats.cache_hits.values()),
+                                sum(getattr(mod, n).stats.cache_misses.values())]
+                  for m, (mod, names) in called.items() for n in names}))
+for r in (plant, *links):
+    r.close()
+"""
+
+
+def test_a_second_process_loads_the_named_tuple_loops_from_the_cache(tmp_path):
+    """The loops take NamedTuples (FirmwareMemory, RingLink, MailboxMemory, PlantShm) and a record: numba must
+    cache them by type, so that the board processes of a fleet start without compiling."""
+    import json
+
+    script = tmp_path / "warm.py"
+    script.write_text(WARM_START)
+
+    def start() -> dict:
+        out = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    start()  # compiles what the cache lacks
+    second = start()
+    assert {name: misses for name, (hits, misses) in second.items() if misses or not hits} == {}, second

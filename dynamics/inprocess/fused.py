@@ -9,6 +9,7 @@ bit; a test holds both to that.
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -18,6 +19,32 @@ from vhfi.boards.tick import boards_tick
 from vhfi.dynamics.plant import Plant, load_mj_step, sense_encoders
 
 
+class PlantHandles(NamedTuple):
+    """What a compiled loop needs of a Plant: raw mjModel*/mjData* for mj_step, and the encoder model."""
+
+    m_addr: int
+    d_addr: int
+    qpos: np.ndarray
+    ctrl: np.ndarray
+    encoder_first: int  # qpos index of the first motor-side joint
+    encoder_res_rad: float
+    quantize: bool
+
+    @classmethod
+    def of(cls, plant: Plant) -> "PlantHandles":
+        m_addr, d_addr = plant.addresses
+        return cls(m_addr=m_addr, d_addr=d_addr, qpos=plant.qpos, ctrl=plant.ctrl, encoder_first=plant.encoder_first,
+                   encoder_res_rad=plant.encoder_res_rad, quantize=plant.quantize)  # fmt: skip
+
+
+class FusedBuffers(NamedTuple):
+    """The fused loop's per-joint vectors, allocated once."""
+
+    enc_rad: np.ndarray  # encoder angles of this tick
+    tau_new_nm: np.ndarray  # torque the boards computed this tick
+    tau_hold_nm: np.ndarray  # torque the plant applies during this tick
+
+
 @functools.cache
 def _compiled_loop():
     mj_step = load_mj_step()
@@ -25,25 +52,18 @@ def _compiled_loop():
         return None
 
     @numba.njit
-    def run(
-        k0, n_ticks, m_addr, d_addr, qpos, ctrl, enc_first, enc_res, quantize,
-        enc, tau_new, tau_hold, local,
-        ip, fp, jidx, st, q_prev, v_est, known_x, known_tick, tau_cmd,
-        law_A, law_b, pend_A, pend_b, link_x, link_tick, link_sent, pub_x,
-    ):  # fmt: skip
+    def run(k0, n_ticks, p, io, local, mem):
+        """Ticks k0..k0+n-1 of PlantHandles p and the boards ``local`` of FirmwareMemory mem."""
+        ctrl, tau_hold = p.ctrl, io.tau_hold_nm
         for k in range(k0, k0 + n_ticks):
-            sense_encoders(qpos, enc_first, enc_res, quantize, enc)
-            boards_tick(
-                local, k, enc, tau_new,
-                ip, fp, jidx, st, q_prev, v_est, known_x, known_tick, tau_cmd,
-                law_A, law_b, pend_A, pend_b, link_x, link_tick, link_sent, pub_x,
-            )  # fmt: skip
+            sense_encoders(p.qpos, p.encoder_first, p.encoder_res_rad, p.quantize, io.enc_rad)
+            boards_tick(local, k, io.enc_rad, io.tau_new_nm, mem)
             # One-tick actuation delay: the step k -> k+1 uses τ from tick k-1.
             for j in range(ctrl.shape[0]):
                 ctrl[j] = tau_hold[j]
-            mj_step(m_addr, d_addr)
+            mj_step(p.m_addr, p.d_addr)
             for j in range(ctrl.shape[0]):
-                tau_hold[j] = tau_new[j]
+                tau_hold[j] = io.tau_new_nm[j]
 
     return run
 
@@ -55,9 +75,9 @@ class FusedLoop:
         self.plant = plant
         self.bank = bank
         n = plant.ctrl.shape[0]
-        self.enc_rad = np.zeros(n)
-        self.tau_new_nm = np.zeros(n)
-        self.tau_hold_nm = np.zeros(n)  # what the plant applies during this tick
+        self.io = FusedBuffers(enc_rad=np.zeros(n), tau_new_nm=np.zeros(n), tau_hold_nm=np.zeros(n))
+        self.enc_rad, self.tau_new_nm, self.tau_hold_nm = self.io.enc_rad, self.io.tau_new_nm, self.io.tau_hold_nm
+        self._handles = PlantHandles.of(plant)
         self._run = _compiled_loop() if use_compiled else None
 
     @property
@@ -69,12 +89,7 @@ class FusedLoop:
         if self._run is None:
             self.step_python(k0, n_ticks)
             return
-        p = self.plant
-        m_addr, d_addr = p.addresses
-        self._run(
-            k0, n_ticks, m_addr, d_addr, p.qpos, p.ctrl, p.encoder_first, p.encoder_res_rad, p.quantize,
-            self.enc_rad, self.tau_new_nm, self.tau_hold_nm, self.bank.local_ids, *self.bank.tick_args,
-        )  # fmt: skip
+        self._run(k0, n_ticks, self._handles, self.io, self.bank.local_ids, self.bank.mem)
 
     def step_python(self, k0: int, n_ticks: int) -> None:
         """The same tick with one Python call per part; the reference for tests."""

@@ -32,9 +32,9 @@ console = Console(stderr=True)
 
 
 @numba.njit
-def _firmware_only(n_ticks, enc, tau, local, *args):
+def _firmware_only(n_ticks, enc, tau, local, mem):
     for k in range(n_ticks):
-        boards_tick(local, k, enc, tau, *args)
+        boards_tick(local, k, enc, tau, mem)
 
 
 def _percentiles_us(samples_s: list[float]) -> dict[str, float]:
@@ -64,9 +64,9 @@ def bench_tick_parts(n_ticks: int) -> dict:
     bank = BoardBank(cfg.firmware_config())
     enc = Q_HOME_RAD.copy()
     tau = np.zeros(N_JOINTS)
-    _firmware_only(10, enc, tau, bank.local_ids, *bank.tick_args)
+    _firmware_only(10, enc, tau, bank.local_ids, bank.mem)
     start = time.perf_counter()
-    _firmware_only(n_ticks, enc, tau, bank.local_ids, *bank.tick_args)
+    _firmware_only(n_ticks, enc, tau, bank.local_ids, bank.mem)
     firmware_us = (time.perf_counter() - start) / n_ticks * 1e6
 
     start = time.perf_counter()

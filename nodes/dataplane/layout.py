@@ -15,8 +15,11 @@ link region b (owned by board b): its outgoing ring link to board b+1
 from __future__ import annotations
 
 import pathlib
+from typing import NamedTuple
 
-from vhfi.boards.state import ring_slots
+import numpy as np
+
+from vhfi.boards.state import RingLink, ring_slots
 
 from vhfi.nodes.dataplane.shm import SHM_ROOT, Field
 
@@ -53,6 +56,24 @@ def link_fields(n_joints: int, n_boards: int, hop_ticks: int) -> list[Field]:
         Field("tick", "<i8", (slots, n_boards)),
         Field("x", "<f8", (slots, 2 * n_joints)),
     ]
+
+
+class PlantShm(NamedTuple):
+    """The plant region's arrays, as the compiled loops on both sides take them."""
+
+    ctr: np.ndarray
+    sleepers: np.ndarray
+    enc: np.ndarray
+    tau: np.ndarray
+
+    @classmethod
+    def of(cls, region) -> "PlantShm":
+        return cls(ctr=region["ctr"], sleepers=region["sleepers"], enc=region["enc"], tau=region["tau"])
+
+
+def ring_link(region) -> RingLink:
+    """A link region's arrays as the firmware's RingLink."""
+    return RingLink(x=region["x"], tick=region["tick"], sent=region["sent"])
 
 
 def plant_path(run_id: str) -> pathlib.Path:

@@ -4,8 +4,8 @@ Order per tick k (the one-tick actuation delay lets both sides run at once):
 
 plant:  sense s(k) -> enc[k%2]; PLANT_TICK = k;
         wait DONE_b >= k-1 for every live board; ctrl = tau[(k-1)%2]; mj_step -> s(k+1)
-board:  wait PLANT_TICK >= k and predecessor DONE >= k-H; take laws and arm commands
-        from the mailbox; board_tick on enc[k%2]; write own columns of tau[k%2]; DONE_b = k
+board:  wait PLANT_TICK >= k and predecessor DONE >= k-H; hand the mailbox's laws and arm
+        commands to the stager; board_tick on enc[k%2]; write own columns of tau[k%2]; DONE_b = k
 
 The same board_tick and mj_step as the in-process fused loop, so lockstep
 trajectories are bit-identical to it. The plant's loop returns (ticks done,
@@ -22,12 +22,22 @@ import numba
 import numpy as np
 
 from vhfi.boards.jit_cache import BOARDS_FOLDER, flush_stale_caches
-from vhfi.boards.state import F_LAW_SEQ, F_LAW_STATE_TICK, F_N_SWAPS, P_PUBLISH
+from vhfi.boards.state import (
+    F_LAW_SEQ,
+    F_LAW_STATE_TICK,
+    F_MODE,
+    F_N_SWAPS,
+    F_PUB_TICK,
+    F_REASON,
+    P_HOP,
+    P_PUBLISH,
+)
 from vhfi.boards.tick import board_tick
+from vhfi.dynamics.inprocess.fused import PlantHandles
 from vhfi.dynamics.plant import load_mj_step, sense_encoders
 
 from vhfi.nodes.dataplane.atomics import WAIT_OK, WAIT_STOP, WAIT_TIMEOUT, load_acquire, publish, wait_at_least
-from vhfi.nodes.dataplane.layout import DONE0, PLANT_TICK, STOP
+from vhfi.nodes.dataplane.layout import DONE0, PLANT_TICK, STOP, PlantShm
 from vhfi.nodes.dataplane.mailbox import HALT, LAW_WAITS_GIVEN_UP, READY_APPLY, log_swap, put_sample, take_arms, take_laws
 
 MAX_SLEEPS = 1000  # about a second of sleeping before reporting a silent peer
@@ -38,12 +48,13 @@ def plant_loop():
     mj_step = load_mj_step()
 
     @numba.njit(nogil=True)
-    def run(k0, n_ticks, m_addr, d_addr, qpos, ctrl, enc_first, enc_res, quantize, ctr, sleepers, enc, tau, live):
-        """Ticks k0..k0+n-1 with the boards whose live[b] is 1."""
+    def run(k0, n_ticks, p, shm, live):
+        """Ticks k0..k0+n-1 of PlantHandles p over the PlantShm shm, with the boards whose live[b] is 1."""
+        ctr, sleepers, enc, tau, ctrl = shm.ctr, shm.sleepers, shm.enc, shm.tau, p.ctrl
         timespec = np.zeros(2, dtype=np.int64)
         for k in range(k0, k0 + n_ticks):
             row = k % 2
-            sense_encoders(qpos, enc_first, enc_res, quantize, enc[row])
+            sense_encoders(p.qpos, p.encoder_first, p.encoder_res_rad, p.quantize, enc[row])
             publish(ctr, sleepers, PLANT_TICK, k)
             if k > 0:
                 for b in range(live.shape[0]):
@@ -57,26 +68,40 @@ def plant_loop():
             else:
                 for j in range(ctrl.shape[0]):
                     ctrl[j] = 0.0
-            mj_step(m_addr, d_addr)
+            mj_step(p.m_addr, p.d_addr)
         return n_ticks, WAIT_OK, -1
 
     return run
 
 
-# The firmware thread's loop state, kept between calls so a call can resume.
-H_K, H_NEXT_DUE, H_WAITING, H_READY_AT_GIVE_UP, H_SWAPS_SEEN = range(5)
+# The firmware thread's loop state, kept between calls so a call can resume (one record, by field name).
+RUN_STATE = np.dtype([
+    ("k", "<i8"),  # the next tick to run
+    ("next_due", "<i8"),  # lockstep: the next tick a law is due at
+    ("waiting", "<i8"),  # 1 while lockstep waits for due laws; 0 once it gave up on a silent sender
+    ("ready_at_give_up", "<i8"),  # READY_APPLY when it gave up: waiting resumes once that moves
+    ("swaps_seen", "<i8"),  # F_N_SWAPS already logged
+])  # fmt: skip
 RUN_HALTED = 3  # besides WAIT_OK (done), WAIT_STOP (plant stopped), WAIT_TIMEOUT (plant silent)
 LAW_WAIT_SLEEPS = 10_000  # lockstep: about 10 s for a due law before running on without it
 
 
+def new_run_state(first_due_tick: int) -> np.ndarray:
+    """A board's loop state before its first tick: the first law is due at first_due_tick (L)."""
+    state = np.zeros(1, dtype=RUN_STATE)
+    state["next_due"] = first_due_tick
+    state["waiting"] = 1
+    state["ready_at_give_up"] = -2  # READY_APPLY starts at -1: never equal before a give-up
+    return state
+
+
 @numba.njit(nogil=True, cache=True)
-def board_run(
-    b, k_last, realtime, period, hot, ctr, sleepers, enc, tau, hop,
-    ip, fp, jidx, st, q_prev, v_est, known_x, known_tick, tau_cmd, law_A, law_b, pend_A, pend_b, pub_x,
-    in_x, in_tick, in_sent, out_x, out_tick, out_sent,
-    mb, mb_sleepers, q_meta, q_A, q_b, arm, sample_i, sample_f, swap,
-):  # fmt: skip
-    """Board b's ticks from hot[H_K] through k_last, on the firmware thread.
+def board_run(b, k_last, realtime, period, state, plant, fw, inl, outl, mb):
+    """Board b's ticks from state[0].k through k_last, on the firmware thread.
+
+    ``state`` is a RUN_STATE record array of one, ``plant`` the PlantShm,
+    ``fw`` the FirmwareMemory, ``inl``/``outl`` the RingLinks from the
+    predecessor and to the successor, ``mb`` the MailboxMemory.
 
     Per tick: wait for the plant's encoders and the predecessor's frame; take
     arm commands and laws from the mailbox; board_tick; write own torque
@@ -84,64 +109,66 @@ def board_run(
     Lockstep: before the tick a law is due at (every controller period, L
     ticks after its state), wait until the mailbox has it and an arm command.
     """
-    n_boards = jidx.shape[0]
+    run = state[0]
+    ctr, sleepers, enc, tau = plant.ctr, plant.sleepers, plant.enc, plant.tau
+    st = fw.status
+    mbc = mb.ctr
+    n_boards = fw.joint_index.shape[0]
     pred = (b - 1 + n_boards) % n_boards
-    j0 = jidx[b, 0]
-    j1 = jidx[b, 1]
-    publish_every = ip[P_PUBLISH]
+    hop = fw.int_params[P_HOP]
+    j0 = fw.joint_index[b, 0]
+    j1 = fw.joint_index[b, 1]
+    publish_every = fw.int_params[P_PUBLISH]
     timespec = np.zeros(2, dtype=np.int64)
-    k = hot[H_K]
+    k = run.k
     while k <= k_last:
-        if load_acquire(mb, HALT) != 0:
-            hot[H_K] = k
+        if load_acquire(mbc, HALT) != 0:
+            run.k = k
             return RUN_HALTED
         status = wait_at_least(ctr, sleepers, PLANT_TICK, k, ctr, STOP, MAX_SLEEPS, timespec)
         if status != WAIT_OK:
-            hot[H_K] = k
+            run.k = k
             return status
         # A dead predecessor must not stall us: its frames go stale instead,
         # which is what the stale-peer watchdog is for.
         if n_boards > 1 and k - hop >= 0 and ctr[DONE0 + n_boards + pred] == 0:
             status = wait_at_least(ctr, sleepers, DONE0 + pred, k - hop, ctr, STOP, MAX_SLEEPS, timespec)
             if status == WAIT_STOP:
-                hot[H_K] = k
+                run.k = k
                 return status
-        if not realtime and k == hot[H_NEXT_DUE]:
-            if hot[H_WAITING]:
-                status = wait_at_least(mb, mb_sleepers, READY_APPLY, k, mb, HALT, LAW_WAIT_SLEEPS, timespec)
+        if not realtime and k == run.next_due:
+            if run.waiting:
+                status = wait_at_least(mbc, mb.sleepers, READY_APPLY, k, mbc, HALT, LAW_WAIT_SLEEPS, timespec)
                 if status == WAIT_STOP:
-                    hot[H_K] = k
+                    run.k = k
                     return RUN_HALTED
                 if status == WAIT_TIMEOUT:
                     # Its sender is gone: run on, and let the law watchdog decide, in
                     # virtual time. Wait again once laws come back.
-                    mb[LAW_WAITS_GIVEN_UP] += 1
-                    hot[H_WAITING] = 0
-                    hot[H_READY_AT_GIVE_UP] = load_acquire(mb, READY_APPLY)
-            elif load_acquire(mb, READY_APPLY) != hot[H_READY_AT_GIVE_UP]:
-                hot[H_WAITING] = 1
-            hot[H_NEXT_DUE] += period
-        take_arms(b, k, mb, arm, st)
-        take_laws(b, k, realtime, mb, q_meta, q_A, q_b, st, pend_A, pend_b)
+                    mbc[LAW_WAITS_GIVEN_UP] += 1
+                    run.waiting = 0
+                    run.ready_at_give_up = load_acquire(mbc, READY_APPLY)
+            elif load_acquire(mbc, READY_APPLY) != run.ready_at_give_up:
+                run.waiting = 1
+            run.next_due += period
+        take_arms(b, k, mb, fw)
+        take_laws(b, k, realtime, mb, fw)
         row = k % 2
-        board_tick(
-            b, k, enc[row], ip, fp, jidx, st, q_prev, v_est, known_x, known_tick, tau_cmd,
-            law_A, law_b, pend_A, pend_b, pub_x, in_x, in_tick, in_sent, out_x, out_tick, out_sent,
-        )  # fmt: skip
-        tau[row, j0] = tau_cmd[b, 0]
-        tau[row, j1] = tau_cmd[b, 1]
+        board_tick(b, k, enc[row], fw, inl, outl)
+        tau[row, j0] = fw.tau_cmd_nm[b, 0]
+        tau[row, j1] = fw.tau_cmd_nm[b, 1]
         publish(ctr, sleepers, DONE0 + b, k)
-        if st[b, F_N_SWAPS] != hot[H_SWAPS_SEEN]:
-            hot[H_SWAPS_SEEN] = st[b, F_N_SWAPS]
-            log_swap(mb, swap, st[b, F_LAW_STATE_TICK], st[b, F_LAW_SEQ], k, timespec)
+        if st[b, F_N_SWAPS] != run.swaps_seen:
+            run.swaps_seen = st[b, F_N_SWAPS]
+            log_swap(mb, st[b, F_LAW_STATE_TICK], st[b, F_LAW_SEQ], k, timespec)
         if k % publish_every == 0:
-            status = put_sample(b, realtime, mb, mb_sleepers, sample_i, sample_f, st, pub_x, tau_cmd, timespec,
-                                LAW_WAIT_SLEEPS)  # fmt: skip
+            status = put_sample(mb, realtime, st[b, F_PUB_TICK], st[b, F_MODE], st[b, F_REASON], st[b, F_LAW_SEQ],
+                                fw.pub_x[b], fw.tau_cmd_nm[b], timespec, LAW_WAIT_SLEEPS)  # fmt: skip
             if status != WAIT_OK:
-                hot[H_K] = k + 1
+                run.k = k + 1
                 return RUN_HALTED
         k += 1
-    hot[H_K] = k
+    run.k = k
     return WAIT_OK
 
 

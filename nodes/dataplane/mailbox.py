@@ -17,6 +17,9 @@ stores after the slot they announce.
     sample_i   int64  (SAMPLE_SLOTS, 5) tick, mode, reason, law_seq, monotonic ns
     sample_f   f8     (SAMPLE_SLOTS, 6) q_rad (2), v_rad_s (2), tau_nm (2)
     swap       int64  (SWAP_SLOTS, 4)  of the law swapped in: state tick, monotonic ns, seq, swap tick
+
+About 300 lines, one concept: both sides of this layout stay in one module, so that each slot's writer and
+reader can be read together.
 """
 
 from __future__ import annotations
@@ -29,18 +32,7 @@ import numba
 import numpy as np
 
 from vhfi.boards.jit_cache import BOARDS_FOLDER, flush_stale_caches
-from vhfi.boards.state import (
-    F_ARM_REQ,
-    F_ARM_TICK,
-    F_LAW_SEQ,
-    F_MODE,
-    F_PEND_APPLY,
-    F_PEND_SEQ,
-    F_PEND_STATE_TICK,
-    F_PEND_VALID,
-    F_PUB_TICK,
-    F_REASON,
-)
+from vhfi.boards.stage import law_pending, stage_arm, stage_law
 
 from vhfi.nodes.dataplane.atomics import (
     WAIT_OK,
@@ -63,6 +55,11 @@ LAW_SLOTS = 16  # laws in flight: more than any latency/period ratio we run
 SAMPLE_SLOTS = 64  # 64 ms of 1 kHz samples
 SWAP_SLOTS = 64
 
+# Columns of law_meta and arm.
+META_APPLY_TICK, META_SEQ, META_STATE_TICK = range(3)
+ARM_REQUEST, ARM_AT_TICK = range(2)
+ARM_NEXT_TICK = -1  # ARM_AT_TICK for "at the next tick the firmware runs" (realtime)
+
 CLOCK_MONOTONIC = 1
 
 
@@ -80,6 +77,33 @@ class Swap(NamedTuple):
     wall_ns: int  # CLOCK_MONOTONIC at the swap
     seq: int  # the law's seq
     tick: int  # the tick the law swapped in at
+
+
+class MailboxMemory(NamedTuple):
+    """A mailbox's arrays, as the compiled firmware side takes them (see the module's docstring)."""
+
+    ctr: np.ndarray
+    sleepers: np.ndarray
+    law_meta: np.ndarray
+    law_A: np.ndarray
+    law_b: np.ndarray
+    arm: np.ndarray
+    sample_i: np.ndarray
+    sample_f: np.ndarray
+    swap: np.ndarray
+
+
+class Sample(NamedTuple):
+    """One 1 kHz sample the firmware thread left for the comm thread."""
+
+    tick: int
+    mode: int  # a board mode code (boards/state.py)
+    reason: int  # a SAFE reason code
+    law_seq: int
+    wall_ns: int  # CLOCK_MONOTONIC when it was taken
+    q_rad: np.ndarray  # (2,)
+    v_rad_s: np.ndarray  # (2,)
+    tau_nm: np.ndarray  # (2,)
 
 
 class Mailbox:
@@ -102,11 +126,9 @@ class Mailbox:
         self._newest_withheld = -1  # of the apply ticks no law comes for
         self._armed_once = False
 
-    @property
-    def arrays(self) -> tuple:
-        """What the compiled firmware loop takes, in its order."""
-        return (self.ctr, self.sleepers, self.law_meta, self.law_A, self.law_b, self.arm,
-                self.sample_i, self.sample_f, self.swap)  # fmt: skip
+        self.memory = MailboxMemory(ctr=self.ctr, sleepers=self.sleepers, law_meta=self.law_meta, law_A=self.law_A,
+                                    law_b=self.law_b, arm=self.arm, sample_i=self.sample_i, sample_f=self.sample_f,
+                                    swap=self.swap)  # fmt: skip
 
     # -- comm thread -------------------------------------------------------
     def post_law(self, A_rows, b_nm, apply_tick: int, seq: int, state_tick: int) -> bool:
@@ -118,7 +140,9 @@ class Mailbox:
             i = n % LAW_SLOTS
             self.law_A[i] = A_rows
             self.law_b[i] = b_nm
-            self.law_meta[i] = (apply_tick, seq, state_tick)
+            self.law_meta[i, META_APPLY_TICK] = apply_tick
+            self.law_meta[i, META_SEQ] = seq
+            self.law_meta[i, META_STATE_TICK] = state_tick
             publish(self.ctr, self.sleepers, LAWS_IN, n + 1)
             self._newest_apply = max(self._newest_apply, int(apply_tick))
             self._announce()
@@ -131,11 +155,13 @@ class Mailbox:
             self._announce()
 
     def post_arm(self, request: int, at_tick: int) -> bool:
+        """Queue ARM_ARM or ARM_DISARM for at_tick (ARM_NEXT_TICK: the next tick); False when full."""
         with self._lock:
             n = int(self.ctr[ARMS_IN])
             if n - atomic_load(self.ctr, ARMS_TAKEN) >= LAW_SLOTS:
                 return False
-            self.arm[n % LAW_SLOTS] = (request, at_tick)
+            self.arm[n % LAW_SLOTS, ARM_REQUEST] = request
+            self.arm[n % LAW_SLOTS, ARM_AT_TICK] = at_tick
             publish(self.ctr, self.sleepers, ARMS_IN, n + 1)
             self._armed_once = True
             self._announce()
@@ -165,8 +191,8 @@ class Mailbox:
                              self._timespec)  # fmt: skip
         return int(atomic_load(self.ctr, SAMPLES_OUT)) - taken
 
-    def take_sample(self) -> tuple | None:
-        """(tick, mode, reason, law_seq, wall_ns, q_rad, v_rad_s, tau_nm) of the oldest untaken sample."""
+    def take_sample(self) -> Sample | None:
+        """The oldest untaken sample, or None."""
         taken = int(self.ctr[SAMPLES_TAKEN])
         if atomic_load(self.ctr, SAMPLES_OUT) <= taken:
             return None
@@ -176,7 +202,7 @@ class Mailbox:
         atomic_store(self.ctr, SAMPLES_TAKEN, taken + 1)
         if self.sleepers[SAMPLES_TAKEN] > 0:  # a lockstep firmware thread waits for room
             publish(self.ctr, self.sleepers, SAMPLES_TAKEN, taken + 1)
-        return tick, mode, reason, law_seq, wall_ns, f[0:2], f[2:4], f[4:6]
+        return Sample(tick, mode, reason, law_seq, wall_ns, f[0:2], f[2:4], f[4:6])
 
     def take_swaps(self) -> list[Swap]:
         """The law swaps since the last call, oldest first."""
@@ -190,82 +216,80 @@ class Mailbox:
 
 
 # -- firmware thread (compiled) --------------------------------------------
+# The mailbox queues and hands over; the stager (boards/stage.py) writes the firmware's memory, which
+# these functions pass through without reading.
 @numba.njit(nogil=True, cache=True)
-def take_arms(b, k, ctr, arm, st):
-    """Arm requests as the bank's request_arm/request_disarm would write them; -1 means this tick."""
-    n_in = load_acquire(ctr, ARMS_IN)
-    n = ctr[ARMS_TAKEN]
+def take_arms(b, k, mb, fw):
+    """Hand every queued arm request of board b to the stager; ARM_NEXT_TICK means this tick k."""
+    n_in = load_acquire(mb.ctr, ARMS_IN)
+    n = mb.ctr[ARMS_TAKEN]
     if n == n_in:
         return  # the usual tick: nothing came, and no fenced store either
     while n < n_in:
         i = n % LAW_SLOTS
-        at = arm[i, 1]
-        st[b, F_ARM_TICK] = k if at < 0 else at
-        st[b, F_ARM_REQ] = arm[i, 0]
+        at = mb.arm[i, ARM_AT_TICK]
+        stage_arm(fw, b, mb.arm[i, ARM_REQUEST], k if at == ARM_NEXT_TICK else at)
         n += 1
-    store_seq_cst(ctr, ARMS_TAKEN, n)
+    store_seq_cst(mb.ctr, ARMS_TAKEN, n)
 
 
 @numba.njit(nogil=True, cache=True)
-def take_laws(b, k, realtime, ctr, law_meta, law_A, law_b, st, pend_A, pend_b):
-    """Move queued laws into the firmware's pending buffer.
+def take_laws(b, k, realtime, mb, fw):
+    """Hand queued laws of board b to the stager.
 
-    Lockstep: the oldest one, once the pending buffer is free; it swaps in at
-    its own apply tick. Realtime: every arrived one, the newest winning, to
-    swap in at this very tick.
+    Lockstep: the oldest one, once no law is pending; it swaps in at its own
+    apply tick. Realtime: every arrived one, the newest winning, to swap in at
+    this very tick; each one it replaces is counted in LAWS_SUPERSEDED.
     """
+    ctr = mb.ctr
     n_in = load_acquire(ctr, LAWS_IN)
     n0 = n = ctr[LAWS_TAKEN]
     while n < n_in:
-        if not realtime and st[b, F_PEND_VALID] == 1:
+        if not realtime and law_pending(fw, b):
             break
-        if realtime and st[b, F_PEND_VALID] == 1:
-            ctr[LAWS_SUPERSEDED] += 1
         i = n % LAW_SLOTS
-        for r in range(2):
-            pend_b[b, r] = law_b[i, r]
-            for s in range(law_A.shape[2]):
-                pend_A[b, r, s] = law_A[i, r, s]
-        st[b, F_PEND_APPLY] = k if realtime else law_meta[i, 0]
-        st[b, F_PEND_SEQ] = law_meta[i, 1]
-        st[b, F_PEND_STATE_TICK] = law_meta[i, 2]
-        st[b, F_PEND_VALID] = 1
+        apply_tick = k if realtime else mb.law_meta[i, META_APPLY_TICK]
+        if stage_law(fw, b, mb.law_A[i], mb.law_b[i], apply_tick, mb.law_meta[i, META_SEQ],
+                     mb.law_meta[i, META_STATE_TICK]):  # fmt: skip
+            ctr[LAWS_SUPERSEDED] += 1
         n += 1
     if n != n0:
         store_seq_cst(ctr, LAWS_TAKEN, n)
 
 
 @numba.njit(nogil=True, cache=True)
-def put_sample(b, realtime, ctr, sleepers, sample_i, sample_f, st, pub_x, tau_cmd, timespec, max_sleeps):
-    """The 1 kHz sample for the comm thread. Lockstep waits for room (every sample
-    must reach the controller); realtime never waits and counts a dropped sample."""
+def put_sample(mb, realtime, tick, mode, reason, law_seq, q_v, tau_nm, timespec, max_sleeps):
+    """Leave the 1 kHz sample (q_v: q0, q1, v0, v1; tau_nm: 2) for the comm thread. Lockstep waits for room
+    (every sample must reach the controller); realtime never waits and counts a dropped sample."""
+    ctr = mb.ctr
     n = ctr[SAMPLES_OUT]
     if n - load_acquire(ctr, SAMPLES_TAKEN) >= SAMPLE_SLOTS:
         if realtime:
             ctr[SAMPLES_DROPPED] += 1
             return WAIT_OK
-        status = sleep_until_at_least(ctr, sleepers, SAMPLES_TAKEN, n - SAMPLE_SLOTS + 1, ctr, HALT, max_sleeps,
+        status = sleep_until_at_least(ctr, mb.sleepers, SAMPLES_TAKEN, n - SAMPLE_SLOTS + 1, ctr, HALT, max_sleeps,
                                       timespec)  # fmt: skip
         if status != WAIT_OK:
             return status
     i = n % SAMPLE_SLOTS
-    sample_i[i, 0] = st[b, F_PUB_TICK]
-    sample_i[i, 1] = st[b, F_MODE]
-    sample_i[i, 2] = st[b, F_REASON]
-    sample_i[i, 3] = st[b, F_LAW_SEQ]
-    sample_i[i, 4] = monotonic_ns(timespec)
+    mb.sample_i[i, 0] = tick
+    mb.sample_i[i, 1] = mode
+    mb.sample_i[i, 2] = reason
+    mb.sample_i[i, 3] = law_seq
+    mb.sample_i[i, 4] = monotonic_ns(timespec)
     for j in range(4):
-        sample_f[i, j] = pub_x[b, j]
-    sample_f[i, 4] = tau_cmd[b, 0]
-    sample_f[i, 5] = tau_cmd[b, 1]
-    publish(ctr, sleepers, SAMPLES_OUT, n + 1)
+        mb.sample_f[i, j] = q_v[j]
+    mb.sample_f[i, 4] = tau_nm[0]
+    mb.sample_f[i, 5] = tau_nm[1]
+    publish(ctr, mb.sleepers, SAMPLES_OUT, n + 1)
     return WAIT_OK
 
 
 @numba.njit(nogil=True, cache=True)
-def log_swap(ctr, swap, state_tick, seq, k, timespec):
+def log_swap(mb, state_tick, seq, k, timespec):
     """Note a law swap (latency figures, record of applied laws); dropped and counted, never waited for,
     when the log is full."""
+    ctr, swap = mb.ctr, mb.swap
     n = ctr[SWAPS_OUT]
     if n - load_acquire(ctr, SWAPS_TAKEN) < SWAP_SLOTS:
         i = n % SWAP_SLOTS
