@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from vhfi.boards.config import FirmwareConfig
+from vhfi.boards.config import SAFE_ZERO, FirmwareConfig
 from vhfi.schema.modes import (
     MODE_ARMED,
     MODE_IDLE,
@@ -131,7 +131,7 @@ class FirmwareMemory(NamedTuple):
         int_params[P_PUBLISH] = cfg.publish_every_ticks
         int_params[P_LAW_TIMEOUT] = cfg.law_timeout_ticks
         int_params[P_PEER_STALE] = cfg.peer_stale_ticks
-        int_params[P_SAFE_ZERO] = 1 if cfg.safe_mode == "zero" else 0
+        int_params[P_SAFE_ZERO] = 1 if cfg.safe_mode == SAFE_ZERO else 0
         float_params = np.zeros(N_FLOAT_PARAMS)
         float_params[P_DT] = cfg.dt_s
         float_params[P_ALPHA] = cfg.velocity_alpha

@@ -38,6 +38,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from vhfi.dynamics.errors import ConfigError, RejectedData
+from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS
 from vhfi.schema.messages import FeedbackLaw
 from vhfi.schema.modes import LAW_INTERP, LAW_WITHHELD, LAW_ZOH, LINEARIZER_MODES, SAFE_LAW_TIMEOUT
 
@@ -140,7 +141,7 @@ class LinearizationRejected(RejectedData):
 class Linearizer:
     """Builds and splits laws; the only component allowed to command boards."""
 
-    def __init__(self, joint_index, mode: str = LAW_INTERP, latency_ticks: int = 40, max_gain: float = 1e6):
+    def __init__(self, joint_index, mode: str = LAW_INTERP, latency_ticks: int = HOST_LINK_LATENCY_TICKS, max_gain: float = 1e6):
         if mode not in MODES:
             raise ConfigError(f"unknown linearizer mode {mode!r}; valid modes: {', '.join(MODES)}")
         if isinstance(latency_ticks, bool) or not isinstance(latency_ticks, (int, np.integer)) or latency_ticks < 1:

@@ -18,13 +18,9 @@ from vhfi.boards.config import (
     KT_NM_PER_A,
     LAW_TIMEOUT_S,
     PEER_STALE_S,
-    RING_HOP_TICKS,  # noqa: F401  (re-exported: the run configuration's default H)
     SAFE_DAMPING,
     SAFE_DAMPING_NMS_PER_RAD,
     SAFE_MODES,
-    TICK_HZ,  # noqa: F401  (re-exported: the plant steps at the firmware's tick)
-    TICK_S,  # noqa: F401  (re-exported: the plant's MuJoCo timestep)
-    VELOCITY_CUTOFF_HZ,  # noqa: F401  (re-exported: the run configuration's default)
 )
 
 from vhfi.dynamics.errors import ConfigError

@@ -17,7 +17,8 @@ import mujoco
 import numpy as np
 
 from vhfi.dynamics.errors import ConfigError, ModelError
-from vhfi.dynamics.parameters import TICK_S, ActuatorParams, FrictionParams, TransmissionParams
+from vhfi.boards.config import TICK_S
+from vhfi.dynamics.parameters import ActuatorParams, FrictionParams, TransmissionParams
 from vhfi.dynamics.robot import JOINT_NAMES, N_JOINTS, RIGHT_FOOT_FRAME, find_bolt_urdf
 
 PROFILES = ("hardware", "nominal")

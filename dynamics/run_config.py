@@ -11,7 +11,8 @@ from vhfi.boards.config import FirmwareConfig
 from vhfi.dynamics.controllers.plugin import is_user_controller, load_controller_class
 from vhfi.dynamics.errors import ConfigError
 from vhfi.dynamics.linearizer import MODES
-from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS, RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ, SafetyParams
+from vhfi.boards.config import RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ
+from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS, SafetyParams
 from vhfi.dynamics.plant_model import PlantProfile
 from vhfi.dynamics.robot import BoardMap, find_bolt_urdf
 from vhfi.dynamics.run_options import board_map_from, kwargs_from_table, option, safety_from, show_board_map, show_safety

@@ -26,6 +26,7 @@ from vhfi.boards.bank import BoardBank
 from vhfi.boards.ring import ring_stale_ticks
 from vhfi.boards.state import ARM_ARM, ARM_DISARM, MODE_NAMES, REASON_NAMES
 from vhfi.dynamics.robot import N_JOINTS
+from vhfi.schema.modes import MODE_SAFE, STATUS_OK, STATUS_SAFE
 from vhfi.schema import (
     LAW_WITHHELD,
     ArmCommand,
@@ -176,13 +177,13 @@ class BoardNode:
         tick, q, v, tau = sample.tick, sample.q_rad, sample.v_rad_s, sample.tau_nm
         self.latency.note_sample(tick, sample.wall_ns)
         mode = MODE_NAMES[sample.mode]
-        if mode == "safe" and self.first_safe is None:
+        if mode == MODE_SAFE and self.first_safe is None:
             status = self.bank.status(self.b)  # re-arming takes a Health round trip: still this latch
             self.first_safe = (status.safe_tick, status.safe_reason)
         pub_state.put(encode(BoardState(
             sender=f"board{self.b}", seq=self.seq, tick=tick, board_id=self.b,
             joint_index=tuple(int(j) for j in self.fw.joint_index[self.b]), q_rad=q, v_rad_s=v, tau_nm=tau,
-            mode=mode, safe_reason=REASON_NAMES[sample.reason] if mode == "safe" else "", law_seq=sample.law_seq,
+            mode=mode, safe_reason=REASON_NAMES[sample.reason] if mode == MODE_SAFE else "", law_seq=sample.law_seq,
         )))  # fmt: skip
         self.seq += 1
         if tick % HEALTH_EVERY_TICKS == 0:
@@ -216,7 +217,7 @@ class BoardNode:
             recent = np.asarray(self.latency.latency_us[-LATENCY_WINDOW:])
             counters["latency_p50_us"], counters["latency_p99_us"] = (int(v) for v in np.percentile(recent, [50, 99]))
         return Health(sender=f"board{self.b}", seq=self.seq, tick=max(status.last_tick, 0), node=f"board{self.b}",
-                      status="safe" if status.mode == "safe" else "ok", counters=counters, mode=status.mode,
+                      status=STATUS_SAFE if status.mode == MODE_SAFE else STATUS_OK, counters=counters, mode=status.mode,
                       safe_reason=status.safe_reason or None)  # fmt: skip
 
     def run(self) -> int:

@@ -14,9 +14,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from vhfi.boards.config import TICK_HZ
+
 APPLIED_LAWS_KEPT = 20_000  # newest entries in a board's result; older ones are dropped and counted
 ACCEPTED_KEPT = 256  # accepted laws waiting for their swap; far more than the mailbox's 16 slots
-SAMPLE_WINDOW_TICKS = 40_000  # 1 s at 40 kHz: a sample older than the newest by more never pairs (laws are ms late)
+SAMPLE_WINDOW_TICKS = TICK_HZ  # 1 s of ticks: a sample older than the newest by more never pairs (laws are ms late)
 
 
 def law_digest(A_rows: np.ndarray, b_nm: np.ndarray) -> str:

@@ -12,7 +12,7 @@ import numpy as np
 
 from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.linearizer import output_problem
-from vhfi.dynamics.parameters import TICK_S
+from vhfi.boards.config import TICK_S
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import BoardState, Inbox, Linearization, encode, linearization_key, liveliness_key, topic_pattern
 from vhfi.schema.checks import MAX_TEXT_CHARS

@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from vhfi.dynamics.parameters import TICK_S
+from vhfi.boards.config import TICK_S
 from vhfi.dynamics.plant import Plant
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import Telemetry, encode, liveliness_key, telemetry_key
@@ -52,7 +52,7 @@ def main(ctx: NodeContext) -> int:
     n_boards = fw.n_boards
     plant = Plant(cfg.profile, cfg.urdf_path)
     region = ShmRegion(plant_path(ctx.run_id), plant_fields(N_JOINTS, n_boards), owner=True)
-    ctr, enc, tau = region["ctr"], region["enc"], region["tau"]
+    ctr, tau = region["ctr"], region["tau"]
     ctr[:] = 0
     ctr[PLANT_TICK] = -1
     ctr[DONE0 : DONE0 + n_boards] = -1

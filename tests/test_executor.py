@@ -7,7 +7,7 @@ import pytest
 
 from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.inprocess.executor import InProcessExecutor
-from vhfi.dynamics.parameters import TICK_HZ
+from vhfi.boards.config import TICK_HZ
 from vhfi.dynamics.run_config import RunConfig
 from vhfi.dynamics.robot import N_JOINTS
 

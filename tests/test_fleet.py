@@ -9,7 +9,7 @@ import pytest
 
 from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.inprocess.executor import InProcessExecutor
-from vhfi.dynamics.parameters import TICK_S
+from vhfi.boards.config import TICK_S
 from vhfi.dynamics.run_config import RunConfig
 from vhfi.nodes.board_record import law_digest
 

@@ -460,7 +460,7 @@ def test_the_view_runs_forward_kinematics_once_per_redraw_not_per_message():
 
 
 def test_the_foot_error_is_the_distance_to_the_reference_at_the_state_tick():
-    from vhfi.dynamics.parameters import TICK_S
+    from vhfi.boards.config import TICK_S
     from vhfi.nodes.monitor.view import FleetView, FootTracker
 
     view = FleetView(foot_tracker=FootTracker({"radius_m": 0.04, "frequency_hz": 1.0}))

@@ -30,7 +30,7 @@ from vhfi.dynamics.linearizer import (
     RejectionRecord,
     output_problem,
 )
-from vhfi.dynamics.parameters import TICK_HZ, TICK_S
+from vhfi.boards.config import TICK_HZ, TICK_S
 from vhfi.dynamics.plant import Plant
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.dynamics.run_config import RunConfig

@@ -23,7 +23,7 @@ from vhfi.boards.tick import boards_tick
 from vhfi.dynamics.controllers.base import finite_difference_jacobian
 from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.inprocess.executor import InProcessExecutor
-from vhfi.dynamics.parameters import TICK_HZ
+from vhfi.boards.config import TICK_HZ
 from vhfi.dynamics.plant import Plant
 from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
 from vhfi.dynamics.run_config import RunConfig

@@ -9,7 +9,7 @@ from typing import NamedTuple
 import numpy as np
 from mcap.exceptions import McapError
 
-from vhfi.dynamics.parameters import TICK_S
+from vhfi.boards.config import TICK_S
 from vhfi.dynamics.robot import N_JOINTS
 from vhfi.nodes.cli.run_plots import MODE_CODES, RunLog, write_run_figures
 from vhfi.schema.errors import VhfiError

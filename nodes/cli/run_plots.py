@@ -15,11 +15,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
+from vhfi.boards.state import MODE_NAMES  # noqa: E402
 from vhfi.dynamics.metrics import foot_track  # noqa: E402
 from vhfi.dynamics.reference import CircleReference  # noqa: E402
 from vhfi.dynamics.robot import JOINT_NAMES  # noqa: E402
 
-MODE_CODES = {"idle": 0, "armed": 1, "safe": 2}  # as in boards.state
+MODE_CODES = {name: code for code, name in enumerate(MODE_NAMES)}  # the firmware's codes (boards.state)
 
 
 @dataclasses.dataclass(frozen=True)

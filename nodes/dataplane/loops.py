@@ -33,11 +33,10 @@ from vhfi.boards.state import (
     P_PUBLISH,
 )
 from vhfi.boards.tick import board_tick
-from vhfi.dynamics.inprocess.fused import PlantHandles
 from vhfi.dynamics.plant import load_mj_step, sense_encoders
 
 from vhfi.nodes.dataplane.atomics import WAIT_OK, WAIT_STOP, WAIT_TIMEOUT, load_acquire, publish, wait_at_least
-from vhfi.nodes.dataplane.layout import DONE0, PLANT_TICK, STOP, PlantShm
+from vhfi.nodes.dataplane.layout import DONE0, PLANT_TICK, STOP
 from vhfi.nodes.dataplane.mailbox import HALT, LAW_WAITS_GIVEN_UP, READY_APPLY, log_swap, put_sample, take_arms, take_laws
 
 MAX_SLEEPS = 1000  # about a second of sleeping before reporting a silent peer

@@ -13,7 +13,7 @@ import functools
 
 import numpy as np
 
-from vhfi.dynamics.parameters import TICK_S
+from vhfi.boards.config import TICK_S
 from vhfi.dynamics.robot import N_JOINTS, RIGHT_FOOT_FRAME
 from vhfi.schema.errors import KeyExprError
 from vhfi.schema.keys import COMMAND_TOPICS, parse_key

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from vhfi.dynamics.controllers.factory import make_controller
-from vhfi.dynamics.parameters import TICK_HZ
+from vhfi.boards.config import TICK_HZ
 
 HUGE_GAIN = 2.5e6  # [Nm/rad] above the linearizer's 1e6 bound, as ID reached under zoh at Kp 2000
 
