@@ -67,7 +67,7 @@ from vhfi.nodes.dataplane.mailbox import (
 from vhfi.nodes.dataplane.shm import ShmRegion
 from vhfi.nodes.plant_node import pid_alive
 from vhfi.nodes.transport.qos import HOUSEKEEPING, state_qos
-from vhfi.nodes.context import NodeContext, first_seq
+from vhfi.nodes.context import LINEARIZER_SENDER, NodeContext, first_seq
 from vhfi.nodes.sched import release_thread_pin, set_thread_command_path
 
 log = logging.getLogger("vhfi.board")
@@ -97,8 +97,11 @@ class BoardNode:
         self.ctr = self.plant["ctr"]
         self.ctr[pid_index(B, self.b)] = os.getpid()
         self.mb = Mailbox(self.fw.n_state)
-        self.inbox_law = Inbox(FeedbackLaw, board_id=self.b, n_joints=N_JOINTS, name=f"board{self.b}/law")
-        self.inbox_arm = Inbox(ArmCommand, board_id=self.b, name=f"board{self.b}/arm")
+        # Commands from the linearizer only: order is then one sender's seq, and a law posing under another
+        # name is counted (unexpected_sender), never staged.
+        self.inbox_law = Inbox(FeedbackLaw, board_id=self.b, n_joints=N_JOINTS, name=f"board{self.b}/law",
+                               senders={LINEARIZER_SENDER})  # fmt: skip
+        self.inbox_arm = Inbox(ArmCommand, board_id=self.b, name=f"board{self.b}/arm", senders={LINEARIZER_SENDER})
         self._law_lock = threading.Lock()
         self._arm_lock = threading.Lock()
         self.mailbox_full = 0

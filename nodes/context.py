@@ -23,6 +23,9 @@ from vhfi.nodes.transport.config import make_config
 
 log = logging.getLogger("vhfi.node")
 
+# The sender name of the fleet's linearizer: the only node a board takes laws and arm commands from.
+LINEARIZER_SENDER = "linearizer"
+
 
 def first_seq() -> int:
     """Where a publisher's seq starts: wall-clock µs, so a restarted node is never 'stale'."""

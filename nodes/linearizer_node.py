@@ -26,11 +26,11 @@ from vhfi.schema import (
 )
 
 from vhfi.nodes.transport.qos import COMMAND
-from vhfi.nodes.context import NodeContext, first_seq
+from vhfi.nodes.context import LINEARIZER_SENDER, NodeContext, first_seq
 from vhfi.nodes.sched import set_thread_command_path
 
 log = logging.getLogger("vhfi.linearizer")
-SENDER = "linearizer"
+SENDER = LINEARIZER_SENDER
 
 
 class LinearizerLoop:

@@ -19,7 +19,7 @@ from vhfi.schema.errors import (
     VhfiError,
 )
 from vhfi.schema.header import HEADER_FIELDS, SCHEMA_VERSION, SEQ_LIMIT, Message
-from vhfi.schema.inbox import INBOX_REASONS, REASON_STALE_SEQ, REASON_WRONG_BOARD, Inbox
+from vhfi.schema.inbox import INBOX_REASONS, REASON_STALE_SEQ, REASON_UNEXPECTED_SENDER, REASON_WRONG_BOARD, Inbox
 from vhfi.schema.keys import (
     COMMAND_TOPICS,
     KeyParts,
@@ -112,6 +112,7 @@ __all__ = [
     "REASON_UNKNOWN_KIND",
     "REASON_VERSION",
     "REASON_WRONG_BOARD",
+    "REASON_UNEXPECTED_SENDER",
     "REASON_WRONG_KIND",
     "SAFE_DISARMED",
     "SAFE_LAW_TIMEOUT",

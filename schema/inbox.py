@@ -1,11 +1,11 @@
-"""Receiver-side gate: strict decode, per-sender seq order, board filter; every rejection counted and logged."""
+"""Receiver-side gate: strict decode, board filter, expected senders, per-sender seq order; every rejection counted."""
 
 from __future__ import annotations
 
 import logging
 import time
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from typing import Generic, TypeVar
 
 from vhfi.schema.codec import decode
@@ -15,7 +15,8 @@ from vhfi.schema.messages import MESSAGE_TYPES, validate_n_joints
 
 REASON_STALE_SEQ = "stale_seq"  # seq not strictly above the last accepted seq of that sender
 REASON_WRONG_BOARD = "wrong_board"  # addressed to another board
-INBOX_REASONS: tuple[str, ...] = (*DECODE_REASONS, REASON_STALE_SEQ, REASON_WRONG_BOARD)
+REASON_UNEXPECTED_SENDER = "unexpected_sender"  # a sender this receiver takes no commands from
+INBOX_REASONS: tuple[str, ...] = (*DECODE_REASONS, REASON_STALE_SEQ, REASON_WRONG_BOARD, REASON_UNEXPECTED_SENDER)
 
 M = TypeVar("M", bound=Message)
 
@@ -26,8 +27,9 @@ class Inbox(Generic[M]):
     """Accepts raw payloads of one message kind and returns only those that are safe to apply.
 
     A payload is rejected when it fails strict decoding, is addressed to
-    another board (if board_id is set), or does not carry a seq strictly
-    above the last accepted seq of its sender. accept() never raises on bad
+    another board (if board_id is set), comes from a sender outside
+    `senders` (if set), or does not carry a seq strictly above the last
+    accepted seq of its sender. accept() never raises on bad
     input: it counts the rejection by reason, logs it (at most once per
     reason per log_interval_s) and returns None.
 
@@ -46,6 +48,7 @@ class Inbox(Generic[M]):
         logger: logging.Logger | None = None,
         log_interval_s: float = 1.0,
         max_senders: int = 1024,
+        senders: Collection[str] | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if expected_kind not in MESSAGE_TYPES:
@@ -61,7 +64,10 @@ class Inbox(Generic[M]):
             validate_n_joints(n_joints)
         if max_senders < 1:
             raise ConfigError(field="max_senders", value=max_senders, expected="an int >= 1")
+        if senders is not None and (isinstance(senders, str) or not all(isinstance(s, str) for s in senders)):
+            raise ConfigError(field="senders", value=senders, expected="a collection of sender names, or None")
         self.expected_kind = expected_kind
+        self.senders = frozenset(senders) if senders is not None else None
         self.board_id = board_id
         self.n_joints = n_joints
         self.name = name or (expected_kind.KIND if board_id is None else f"{expected_kind.KIND}@board{board_id}")
@@ -109,6 +115,11 @@ class Inbox(Generic[M]):
                 REASON_WRONG_BOARD,
                 f"{msg.KIND}: field 'board_id': got {getattr(msg, 'board_id')}, expected {self.board_id} "
                 f"(from {msg.sender!r} seq {msg.seq})",
+            )
+        if self.senders is not None and msg.sender not in self.senders:
+            return self._reject(
+                REASON_UNEXPECTED_SENDER,
+                f"{msg.KIND}: field 'sender': got {msg.sender!r}, expected one of {sorted(self.senders)} (seq {msg.seq})",
             )
         last = self._last_seq.get(msg.sender)
         if last is not None and msg.seq <= last:

@@ -127,6 +127,29 @@ def test_lockstep_rl_fleet_equals_in_process_bit_for_bit(tmp_path):
     assert summary["trajectory_sha256"] == InProcessExecutor(cfg).run().sha256()
 
 
+def test_a_fleet_file_board_map_reaches_every_node_and_the_lockstep_fleet_equals_in_process(fleet, tmp_path):
+    # Board 0 drives the left hip pair, board 1 the left knee and right hip abduction, board 2 the right
+    # leg's flexion pair: the rows each board gets, and the ring's traffic, differ from the default map.
+    board_map = "FL_HAA,FL_HFE;FL_KFE,FR_HAA;FR_HFE,FR_KFE"
+    fleet_file = write_fleet(tmp_path, duration=0.3, name="board-map")
+    text = fleet_file.read_text()
+    fleet_file.write_text(text.replace('mode = "interp"\n', f'mode = "interp"\nboard_map = "{board_map}"\n', 1))
+    assert "board_map" in fleet_file.read_text()
+    run = FleetRun(fleet_file, tmp_path / "run-board-map")
+    try:
+        summary = run.wait()
+        assert run.leftovers == [], run.leftovers
+    finally:
+        run.close()
+    assert summary["completed"], summary["events"]
+    cfg = RunConfig.from_table({"kp": 1000.0, "mode": "interp", "board_map": board_map}, 0.3)
+    assert cfg.firmware_config().joint_index != RunConfig().firmware_config().joint_index
+    traj = InProcessExecutor(cfg).run()
+    assert summary["trajectory_sha256"] == traj.sha256()
+    # And the map matters: the default map's run differs (the boards' rows and ring hops change the bits).
+    assert traj.sha256() != InProcessExecutor(cfg.replace(board_map=RunConfig().board_map)).run().sha256()
+
+
 ARMED_BY_TICK = 8000  # 0.2 s of simulated time: armed at tick 40, tracking for 195 ms
 
 
@@ -260,9 +283,9 @@ def _tamper(payload: bytes, **changes) -> bytes:
 
 
 # The intruder's signature: sender "intruder", this seq (far above the real ones, which are wall-clock µs, so
-# the firmware's own seq check would let such a law through), A = 0 and b = 2 Nm.
+# an order check across senders would let such a law through), A = 0 and b = 2 Nm.
 INTRUDER_SEQ = 10**17
-REASONS = ("malformed", "wrong_board", "shape", "non_finite", "version", "stale_seq")
+REASONS = ("malformed", "wrong_board", "shape", "non_finite", "version", "stale_seq", "unexpected_sender")
 
 
 def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
@@ -289,6 +312,7 @@ def test_bad_input_on_a_board_key_is_rejected_counted_and_never_applied(fleet):
         "non_finite": _tamper(good, b_nm={"shape": [2], "dtype": "<f8", "data": np.array([np.nan, 1.0]).tobytes()}),
         "version": _tamper(good, version=99),
         "stale_seq": law(sender="linearizer", seq=1),
+        "unexpected_sender": good,  # a valid law for this board, from a sender that is not the linearizer
     }
     health: list[Health] = []
     counted_health: list[Health] = []  # Health sent after the board had rejected every kind, the disarm too

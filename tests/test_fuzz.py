@@ -40,6 +40,7 @@ from vhfi.schema import (
     encode,
 )
 from vhfi.schema.golden import canonical_examples
+from vhfi.nodes.context import LINEARIZER_SENDER
 
 FUZZ = settings(derandomize=True, database=None, deadline=None, max_examples=200,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])  # fmt: skip
@@ -279,8 +280,8 @@ def test_a_valid_message_not_for_this_key_is_counted_and_dropped(board, topic, k
 def test_a_valid_law_and_arm_command_do_reach_the_mailbox(board):
     """The positive control: the checks above can fail, because valid commands do get queued."""
     law, arm = (_to_board(canonical_examples()[k]) for k in ("feedback_law", "arm_command"))
-    law = dataclasses.replace(law, sender="positive.control", seq=1)
-    arm = dataclasses.replace(arm, sender="positive.control", seq=1)
+    law = dataclasses.replace(law, sender=LINEARIZER_SENDER, seq=1)  # a board takes commands from it only
+    arm = dataclasses.replace(arm, sender=LINEARIZER_SENDER, seq=1)
     assert isinstance(law, FeedbackLaw) and isinstance(arm, ArmCommand)
     before = _snapshot(board)
     board.on_law(_sample(encode(law)))

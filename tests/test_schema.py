@@ -28,6 +28,7 @@ from vhfi.schema import (
     decode,
     encode,
 )
+from vhfi.schema.errors import ConfigError
 from vhfi.schema.golden import GOLDEN_DIR, WALL_NS, canonical_examples, check_golden, golden_path
 
 EXAMPLES = canonical_examples()
@@ -433,6 +434,18 @@ def test_inbox_counts_each_reason() -> None:
     assert {k: v for k, v in inbox.rejected.items() if v} == expected
     assert set(inbox.rejected) == set(s.INBOX_REASONS)
     assert inbox.accepted == 1 and inbox.rejected_total == sum(expected.values())
+
+
+def test_inbox_with_expected_senders_counts_any_other_and_keeps_its_order() -> None:
+    inbox = Inbox(ArmCommand, board_id=0, senders={"linearizer"})
+    assert inbox.accept(_arm_bytes(10**17, sender="intruder")) is None  # a valid command, from someone else
+    assert inbox.rejected[s.REASON_UNEXPECTED_SENDER] == 1 and inbox.last_seq("intruder") is None
+    assert inbox.accept(_arm_bytes(3)) is not None  # the linearizer's own order is untouched by it
+    assert inbox.accept(_arm_bytes(10**17, board_id=1, sender="intruder")) is None
+    assert inbox.rejected[s.REASON_WRONG_BOARD] == 1  # the addressee is checked first: one reason per payload
+    assert inbox.accepted == 1 and inbox.rejected_total == 2
+    with pytest.raises(ConfigError, match="senders"):
+        Inbox(ArmCommand, senders="linearizer")  # a string is a collection of letters, not of names
 
 
 def test_inbox_wrong_board_does_not_advance_seq() -> None:
