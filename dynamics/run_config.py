@@ -56,7 +56,8 @@ class RunConfig:
     radius_m: float = option(0.04, "circle radius", unit="m", flag="--radius")
     frequency_hz: float = option(1.0, "circle frequency", unit="Hz", flag="--frequency")
     plane: str = option("xz", "circle plane: xz, yz or xy")
-    # Metrics ignore the start-up transient. None: DEFAULT_SETTLE_S(duration_s), resolved in __post_init__.
+    # Metrics ignore the start-up transient. None: default_settle_s(duration_s), read through settle_window_s,
+    # so that replace(duration_s=...) keeps the rule rather than a value resolved for the old duration.
     settle_s: float | None = option(None, "seconds ignored by the metrics", unit="s", flag="--settle",
                                     cli_type=float, default_text="min(0.5, duration / 4)")  # fmt: skip
     urdf_path: str | None = option(None, "Bolt URDF", flag="--urdf", default_text="example-robot-data's bolt.urdf")
@@ -85,9 +86,9 @@ class RunConfig:
         if not (isinstance(self.duration_s, (int, float)) and math.isfinite(self.duration_s) and self.duration_s > 0):
             raise self._bad("duration_s", "a finite number > 0 [s]",
                             f"duration_s must be a finite number > 0, got {self.duration_s!r}")  # fmt: skip
-        if self.settle_s is None:
-            object.__setattr__(self, "settle_s", default_settle_s(self.duration_s))
-        if not (isinstance(self.settle_s, (int, float)) and 0 <= self.settle_s < self.duration_s):
+        if self.settle_s is not None and not (
+            isinstance(self.settle_s, (int, float)) and 0 <= self.settle_s < self.duration_s
+        ):
             raise self._bad("settle_s", f"a number in [0, duration_s={self.duration_s}) [s]",
                             f"settle_s must be in [0, duration_s={self.duration_s}), got {self.settle_s!r}")  # fmt: skip
         if isinstance(self.latency_ticks, bool) or not isinstance(self.latency_ticks, int) or self.latency_ticks < 1:
@@ -140,6 +141,11 @@ class RunConfig:
             safe_damping_nms_per_rad=s.safe_damping_nms_per_rad,
             joint_velocity_limit_rad_s=s.joint_velocity_limit_rad_s,
         )
+
+    @property
+    def settle_window_s(self) -> float:
+        """Seconds the metrics ignore: settle_s when given, else default_settle_s(duration_s)."""
+        return default_settle_s(self.duration_s) if self.settle_s is None else float(self.settle_s)
 
     def replace(self, **changes) -> "RunConfig":
         return dataclasses.replace(self, **changes)

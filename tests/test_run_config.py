@@ -13,7 +13,7 @@ from vhfi.dynamics.errors import ConfigError, UnknownKeysError
 from vhfi.dynamics.robot import find_bolt_urdf
 from vhfi.dynamics.run_config import RunConfig, default_settle_s
 from vhfi.dynamics.run_options import run_options
-from vhfi.nodes.cli.main import build_parser
+from vhfi.nodes.cli.main import ID_FIXED, build_parser
 from vhfi.nodes.cli.run_flags import SWEEP_DEFAULTS, add_run_flags, run_config_from_args
 from vhfi.nodes.context import run_config_from_table
 from vhfi.nodes.fleet.spec import load_fleet, thaw
@@ -60,9 +60,15 @@ def experiment_parser(command: str) -> argparse.ArgumentParser:
 
 def test_every_field_is_declared_as_an_option_with_a_flag_and_a_run_key():
     assert [o.name for o in OPTIONS] == [f.name for f in dataclasses.fields(RunConfig)]
-    flags = {a.dest: a.option_strings for a in experiment_parser("id")._actions}
-    for opt in OPTIONS:
-        assert flags.get(opt.name) == [opt.flag], f"`vhfi experiment id` has no flag {opt.flag} for {opt.name}"
+    # Each command has a flag for every field but those it fixes; the command itself names the controller.
+    fixed = {"id": set(ID_FIXED), "sensitivity": set(ID_FIXED), "rl": {"controller"}}
+    for command, fixed_here in fixed.items():
+        flags = {a.dest: a.option_strings for a in experiment_parser(command)._actions}
+        for opt in OPTIONS:
+            if opt.name in fixed_here:
+                assert opt.name not in flags, f"`vhfi experiment {command}` fixes {opt.name}, yet has {flags[opt.name]}"
+            else:
+                assert flags.get(opt.name) == [opt.flag], f"`vhfi experiment {command}` has no flag {opt.flag} for {opt.name}"
     assert {o.name for o in OPTIONS if not o.spec.run_key} == NOT_RUN_KEYS
     # Every field a [run] key may set has a sample, so a new field cannot slip past the next test.
     assert set(SAMPLE_TABLE) == {o.name for o in OPTIONS} - NOT_RUN_KEYS
@@ -109,12 +115,15 @@ def test_settle_default_is_one_rule_for_the_library_the_cli_and_the_fleet_file()
     for duration_s in (0.3, 1.0, 2.0, 5.0):
         want = min(0.5, duration_s / 4)
         assert default_settle_s(duration_s) == want
-        assert RunConfig(duration_s=duration_s).settle_s == want
-        assert run_config_from_table({}, duration_s).settle_s == want
+        assert RunConfig(duration_s=duration_s).settle_window_s == want
+        assert run_config_from_table({}, duration_s).settle_window_s == want
         parser = argparse.ArgumentParser()
         add_run_flags(parser)
-        assert run_config_from_args(parser.parse_args(["--duration", str(duration_s)])).settle_s == want
-    assert RunConfig(duration_s=1.0, settle_s=0.1).settle_s == 0.1
+        assert run_config_from_args(parser.parse_args(["--duration", str(duration_s)])).settle_window_s == want
+        # The rule follows the duration through replace(), not a value resolved for the old one.
+        assert RunConfig(duration_s=5.0).replace(duration_s=duration_s).settle_window_s == want
+    assert RunConfig(duration_s=1.0, settle_s=0.1).settle_window_s == 0.1
+    assert RunConfig(duration_s=1.0, settle_s=0.1).replace(duration_s=2.0).settle_window_s == 0.1  # given: kept
 
 
 def test_an_unknown_run_key_names_every_valid_key():

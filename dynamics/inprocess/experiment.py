@@ -33,7 +33,7 @@ class RunResult:
 def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float) -> RunResult:
     reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane)
     track = foot_track(traj.t_s, traj.q_rad, traj.v_rad_s, reference)
-    window = traj.t_s >= cfg.settle_s
+    window = traj.t_s >= cfg.settle_window_s
     if traj.aborted and not window.any():
         # Aborted before settling: judge what ran rather than report nothing.
         window = np.ones_like(window)

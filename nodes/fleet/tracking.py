@@ -32,7 +32,7 @@ def tracking_summary(run_dir: pathlib.Path, run_table: dict, duration_s: float,
     t_s = np.arange(1, len(q_rad) + 1) / LOG_HZ
     track = foot_track(t_s, q_rad, v_rad_s, CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz,
                                                                                cfg.plane))  # fmt: skip
-    window = t_s >= cfg.settle_s
+    window = t_s >= cfg.settle_window_s
     if until_s is not None:
         window &= t_s < until_s
     if not window.any():
