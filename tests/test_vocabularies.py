@@ -102,8 +102,9 @@ def _result_ties() -> list[str]:
     n_state, bad = cfg.n_state, []
     for mode_code in range(len(state.MODE_NAMES)):
         for reason_code in range(len(state.REASON_NAMES)):
-            if (mode_code == state.SAFE) != (reason_code != state.REASON_NONE):
-                continue  # the firmware latches a reason exactly with SAFE
+            disarmed = (mode_code, reason_code) == (state.IDLE, state.REASON_DISARMED)  # after ArmCommand(arm=False)
+            if (mode_code == state.SAFE) != (reason_code != state.REASON_NONE) and not disarmed:
+                continue  # otherwise the firmware holds a reason exactly with SAFE (boards/tick.py)
             bank.mem.status[0, state.F_MODE], bank.mem.status[0, state.F_REASON] = mode_code, reason_code
             status = bank.status(0)
             if status.mode not in modes.BOARD_MODES or status.safe_reason not in modes.SAFE_REASONS:
@@ -111,16 +112,18 @@ def _result_ties() -> list[str]:
                            f"{reason_code}) is not in schema's BOARD_MODES x SAFE_REASONS")  # fmt: skip
                 continue
             header = dict(sender="board0", seq=1 + mode_code * 10 + reason_code, tick=40)
+            # BoardState carries a reason only with SAFE (the board node's rule); Health and results carry it as held.
+            state_reason = status.safe_reason if status.mode == modes.MODE_SAFE else modes.SAFE_NONE
             try:
                 board_state = BoardState(**header, board_id=0, joint_index=(0, 3), q_rad=np.zeros(2),
                                          v_rad_s=np.zeros(2), tau_nm=np.zeros(2), mode=status.mode,
-                                         safe_reason=status.safe_reason, law_seq=-1)  # fmt: skip
+                                         safe_reason=state_reason, law_seq=-1)  # fmt: skip
                 health = Health(**header, node="board0", status=modes.STATUS_OK, counters={}, mode=status.mode,
                                 safe_reason=status.safe_reason or None)  # fmt: skip
             except DecodeError as exc:
                 bad.append(f"board result of codes ({mode_code}, {reason_code}) is no valid message: {exc}")
                 continue
-            bad += _carried(BoardState, encode(board_state), mode=status.mode, safe_reason=status.safe_reason)
+            bad += _carried(BoardState, encode(board_state), mode=status.mode, safe_reason=state_reason)
             bad += _carried(Health, encode(health), mode=status.mode, safe_reason=status.safe_reason or None)
     for i, mode in enumerate(modes.LAW_MODES):
         b_nm = np.zeros(2) if mode == modes.LAW_WITHHELD else np.ones(2)

@@ -24,6 +24,11 @@ class _FilledOnUse(argparse.ArgumentParser):
         return super().parse_known_args(args, namespace)
 
 
+# The ID experiments run the inverse-dynamics controller: a controller or policy flag there would run
+# another one under the ID experiment's name.
+ID_FIXED = ("controller", "policy_path")
+
+
 def _experiment_options(*extra: tuple[tuple, dict], **run_flags):
     """The fill of an experiment parser: the generated run flags, --workers, --json, then the command's own."""
 
@@ -49,14 +54,15 @@ def build_parser() -> argparse.ArgumentParser:
                        fill=_experiment_options((("--out",), {"default": "out/experiment-id",
                                                               "help": "folder for the figures"}),
                                                 (("--fig3-kp",), {"type": float, "default": 500.0,
-                                                                  "help": "Kp of the velocity-error figure"})))  # fmt: skip
+                                                                  "help": "Kp of the velocity-error figure"}),
+                                                exclude=ID_FIXED))  # fmt: skip
     exp_sub.add_parser("rl", help="learned torque policy, zoh against interp (paper Fig. 4)",
                        fill=_experiment_options((("--out",), {"default": "out/experiment-rl",
                                                               "help": "folder for the figures"}),
                                                 exclude=("controller",), required=("policy_path",),
                                                 defaults={"controller_rate_hz": 200.0}))  # the paper's policy rate  # fmt: skip
     exp_sub.add_parser("sensitivity", help="sweep the estimated plant/firmware parameters",
-                       fill=_experiment_options(defaults={"kp": "500,2000", "duration_s": 2.0}))
+                       fill=_experiment_options(exclude=ID_FIXED, defaults={"kp": "500,2000", "duration_s": 2.0}))
 
     fleet = sub.add_parser("fleet", help="run the system as one OS process per part")
     fleet_sub = fleet.add_subparsers(dest="fleet_command", required=True)
