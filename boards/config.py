@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from vhfi.schema.errors import ConfigError
+from vhfi.schema.rules import is_finite_non_negative, is_finite_positive, is_positive_int
 
 from vhfi.boards.ring import ring_delay_ticks
 
@@ -101,7 +102,7 @@ class FirmwareConfig:
                                       field="safe_mode", value=self.safe_mode, expected=f"one of {', '.join(SAFE_MODES)}")  # fmt: skip
         for name in ("velocity_cutoff_hz", "torque_limit_nm", "joint_velocity_limit_rad_s"):
             _positive_float(self, name)
-        if not (math.isfinite(self.safe_damping_nms_per_rad) and self.safe_damping_nms_per_rad >= 0):
+        if not is_finite_non_negative(self.safe_damping_nms_per_rad):
             raise FirmwareConfigError(
                 f"safe_damping_nms_per_rad must be finite and >= 0, got {self.safe_damping_nms_per_rad!r}",
                 field="safe_damping_nms_per_rad", value=self.safe_damping_nms_per_rad, expected="finite and >= 0",
@@ -160,13 +161,13 @@ class FirmwareConfig:
 
 def _positive_int(cfg: FirmwareConfig, name: str) -> None:
     value = getattr(cfg, name)
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+    if not is_positive_int(value):
         raise FirmwareConfigError(f"{name} must be a positive integer, got {value!r}", field=name, value=value,
                                   expected="a positive integer")  # fmt: skip
 
 
 def _positive_float(cfg: FirmwareConfig, name: str) -> None:
     value = getattr(cfg, name)
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+    if not is_finite_positive(value):
         raise FirmwareConfigError(f"{name} must be a finite positive number, got {value!r}", field=name, value=value,
                                   expected="a finite positive number")  # fmt: skip

@@ -24,6 +24,7 @@ from vhfi.boards.config import (
 )
 
 from vhfi.dynamics.errors import ConfigError
+from vhfi.schema.rules import is_finite_non_negative, is_finite_positive
 
 # The firmware's numbers (tick, actuator constants behind the torque clamp, watchdog) live in
 # boards/config.py with their sources; this module holds the plant's physics and the host link.
@@ -112,11 +113,11 @@ class SafetyParams:
 
 def _require_positive(obj: object, name: str) -> None:
     value = getattr(obj, name)
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+    if not is_finite_positive(value):
         raise ConfigError(f"{type(obj).__name__}.{name} must be a finite positive number, got {value!r}")
 
 
 def _require_non_negative(obj: object, name: str) -> None:
     value = getattr(obj, name)
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+    if not is_finite_non_negative(value):
         raise ConfigError(f"{type(obj).__name__}.{name} must be a finite number >= 0, got {value!r}")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping
 
 from vhfi.boards.config import FirmwareConfig
@@ -15,6 +14,7 @@ from vhfi.boards.config import RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ
 from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS, SafetyParams
 from vhfi.dynamics.plant_model import PlantProfile
 from vhfi.dynamics.robot import BoardMap, find_bolt_urdf
+from vhfi.schema.rules import is_finite_non_negative, is_finite_positive, is_int_at_least
 from vhfi.dynamics.run_options import board_map_from, kwargs_from_table, option, safety_from, show_board_map, show_safety
 
 CONTROLLERS = ("id", "rl")
@@ -75,7 +75,7 @@ class RunConfig:
             raise self._bad("controller", f"one of {', '.join(CONTROLLERS)}, or 'package.module:Class'",
                             f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}, "
                             "or a user controller 'package.module:Class'")  # fmt: skip
-        if not (isinstance(self.kp, (int, float)) and math.isfinite(self.kp) and self.kp > 0):
+        if not is_finite_positive(self.kp):
             raise self._bad("kp", "a finite number > 0 [1/s^2]", f"kp must be a finite number > 0 [1/s^2], got {self.kp!r}")
         if self.kd_rule not in KD_RULES:
             raise self._bad("kd_rule", f"one of {', '.join(KD_RULES)}",
@@ -83,15 +83,15 @@ class RunConfig:
         if self.mode not in MODES:
             raise self._bad("mode", f"one of {', '.join(MODES)}",
                             f"unknown mode {self.mode!r}; valid modes: {', '.join(MODES)}")  # fmt: skip
-        if not (isinstance(self.duration_s, (int, float)) and math.isfinite(self.duration_s) and self.duration_s > 0):
+        if not is_finite_positive(self.duration_s):
             raise self._bad("duration_s", "a finite number > 0 [s]",
                             f"duration_s must be a finite number > 0, got {self.duration_s!r}")  # fmt: skip
         if self.settle_s is not None and not (
-            isinstance(self.settle_s, (int, float)) and 0 <= self.settle_s < self.duration_s
+            is_finite_non_negative(self.settle_s) and self.settle_s < self.duration_s
         ):
             raise self._bad("settle_s", f"a number in [0, duration_s={self.duration_s}) [s]",
                             f"settle_s must be in [0, duration_s={self.duration_s}), got {self.settle_s!r}")  # fmt: skip
-        if isinstance(self.latency_ticks, bool) or not isinstance(self.latency_ticks, int) or self.latency_ticks < 1:
+        if not is_int_at_least(self.latency_ticks, 1):
             raise self._bad("latency_ticks", "an integer >= 1 [ticks]",
                             f"host-link latency L must be an integer >= 1 tick, got {self.latency_ticks!r}")  # fmt: skip
         period = TICK_HZ / self.controller_rate_hz if self.controller_rate_hz > 0 else 0.0

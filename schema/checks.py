@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from vhfi.schema.errors import REASON_INVALID, REASON_MALFORMED, REASON_NON_FINITE, REASON_SHAPE, DecodeError
+from vhfi.schema.rules import is_int, is_real
 
 INT64_MAX = 2**63 - 1
 MAX_TEXT_CHARS = 256  # names and statuses are short; a long one is a bug or an attack
@@ -35,7 +36,7 @@ def check_int(
 ) -> int:
     """An int (numpy ints accepted, bool refused) with lo <= value <= hi."""
     # bool is an int subclass; a True where a count belongs is a sender bug.
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+    if not is_int(value):
         raise DecodeError(f"field {field!r}: got {describe(value)}, expected an int", reason=type_reason, field=field)
     out = int(value)
     if not lo <= out <= hi:
@@ -45,7 +46,7 @@ def check_int(
 
 def check_float(value: Any, field: str, *, lo: float | None = None) -> float:
     """A finite float; ints are widened losslessly, bool is refused."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+    if not is_real(value):
         raise DecodeError(f"field {field!r}: got {describe(value)}, expected a float", field=field)
     out = float(value)
     if not math.isfinite(out):

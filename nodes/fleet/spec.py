@@ -17,6 +17,7 @@ from typing import Any
 
 from vhfi.schema.errors import KeyExprError
 from vhfi.schema.keys import check_name
+from vhfi.schema.rules import is_finite_positive, is_int
 
 from vhfi.nodes.fleet.toml_fields import (
     FleetSpecError,
@@ -25,7 +26,6 @@ from vhfi.nodes.fleet.toml_fields import (
     choice,
     freeze,
     integer,
-    is_number,
     pattern,
     positive,
     string,
@@ -153,7 +153,7 @@ class FleetSpec:
         where = f"{self.source}: command line"
         if clock is not None and clock not in CLOCKS:
             raise FleetSpecError(where, f"clock {clock!r} is not valid; expected one of: {', '.join(CLOCKS)}")
-        if duration_s is not None and not (is_number(duration_s) and duration_s > 0):
+        if duration_s is not None and not is_finite_positive(duration_s):
             raise FleetSpecError(where, f"duration {duration_s!r} is not valid; expected a number > 0 [s]")
         return dataclasses.replace(
             self,
@@ -322,7 +322,7 @@ def _parse_node(t: dict[str, Any], index: int, source: str) -> NodeSpec:
     if out["kind"] == "board":
         args = out.get("args", {})
         bid = args.get("board_id")
-        if isinstance(bid, bool) or not isinstance(bid, int) or bid < 0:
+        if not is_int(bid) or bid < 0:
             got = "it is missing" if "board_id" not in args else f"got {bid!r}"
             raise FleetSpecError(where, f"field 'args.board_id': a board node needs an int >= 0; {got}")
     return NodeSpec(**out)

@@ -8,6 +8,7 @@ from types import MappingProxyType
 from typing import Any
 
 from vhfi.schema.errors import VhfiError
+from vhfi.schema.rules import is_finite_positive, is_int
 
 
 class FleetSpecError(VhfiError, ValueError):
@@ -61,20 +62,16 @@ def choice(t: Mapping[str, Any], key: str, choices: tuple[str, ...], where: str)
     return v
 
 
-def is_number(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
 def positive(t: Mapping[str, Any], key: str, where: str) -> float:
     v = t[key]
-    if not is_number(v) or not v > 0 or v == float("inf"):
+    if not is_finite_positive(v):
         raise FleetSpecError(where, f"field {key!r}: expected a finite number > 0 [s], got {v!r}")
     return float(v)
 
 
 def integer(t: Mapping[str, Any], key: str, where: str, minimum: int | None = None) -> int:
     v = t[key]
-    if isinstance(v, bool) or not isinstance(v, int) or (minimum is not None and v < minimum):
+    if not is_int(v) or (minimum is not None and v < minimum):
         bound = f" >= {minimum}" if minimum is not None else ""
         raise FleetSpecError(where, f"field {key!r}: expected an integer{bound}, got {v!r}")
     return v
