@@ -97,8 +97,8 @@ def test_lockstep_fleet_equals_in_process_bit_for_bit(fleet):
         assert got == want, f"board {b}: {sum(got[t] != want[t] for t in got)} of {len(got)} laws differ"
         assert all(law["tick"] == law["state_tick"] + cfg.latency_ticks for law in laws)  # apply tick k + L
     # The summary holds what docs/fleet.md says it holds.
-    for key in ("rtf", "trajectory_sha256", "latency_us", "overruns", "time_dilation", "cpu_s", "tracking",
-                "rejected_linearizations", "first_rejection", "last_rejection"):  # fmt: skip
+    for key in ("rtf", "trajectory_sha256", "latency_us", "overruns", "time_dilation", "realtime_warning", "startup_s",
+                "ready_s", "cpu_s", "tracking", "rejected_linearizations", "first_rejection", "last_rejection"):  # fmt: skip
         assert key in summary, f"docs/fleet.md names summary key {key!r}, which the summary lacks"
     assert set(summary["tracking"]) >= {"pos_err_mm", "vel_err_m_s", "vibration_rad_s"}
     assert summary["rejected_linearizations"] == 0 and summary["first_rejection"] == ""
@@ -171,6 +171,11 @@ def test_killed_board_makes_its_peers_latch_stale_peer(fleet):
         # Within the stale threshold (40 ticks) plus the ring's delay, counted from the last tick board1 ran.
         assert 0 < res["safe_tick"] - died_tick <= 40 + 2 + 2, (res["safe_tick"], died_tick)
     assert summary["completed"], "the plant must keep running without the dead board"
+    # A realtime run says how far it kept real time: the warning is there exactly when the dilation passed 1.05.
+    from vhfi.nodes.fleet.summary import dilation_warning
+
+    assert summary["time_dilation"] > 0
+    assert summary["realtime_warning"] == dilation_warning("realtime", summary["time_dilation"])
 
 
 class HealthWatch:

@@ -44,3 +44,8 @@ def test_the_lockstep_fleet_of_deploy_bolt_id_gives_the_golden_trajectory(tmp_pa
         run.close()
     assert summary["completed"], summary["events"]
     assert summary["trajectory_sha256"] == DEFAULT_RUN_SHA256
+    # Start-up, as the summary reports it: every node's spawn-to-ready, within the spawn-to-go of the fleet.
+    ready = summary["ready_s"]
+    assert set(ready) == {n["id"] for n in tomllib.loads(shipped)["node"]}, ready
+    assert all(0 < r <= summary["startup_s"] for r in ready.values()), (ready, summary["startup_s"])
+    assert summary["realtime_warning"] is None  # lockstep: virtual time, nothing to warn of

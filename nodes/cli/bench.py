@@ -181,12 +181,17 @@ def bench_fleet(duration_s: float) -> dict:
         watched = fleet_up(str(fleet_file), clock="lockstep", duration_s=duration_s, run_dir=f"{tmp}/monitored",
                            quiet=True, record=f"{tmp}/monitored.mcap")  # fmt: skip
         monitor = json.loads((pathlib.Path(tmp) / "monitored" / "results" / "monitor.json").read_text())
+    # Spawn of the first node to the go, with the numba caches warm (the lockstep run comes after the
+    # in-process figures, which compile the shared tick; a first run after install compiles more).
+    out["fleet_startup_s"] = lock["startup_s"]
+    out["fleet_ready_s"] = lock["ready_s"]
     out["fleet_rtf_lockstep"] = lock["rtf"]
     out["fleet_lockstep_completed"] = lock["completed"]
     out["fleet_rtf_realtime"] = real["rtf"]
     out["fleet_realtime_latency_us"] = real["latency_us"]
     out["fleet_realtime_overruns"] = real["overruns"]
     out["fleet_realtime_time_dilation"] = real["time_dilation"]
+    out["fleet_realtime_warning"] = real["realtime_warning"]
     out["fleet_realtime_boards"] = {k: (v["mode"], v["safe_reason"]) for k, v in real["boards"].items()}
     # Whole-process CPU of the recording monitor (Zenoh's threads included) over the run, in % of one core.
     out["monitor_cpu_pct"] = monitor["cpu_pct"]
@@ -235,8 +240,11 @@ def cmd_bench(args) -> int:
         table.add_row("rl_jacrev_us_p50 (torch.func, same policy)", f"{result['rl_jacrev_us_p50']:.1f}")
         table.add_row("mlp_256_128_jacrev_us_p50", f"{result['mlp_256_128_jacrev_us_p50']:.1f}")
     if "fleet_rtf_lockstep" in result:
+        if result.get("fleet_startup_s") is not None:
+            table.add_row("fleet_startup_s (spawn to go, warm cache)", f"{result['fleet_startup_s']:.2f}")
         table.add_row("fleet_rtf_lockstep", f"{result['fleet_rtf_lockstep']:.3f}")
-        table.add_row("fleet_rtf_realtime", f"{result['fleet_rtf_realtime']:.3f}")
+        table.add_row("fleet_rtf_realtime (time dilation)",
+                      f"{result['fleet_rtf_realtime']:.3f} ({result['fleet_realtime_time_dilation']:.2f})")
         table.add_row("monitor_cpu_pct (recording, lockstep fleet)",
                       f"{result['monitor_cpu_pct']:.1f} % at {result['monitor_messages_per_s']:.0f} msg/s "
                       f"({result['monitor_cpu_us_per_message']:.0f} µs/msg)")

@@ -34,7 +34,11 @@ def cmd_fleet(args) -> int:
         table.add_row(name, f"{board['mode']} {board['safe_reason'] or ''} laws={board['laws_applied']}")
     for name, cpu in summary["cpu_s"].items():
         table.add_row(f"cpu {name} [s]", f"{cpu:.2f}" if cpu is not None else "-")
+    if summary.get("startup_s") is not None:
+        table.add_row("startup [s]", f"{summary['startup_s']:.2f}")
     Console().print(table)
+    if summary.get("realtime_warning"):
+        Console(stderr=True).print(f"[yellow]{summary['realtime_warning']}")
     # Starts and clean exits are in the logs; say here only what went wrong.
     for line in summary["events"]:
         if any(word in line for word in ("killed", "failed", "restart", "not ready")) or (

@@ -78,6 +78,8 @@ class FleetLaunch:
     sync: HostSync | None = None  # several hosts: start together, end when the plant's host is done
     t_go_s: float | None = None  # [s] monotonic, when the go was said
     run_wall_s: float | None = None  # [s] from the go to the plant's end; None: the run never ended (an error)
+    startup_s: float | None = None  # [s] from the first node's spawn to the go
+    ready_s: dict[str, float | None] = dataclasses.field(default_factory=dict)  # per node: spawn to ready
     ended_by_plant_host: bool = False
 
     @property
@@ -104,7 +106,9 @@ class FleetLaunch:
             restore = sup.install_signal_handlers()
             try:
                 self._start(sup)
+                self.ready_s = sup.ready_after_s()
                 self._go()
+                self.startup_s = round(self.t_go_s - sup.first_spawn_mono, 3)
                 self._run(sup)
                 self._drain(sup)
                 sup.stop("run finished")
@@ -121,6 +125,8 @@ class FleetLaunch:
             summary["completed"] = self.ended_by_plant_host
             summary["host"] = self.host
         summary["launcher_wall_s"] = time.monotonic() - self.started_s
+        summary["startup_s"] = self.startup_s
+        summary["ready_s"] = self.ready_s
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
 

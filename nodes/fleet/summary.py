@@ -12,6 +12,17 @@ from vhfi.dynamics.linearizer import RejectionRecord
 from vhfi.nodes.fleet.spec import FleetSpec
 
 
+# A realtime run slower than this is said to be so, in the summary and in `vhfi fleet up`'s table.
+DILATION_WARN = 1.05
+
+
+def dilation_warning(clock: str, time_dilation: float | None) -> str | None:
+    """'this run was 1.70× slower than real time on this machine', for a realtime run past DILATION_WARN."""
+    if clock != "realtime" or time_dilation is None or time_dilation <= DILATION_WARN:
+        return None
+    return f"this run was {time_dilation:.2f}× slower than real time on this machine"
+
+
 def summarize(rd: pathlib.Path, spec: FleetSpec, events: list[str], run_wall_s: float | None) -> dict:
     results = {}
     for f in sorted((rd / "results").glob("*.json")):
@@ -33,6 +44,7 @@ def summarize(rd: pathlib.Path, spec: FleetSpec, events: list[str], run_wall_s: 
         "latency_us": latency,
         "overruns": plant.get("overruns"),
         "time_dilation": plant.get("time_dilation"),
+        "realtime_warning": dilation_warning(spec.clock, plant.get("time_dilation")),
         "cpu_s": {k: v.get("cpu_s") for k, v in results.items()},
         "recording": results.get("monitor", {}).get("recording"),
         # Linearizations refused (a withheld law sent instead), counted once, by the linearizer: the controller

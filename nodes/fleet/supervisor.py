@@ -128,6 +128,7 @@ class Supervisor:
         self.stop_reason: str | None = None
         self._fleet_state = "created"
         self._created_wall = time.time()
+        self.first_spawn_mono: float | None = None  # [s] monotonic, when the first node was spawned
         self._write_status()
 
     # -- public API -----------------------------------------------------------------
@@ -253,6 +254,10 @@ class Supervisor:
 
         return restore
 
+    def ready_after_s(self) -> dict[str, float | None]:
+        """Per node, seconds from its (latest) spawn to its ready file; None while not ready."""
+        return {node_id: rec.ready_after_s for node_id, rec in self._nodes.items()}
+
     def pids(self) -> dict[str, int]:
         """Pid of every node that currently has a live (unreaped) process."""
         return {k: r.pid for k, r in self._nodes.items() if r.proc is not None and r.pid is not None}
@@ -376,6 +381,8 @@ class Supervisor:
         rec.start_ticks = start_ticks(rec.pid)
         rec.started_wall = time.time()
         rec.started_mono = time.monotonic()
+        if self.first_spawn_mono is None:
+            self.first_spawn_mono = rec.started_mono
         rec.ready_after_s = None
         self._set(rec, "starting", "spawned" if rec.restarts == 0 else f"restart {rec.restarts}/"
                   f"{rec.spec.max_restarts} after {rec.last_failure}")
