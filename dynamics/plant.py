@@ -9,13 +9,20 @@ from __future__ import annotations
 import ctypes
 import glob
 import os
+import pathlib
 
 import mujoco
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
 from vhfi.dynamics.plant_model import PlantProfile, build_model, home_qpos, motor_side_joint_slice
 from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
+
+# The folder whose code compiled loops that sense the plant inline (boards/jit_cache.py's staleness guard).
+DYNAMICS_FOLDER = pathlib.Path(__file__).resolve().parent
 
 
 @numba.njit(cache=True)
@@ -68,8 +75,7 @@ class Plant:
 
 def load_mj_step():
     """mj_step from libmujoco through ctypes, callable from compiled code, or None."""
-    here = os.path.dirname(mujoco.__file__)
-    for path in sorted(glob.glob(os.path.join(here, "libmujoco.so*"))):
+    for path in _libmujoco_paths():
         try:
             fn = ctypes.CDLL(path).mj_step
         except OSError:
@@ -78,3 +84,40 @@ def load_mj_step():
         fn.restype = None
         return fn
     return None
+
+
+def _libmujoco_paths() -> list[str]:
+    return sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*")))
+
+
+def _expose_mj_step_symbol() -> bool:
+    """Make libmujoco's symbols visible to numba's linker, so compiled code can call mj_step by name.
+
+    A ctypes function pointer is an address taken at run time, which numba cannot write to its disk cache;
+    a call by symbol can be cached, and is resolved again each time a process loads the cached code.
+    """
+    from llvmlite import binding
+
+    for path in _libmujoco_paths():
+        try:
+            binding.load_library_permanently(path)
+            return True
+        except RuntimeError:
+            continue
+    return False
+
+
+MJ_STEP_BY_SYMBOL = _expose_mj_step_symbol()
+
+
+@intrinsic
+def mj_step_native(typingctx, m_addr, d_addr):
+    """mj_step(mjModel*, mjData*) on raw addresses, called by symbol (needs MJ_STEP_BY_SYMBOL)."""
+
+    def codegen(context, builder, signature, args):
+        i64 = ir.IntType(64)  # the two pointers, passed as 64-bit integers (same registers on x86-64 and arm64)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i64, i64]), "mj_step")
+        builder.call(fn, [context.cast(builder, v, t, types.int64) for v, t in zip(args, signature.args)])
+        return context.get_dummy_value()
+
+    return types.void(m_addr, d_addr), codegen

@@ -56,14 +56,18 @@ def test_the_board_loops_are_cached_and_guarded():
     """The 40 kHz loops load from disk (a warm fleet starts in seconds) and each has a sources stamp."""
     from vhfi.boards import stage, tick
     from vhfi.boards.jit_cache import BOARDS_FOLDER, sources_digest
+    from vhfi.dynamics.inprocess import fused
+    from vhfi.dynamics.plant import DYNAMICS_FOLDER
     from vhfi.nodes.dataplane import atomics, loops, mailbox
 
     dataplane = pathlib.Path(loops.__file__).resolve().parent
-    folders = {tick: (BOARDS_FOLDER,), stage: (BOARDS_FOLDER,), loops: (BOARDS_FOLDER, dataplane), mailbox: (BOARDS_FOLDER, dataplane),
-               atomics: (dataplane,)}  # fmt: skip
+    inprocess = pathlib.Path(fused.__file__).resolve().parent
+    folders = {tick: (BOARDS_FOLDER,), stage: (BOARDS_FOLDER,), loops: (BOARDS_FOLDER, DYNAMICS_FOLDER, dataplane),
+               mailbox: (BOARDS_FOLDER, dataplane), atomics: (dataplane,),
+               fused: (BOARDS_FOLDER, DYNAMICS_FOLDER, inprocess)}  # fmt: skip
 
     for module, names in ((tick, ("board_tick", "boards_tick")), (stage, ("stage_law", "stage_arm", "law_pending")),
-                          (loops, ("board_run",)),
+                          (loops, ("board_run", "_plant_run")), (fused, ("_run_segment",)),
                           (mailbox, ("take_laws", "take_arms", "put_sample", "log_swap", "monotonic_ns")),
                           (atomics, ("publish", "wait_at_least", "sleep_until_at_least"))):  # fmt: skip
         for name in names:
@@ -79,6 +83,8 @@ import numpy as np
 from vhfi.boards.bank import BoardBank
 from vhfi.boards.config import FirmwareConfig
 from vhfi.boards import stage, tick
+from vhfi.dynamics.inprocess import fused
+from vhfi.dynamics.plant import Plant
 from vhfi.nodes.dataplane import loops, mailbox
 from vhfi.nodes.dataplane.layout import PlantShm, link_fields, plant_fields, ring_link
 from vhfi.nodes.dataplane.shm import ShmRegion
@@ -98,8 +104,13 @@ plant = ShmRegion(folder / "plant", plant_fields(6, 3), owner=True)
 links = [ShmRegion(folder / f"link{b}", link_fields(6, 3, 1), owner=True) for b in range(3)]
 loops.board_run(0, -1, False, 20, loops.new_run_state(40), plant=PlantShm.of(plant), fw=bank.mem,
                 inl=ring_link(links[2]), outl=ring_link(links[0]), mb=mb.memory)
+# The plant's loop and the in-process segment loop call mj_step by symbol, which is what lets them be cached.
+handles = fused.PlantHandles.of(Plant())
+loops.plant_loop()(0, 0, handles, PlantShm.of(plant), np.ones(3, dtype=np.int64))
+fused.FusedLoop(Plant(), bank).run(0, 1)
 called = {"tick": (tick, ["boards_tick"]), "stage": (stage, ["stage_law", "stage_arm"]),
-          "mailbox": (mailbox, ["take_laws", "take_arms", "put_sample", "log_swap"]), "loops": (loops, ["board_run"])}
+          "mailbox": (mailbox, ["take_laws", "take_arms", "put_sample", "log_swap"]),
+          "loops": (loops, ["board_run", "_plant_run"]), "fused": (fused, ["_run_segment"])}
 print(json.dumps({f"{m}.{n}": [sum(getattr(mod, n).stats.cache_hits.values()),
                                 sum(getattr(mod, n).stats.cache_misses.values())]
                   for m, (mod, names) in called.items() for n in names}))

@@ -1,14 +1,14 @@
 """The fused 40 kHz loop: encoders, all boards and mj_step in one compiled call.
 
 It runs the very same ``boards_tick`` as the fleet's board processes and the
-same ``mj_step`` as the fleet's plant (called through ctypes, so no Python
-runs between ticks). ``step_python`` is the reference it must equal bit for
+same ``mj_step`` as the fleet's plant (called by symbol, so no Python runs
+between ticks and the loop is cached on disk). ``step_python`` is the reference it must equal bit for
 bit; a test holds both to that.
 """
 
 from __future__ import annotations
 
-import functools
+import pathlib
 from typing import NamedTuple
 
 import numba
@@ -16,7 +16,8 @@ import numpy as np
 
 from vhfi.boards.tick import boards_tick
 
-from vhfi.dynamics.plant import Plant, load_mj_step, sense_encoders
+from vhfi.boards.jit_cache import BOARDS_FOLDER, flush_stale_caches
+from vhfi.dynamics.plant import DYNAMICS_FOLDER, MJ_STEP_BY_SYMBOL, Plant, mj_step_native, sense_encoders
 
 
 class PlantHandles(NamedTuple):
@@ -45,27 +46,24 @@ class FusedBuffers(NamedTuple):
     tau_hold_nm: np.ndarray  # torque the plant applies during this tick
 
 
-@functools.cache
+@numba.njit(cache=True)
+def _run_segment(k0, n_ticks, p, io, local, mem):
+    """Ticks k0..k0+n-1 of PlantHandles p and the boards ``local`` of FirmwareMemory mem."""
+    ctrl, tau_hold = p.ctrl, io.tau_hold_nm
+    for k in range(k0, k0 + n_ticks):
+        sense_encoders(p.qpos, p.encoder_first, p.encoder_res_rad, p.quantize, io.enc_rad)
+        boards_tick(local, k, io.enc_rad, io.tau_new_nm, mem)
+        # One-tick actuation delay: the step k -> k+1 uses τ from tick k-1.
+        for j in range(ctrl.shape[0]):
+            ctrl[j] = tau_hold[j]
+        mj_step_native(p.m_addr, p.d_addr)
+        for j in range(ctrl.shape[0]):
+            tau_hold[j] = io.tau_new_nm[j]
+
+
 def _compiled_loop():
-    mj_step = load_mj_step()
-    if mj_step is None:
-        return None
-
-    @numba.njit
-    def run(k0, n_ticks, p, io, local, mem):
-        """Ticks k0..k0+n-1 of PlantHandles p and the boards ``local`` of FirmwareMemory mem."""
-        ctrl, tau_hold = p.ctrl, io.tau_hold_nm
-        for k in range(k0, k0 + n_ticks):
-            sense_encoders(p.qpos, p.encoder_first, p.encoder_res_rad, p.quantize, io.enc_rad)
-            boards_tick(local, k, io.enc_rad, io.tau_new_nm, mem)
-            # One-tick actuation delay: the step k -> k+1 uses τ from tick k-1.
-            for j in range(ctrl.shape[0]):
-                ctrl[j] = tau_hold[j]
-            mj_step(p.m_addr, p.d_addr)
-            for j in range(ctrl.shape[0]):
-                tau_hold[j] = io.tau_new_nm[j]
-
-    return run
+    """The segment loop, cached on disk (it calls mj_step by symbol); None: the Python reference only."""
+    return _run_segment if MJ_STEP_BY_SYMBOL else None
 
 
 class FusedLoop:
@@ -99,3 +97,6 @@ class FusedLoop:
             self.bank.tick(k, self.enc_rad, self.tau_new_nm)
             p.step(self.tau_hold_nm)
             self.tau_hold_nm[:] = self.tau_new_nm
+
+
+flush_stale_caches(globals(), (BOARDS_FOLDER, DYNAMICS_FOLDER, pathlib.Path(__file__).resolve().parent))

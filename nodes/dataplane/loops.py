@@ -15,7 +15,6 @@ from a stop or a silent peer.
 
 from __future__ import annotations
 
-import functools
 import pathlib
 
 import numba
@@ -33,7 +32,8 @@ from vhfi.boards.state import (
     P_PUBLISH,
 )
 from vhfi.boards.tick import board_tick
-from vhfi.dynamics.plant import load_mj_step, sense_encoders
+from vhfi.dynamics.errors import ModelError
+from vhfi.dynamics.plant import DYNAMICS_FOLDER, MJ_STEP_BY_SYMBOL, mj_step_native, sense_encoders
 
 from vhfi.nodes.dataplane.atomics import WAIT_OK, WAIT_STOP, WAIT_TIMEOUT, load_acquire, publish, wait_at_least
 from vhfi.nodes.dataplane.layout import DONE0, PLANT_TICK, STOP
@@ -42,35 +42,37 @@ from vhfi.nodes.dataplane.mailbox import HALT, LAW_WAITS_GIVEN_UP, READY_APPLY, 
 MAX_SLEEPS = 1000  # about a second of sleeping before reporting a silent peer
 
 
-@functools.cache
+@numba.njit(nogil=True, cache=True)
+def _plant_run(k0, n_ticks, p, shm, live):
+    """Ticks k0..k0+n-1 of PlantHandles p over the PlantShm shm, with the boards whose live[b] is 1."""
+    ctr, sleepers, enc, tau, ctrl = shm.ctr, shm.sleepers, shm.enc, shm.tau, p.ctrl
+    timespec = np.zeros(2, dtype=np.int64)
+    for k in range(k0, k0 + n_ticks):
+        row = k % 2
+        sense_encoders(p.qpos, p.encoder_first, p.encoder_res_rad, p.quantize, enc[row])
+        publish(ctr, sleepers, PLANT_TICK, k)
+        if k > 0:
+            for b in range(live.shape[0]):
+                if live[b]:
+                    status = wait_at_least(ctr, sleepers, DONE0 + b, k - 1, ctr, STOP, MAX_SLEEPS, timespec)
+                    if status != WAIT_OK:
+                        return k - k0, status, b
+            prev = (k - 1) % 2
+            for j in range(ctrl.shape[0]):
+                ctrl[j] = tau[prev, j]
+        else:
+            for j in range(ctrl.shape[0]):
+                ctrl[j] = 0.0
+        mj_step_native(p.m_addr, p.d_addr)
+    return n_ticks, WAIT_OK, -1
+
+
 def plant_loop():
-    mj_step = load_mj_step()
-
-    @numba.njit(nogil=True)
-    def run(k0, n_ticks, p, shm, live):
-        """Ticks k0..k0+n-1 of PlantHandles p over the PlantShm shm, with the boards whose live[b] is 1."""
-        ctr, sleepers, enc, tau, ctrl = shm.ctr, shm.sleepers, shm.enc, shm.tau, p.ctrl
-        timespec = np.zeros(2, dtype=np.int64)
-        for k in range(k0, k0 + n_ticks):
-            row = k % 2
-            sense_encoders(p.qpos, p.encoder_first, p.encoder_res_rad, p.quantize, enc[row])
-            publish(ctr, sleepers, PLANT_TICK, k)
-            if k > 0:
-                for b in range(live.shape[0]):
-                    if live[b]:
-                        status = wait_at_least(ctr, sleepers, DONE0 + b, k - 1, ctr, STOP, MAX_SLEEPS, timespec)
-                        if status != WAIT_OK:
-                            return k - k0, status, b
-                prev = (k - 1) % 2
-                for j in range(ctrl.shape[0]):
-                    ctrl[j] = tau[prev, j]
-            else:
-                for j in range(ctrl.shape[0]):
-                    ctrl[j] = 0.0
-            mj_step(p.m_addr, p.d_addr)
-        return n_ticks, WAIT_OK, -1
-
-    return run
+    """The plant's compiled loop (cached on disk: it calls mj_step by symbol)."""
+    if not MJ_STEP_BY_SYMBOL:
+        raise ModelError("libmujoco's symbols could not be exposed to numba (no libmujoco.so* beside the mujoco "
+                         "package?): the plant's 40 kHz loop cannot call mj_step")
+    return _plant_run
 
 
 # The firmware thread's loop state, kept between calls so a call can resume (one record, by field name).
@@ -171,4 +173,4 @@ def board_run(b, k_last, realtime, period, state, plant, fw, inl, outl, mb):
     return WAIT_OK
 
 
-flush_stale_caches(globals(), (BOARDS_FOLDER, pathlib.Path(__file__).resolve().parent))
+flush_stale_caches(globals(), (BOARDS_FOLDER, DYNAMICS_FOLDER, pathlib.Path(__file__).resolve().parent))
