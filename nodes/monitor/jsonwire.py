@@ -8,16 +8,18 @@ Arrays become nested lists (row-major), mappings become objects.
 
 from __future__ import annotations
 
+import array
 import dataclasses
 import functools
 import json
+import sys
 import typing
 from collections.abc import Mapping
 
 
 import msgpack
 
-from vhfi.schema.arrays import decode_array, is_array_field
+from vhfi.schema.arrays import MAX_ARRAY_ELEMENTS, WIRE_DTYPE, decode_array, is_array_field
 from vhfi.schema.codec import KINDS, optional_wire_fields, wire_fields
 from vhfi.schema.errors import REASON_MALFORMED, REASON_NON_FINITE, REASON_UNKNOWN_KIND, REASON_VERSION, DecodeError, RejectedData
 from vhfi.schema.header import SCHEMA_VERSION, Message
@@ -35,6 +37,23 @@ class WireRejected(RejectedData):
 @functools.cache
 def _array_fields(cls: type[Message]) -> frozenset[str]:
     return frozenset(f.name for f in dataclasses.fields(cls) if is_array_field(f))
+
+
+class _KindShape(typing.NamedTuple):
+    """What the envelope check needs of one kind, computed once."""
+
+    required: frozenset[str]  # fields every message of the kind carries
+    allowed: frozenset[str]  # those, the optional ones, and "kind"
+    arrays: tuple[str, ...]  # the array fields
+    fields: tuple[str, ...]  # wire order, for the error message
+    optional: tuple[str, ...]
+
+
+@functools.cache
+def _shape_of(cls: type[Message]) -> _KindShape:
+    required, optional = frozenset(wire_fields(cls)), tuple(sorted(optional_wire_fields(cls)))
+    return _KindShape(required, required | set(optional) | {KIND_FIELD}, tuple(sorted(_array_fields(cls))),
+                      wire_fields(cls), optional)  # fmt: skip
 
 
 def wire_to_json_dict(payload: bytes) -> dict:
@@ -55,26 +74,55 @@ def wire_to_json_dict(payload: bytes) -> dict:
         raise WireRejected(REASON_UNKNOWN_KIND, f"unknown kind {obj.get(KIND_FIELD)!r}")
     if obj.get("version") != SCHEMA_VERSION or isinstance(obj.get("version"), bool):
         raise WireRejected(REASON_VERSION, f"version {obj.get('version')!r}, expected {SCHEMA_VERSION}")
-    fields = wire_fields(cls)
-    extra = set(obj) - set(fields) - {KIND_FIELD}
-    if not all(name in obj for name in fields) or not extra <= set(optional_wire_fields(cls)):
-        raise WireRejected(REASON_MALFORMED, f"{cls.KIND}: fields {sorted(map(str, obj))}, expected {list(fields)}"
-                                             f" and optionally {sorted(optional_wire_fields(cls))}")  # fmt: skip
+    shape = _shape_of(cls)
+    keys = obj.keys()
+    if not (shape.required <= keys and keys <= shape.allowed):
+        raise WireRejected(REASON_MALFORMED, f"{cls.KIND}: fields {sorted(map(str, obj))}, expected {list(shape.fields)}"
+                                             f" and optionally {list(shape.optional)}")  # fmt: skip
     for name in ("seq", "tick", "wall_ns"):
         if isinstance(obj[name], bool) or not isinstance(obj[name], int) or obj[name] < 0:
             raise WireRejected(REASON_MALFORMED, f"{cls.KIND}: field {name!r} is {obj[name]!r}, expected an int >= 0")
-    for name in _array_fields(cls):
-        try:
-            obj[name] = decode_array(obj[name], name).tolist()
-        except DecodeError as exc:
-            raise WireRejected(exc.reason, str(exc)) from None
+    for name in shape.arrays:
+        obj[name] = _array_as_lists(obj[name], name)
     return obj
+
+
+_NATIVE_IS_WIRE = sys.byteorder == "little"  # array('d') is native float64; the wire's is little-endian
+
+
+def _array_as_lists(wire: object, name: str) -> list:
+    """A wire array as nested lists, the same values as decode_array(...).tolist().
+
+    The common case (a well-formed 1-D or 2-D float64 array) skips numpy, which costs more than the
+    conversion itself for Bolt's arrays of 2 to 72 numbers; anything else takes the strict decoder,
+    which either returns the same lists or says what is wrong.
+    """
+    if _NATIVE_IS_WIRE and type(wire) is dict and len(wire) == 3 and wire.get("dtype") == WIRE_DTYPE:
+        dims, data = wire.get("shape"), wire.get("data")
+        if type(dims) is list and type(data) is bytes and 1 <= len(dims) <= 2 and all(
+            type(d) is int and 0 <= d <= MAX_ARRAY_ELEMENTS for d in dims
+        ):
+            count = dims[0] if len(dims) == 1 else dims[0] * dims[1]
+            if count <= MAX_ARRAY_ELEMENTS and len(data) == 8 * count:
+                flat = array.array("d", data).tolist()
+                if len(dims) == 1:
+                    return flat
+                cols = dims[1]
+                return [flat[i * cols:(i + 1) * cols] for i in range(dims[0])]
+    try:
+        return decode_array(wire, name).tolist()
+    except DecodeError as exc:
+        raise WireRejected(exc.reason, str(exc)) from None
+
+
+# One encoder, made once: json.dumps with non-default options builds a new one per call.
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 
 def json_bytes(obj: dict) -> bytes:
     """Compact JSON; NaN and inf are refused (JSON has none), so the caller counts such a message."""
     try:
-        return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+        return _JSON.encode(obj).encode()
     except (ValueError, TypeError) as exc:
         raise WireRejected(REASON_NON_FINITE, f"not representable in JSON: {exc}") from None
 
