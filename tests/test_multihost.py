@@ -408,7 +408,9 @@ def _single_host_realtime(tmp: Path, until_s: float) -> Path:
     return tmp / "run"
 
 
-SLOW_LINK_DELAYS_MS = (1.0, 5.0)
+# One relayed delay and the run without the relay: the bounds below separate them (a 1 ms run was
+# dropped to keep the suite short; its figures are in docs/deployment.md).
+SLOW_LINK_DELAYS_MS = (5.0,)
 
 
 def test_a_slow_pi_link_adds_its_delay_to_the_law_latency(lab, cert_dirs, tmp_path):
