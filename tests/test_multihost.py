@@ -357,7 +357,9 @@ def test_three_hosts_with_tls_track_refuse_intruders_and_survive_a_link_cut(lab,
         assert min(safe) < cut_end_ns
 
     # Tracking before the cut, against the single-host realtime fleet over the same simulated window.
-    until_s = min(robot["boards"][f"board{b}"]["safe_tick"] for b in range(3)) / TICK_HZ
+    # Up to CUT_AT_TICK at most: the cut may come later (it waits for the laptop's recording), and the laptop's
+    # agents load the hosts after it; the window the single-host run is compared over stays the designed 2 s.
+    until_s = min(CUT_AT_TICK, *(robot["boards"][f"board{b}"]["safe_tick"] for b in range(3))) / TICK_HZ
     single_dir = _single_host_realtime(tmp_path / "single", until_s)
     until_s = min(until_s, len(np.load(single_dir / "results" / "trajectory.npz")["q_rad"]) / 1000.0)
     three = tracking_summary(tmp_path / "robot", RUN_TABLE, RUN_SIM_S, until_s=until_s)
