@@ -15,6 +15,10 @@ import pathlib
 
 BOARDS_FOLDER = pathlib.Path(__file__).resolve().parent
 
+# "module.function" of every dispatcher this process flushed: it compiles on its first call (a fresh install,
+# or a source changed). The zygote reads it to say that the first run compiles.
+FLUSHED: list[str] = []
+
 
 def sources_digest(folders) -> str:
     """SHA-256 of every .py file in folders (names and contents), in a fixed order."""
@@ -51,6 +55,7 @@ def flush_stale_caches(namespace: dict, folders) -> list[str]:
             pass
         cache.flush()
         flushed.append(dispatcher.__name__)
+        FLUSHED.append(f"{dispatcher.py_func.__module__}.{dispatcher.__name__}")
         try:
             tmp = stamp.with_suffix(f".{os.getpid()}.tmp")
             tmp.write_text(digest)

@@ -16,35 +16,12 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from vhfi.dynamics.errors import ConfigError, ModelError
+from vhfi.dynamics.errors import ModelError
 from vhfi.boards.config import TICK_S
-from vhfi.dynamics.parameters import ActuatorParams, FrictionParams, TransmissionParams
+from vhfi.dynamics.plant_profile import PROFILES, PlantProfile
 from vhfi.dynamics.robot import JOINT_NAMES, N_JOINTS, RIGHT_FOOT_FRAME, find_bolt_urdf
 
-PROFILES = ("hardware", "nominal")
-
-
-@dataclasses.dataclass(frozen=True)
-class PlantProfile:
-    """What the plant models beyond rigid bodies."""
-
-    name: str = "hardware"
-    actuator: ActuatorParams = ActuatorParams()
-    transmission: TransmissionParams = TransmissionParams()
-    friction: FrictionParams = FrictionParams()
-
-    def __post_init__(self) -> None:
-        if self.name not in PROFILES:
-            raise ConfigError(f"unknown plant profile {self.name!r}; valid profiles: {', '.join(PROFILES)}")
-
-    @property
-    def has_rotors(self) -> bool:
-        return self.name == "hardware"
-
-    @property
-    def quantized_encoders(self) -> bool:
-        return self.name == "hardware"
-
+__all__ = ["PROFILES", "PlantProfile", "build_model", "home_qpos", "motor_side_joint_slice"]
 
 def build_model(profile: PlantProfile, urdf_path=None, timestep_s: float = TICK_S) -> mujoco.MjModel:
     """Compile Bolt for one profile. Contacts are off: the robot hangs on a stand."""

@@ -12,7 +12,7 @@ from vhfi.dynamics.errors import ConfigError
 from vhfi.dynamics.linearizer import MODES
 from vhfi.boards.config import RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ
 from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS, SafetyParams
-from vhfi.dynamics.plant_model import PlantProfile
+from vhfi.dynamics.plant_profile import PlantProfile
 from vhfi.dynamics.robot import BoardMap, find_bolt_urdf
 from vhfi.schema.rules import is_finite_non_negative, is_finite_positive, is_int_at_least
 from vhfi.dynamics.run_options import board_map_from, kwargs_from_table, option, safety_from, show_board_map, show_safety

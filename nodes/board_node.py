@@ -223,10 +223,18 @@ class BoardNode:
                       status=STATUS_SAFE if status.mode == MODE_SAFE else STATUS_OK, counters=counters, mode=status.mode,
                       safe_reason=status.safe_reason or None)  # fmt: skip
 
+    def compile(self) -> None:
+        """Load (or compile) the firmware loop and the communication thread's calls before ready: a call that
+        runs no tick and changes nothing (the zygote also calls it, on throwaway memory, before it forks)."""
+        board_run(self.b, -1, self.realtime, self.cfg.controller_period_ticks, self.run_state.copy(), **self.memory)
+        self.mb.wait_samples(0)
+        self.mb.take_sample()
+        self.mb.take_swaps()
+        self.health()
+
     def run(self) -> int:
         ctx, cfg, b = self.ctx, self.cfg, self.b
-        probe = self.run_state.copy()
-        board_run(b, -1, self.realtime, cfg.controller_period_ticks, probe, **self.memory)  # compile before ready
+        self.compile()
         k_last = cfg.last_tick
         with ctx.open_session() as session:
             token = session.liveliness().declare_token(liveliness_key(ctx.robot, "board", b))

@@ -748,8 +748,9 @@ def test_a_late_monitor_records_the_fleet_at_full_rate(fleet_run, tmp_path):
     run.wait_started()
     # While the fleet runs, the leftovers check finds its nodes: it is able to fail.
     running = leftovers(run.run_dir, sessions={run.proc.pid})
-    assert {"plant", "board0", "board1", "board2", "controller", "linearizer"} <= {
-        p.cmdline.rsplit("--node ", 1)[-1].strip() for p in running}, running
+    nodes = ("plant", "board0", "board1", "board2", "controller", "linearizer")
+    # Nodes forked by the zygote carry its command line (which names the run dir); status.json names their pids.
+    assert {run.pid(n) for n in nodes} <= {p.pid for p in running}, running
     endpoint = run.endpoint
     # An independent subscriber keeps the raw bytes the boards published, to compare with the file.
     raw = {}

@@ -2,21 +2,29 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pathlib
 
 from rich.console import Console
 from rich.table import Table
 
-from vhfi.nodes.fleet.launcher import fleet_up
+from vhfi.nodes.fleet.spec import launch_spec
 from vhfi.nodes.fleet.status import format_status, read_status
+from vhfi.nodes.zygote.client import start_zygote
 
 
 def cmd_fleet(args) -> int:
     if args.fleet_command == "status":
         return _status(args)
-    summary = fleet_up(args.fleet_file, clock=args.clock, duration_s=args.duration, run_dir=args.run_dir, host=args.host,
-                       record=args.record, certs=args.certs)
+    # The zygote first: it imports and loads the nodes' compiled loops while this process imports the launcher.
+    spec = launch_spec(args.fleet_file, args.clock, args.duration, args.record)
+    say = Console(stderr=True).print
+    with start_zygote(spec, args.host, args.run_dir, say) or contextlib.nullcontext() as zygote:
+        from vhfi.nodes.fleet.launcher import fleet_up
+
+        summary = fleet_up(args.fleet_file, clock=args.clock, duration_s=args.duration, run_dir=args.run_dir,
+                           host=args.host, record=args.record, certs=args.certs, zygote=zygote)  # fmt: skip
     table = Table(title=f"fleet {summary['fleet']} ({summary['clock']})")
     table.add_column("figure")
     table.add_column("value", justify="right")

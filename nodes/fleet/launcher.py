@@ -1,8 +1,8 @@
 """`vhfi fleet up`: start a fleet file's nodes, run them, stop them in order, report.
 
 fleet_up is the script; each step is a function of its own module or a method of FleetLaunch, whose fields
-are the state the steps share: preflight, prepare_run_dir, start_router, sync_hosts, serve_config, supervise,
-summarize.
+are the state the steps share: start_zygote, preflight, prepare_run_dir, start_router, sync_hosts,
+serve_config, supervise, summarize.
 """
 
 from __future__ import annotations
@@ -25,11 +25,18 @@ from vhfi.nodes.fleet.errors import FleetRunError
 from vhfi.nodes.fleet.hosts import HostSync
 from vhfi.nodes.fleet.preflight import preflight
 from vhfi.nodes.fleet.router import router_listen, start_router
-from vhfi.nodes.fleet.run_files import GO_MARGIN_S, NODE_ENV, node_command, prepare_run_dir, write_run_file
-from vhfi.nodes.fleet.spec import FleetSpec, load_fleet
+from vhfi.nodes.fleet.run_files import (
+    GO_MARGIN_S,
+    NODE_ENV,
+    node_command,
+    prepare_run_dir,
+    write_run_file,
+)
+from vhfi.nodes.fleet.spec import FleetSpec, launch_spec
 from vhfi.nodes.fleet.summary import summarize
 from vhfi.nodes.fleet.supervisor import Supervisor
 from vhfi.nodes.fleet.tracking import tracking_summary
+from vhfi.nodes.zygote.client import Zygote, start_zygote
 
 # Re-exported: the CLI, bench and tests import them from here.
 __all__ = ["fleet_up", "FleetRunError", "FleetLaunch", "GO_MARGIN_S", "NODE_ENV", "router_listen", "write_run_file"]
@@ -42,18 +49,23 @@ POLL_S = 0.05  # how often the launcher drains node events while the run goes on
 
 def fleet_up(path: str, clock: str | None = None, duration_s: float | None = None, run_dir: str | None = None,
              host: str | None = None, quiet: bool = False, record: str | None = None,
-             certs: str | None = None) -> dict:  # fmt: skip
+             certs: str | None = None, zygote: Zygote | None = None) -> dict:  # fmt: skip
     """Run one fleet to the end of its duration and return the summary (the --json payload).
 
     record: also run a monitor node that records every message to this MCAP file.
     certs: the folder of `vhfi deploy certs` (else VHFI_CERTS, else the fleet file's [fleet] certs).
+    zygote: a fork server the caller started (and closes) for this fleet (start_zygote), else one of its own.
     """
-    spec = load_fleet(path).with_overrides(clock=clock, duration_s=duration_s)
-    if record is not None:
-        spec = spec.with_monitor(record)
-    preflight(spec, host, certs, quiet)
-    launch = FleetLaunch(spec, host, quiet, *prepare_run_dir(spec, run_dir, host))
-    with contextlib.ExitStack() as cleanup:  # unwinds in reverse: queryable, host sync, router, shared memory
+    spec = launch_spec(path, clock, duration_s, record)
+    # Unwinds in reverse: queryable, host sync, router, shared memory, zygote.
+    with contextlib.ExitStack() as cleanup:
+        if zygote is None:
+            # First, so that its warm-up runs while this process checks the fleet and opens the router.
+            zygote = start_zygote(spec, host, run_dir, None if quiet else console.print)
+            if zygote is not None:
+                cleanup.enter_context(zygote)
+        preflight(spec, host, certs, quiet)
+        launch = FleetLaunch(spec, host, quiet, *prepare_run_dir(spec, run_dir, host), zygote=zygote)
         cleanup.callback(shutil.rmtree, run_root(launch.run_id), ignore_errors=True)
         launch.router = start_router(spec, host, certs)
         cleanup.callback(launch.router.close)
@@ -61,6 +73,7 @@ def fleet_up(path: str, clock: str | None = None, duration_s: float | None = Non
         launch.serve_config(cleanup)
         launch.supervise()
     return launch.summarize()
+
 
 
 @dataclasses.dataclass
@@ -78,9 +91,10 @@ class FleetLaunch:
     sync: HostSync | None = None  # several hosts: start together, end when the plant's host is done
     t_go_s: float | None = None  # [s] monotonic, when the go was said
     run_wall_s: float | None = None  # [s] from the go to the plant's end; None: the run never ended (an error)
-    startup_s: float | None = None  # [s] from the first node's spawn to the go
+    startup_s: float | None = None  # [s] from the first process started for the nodes (the zygote) to the go
     ready_s: dict[str, float | None] = dataclasses.field(default_factory=dict)  # per node: spawn to ready
     ended_by_plant_host: bool = False
+    zygote: Zygote | None = None  # forks the nodes from a warm image; None: every node by exec
 
     @property
     def plant_here(self) -> bool:
@@ -102,13 +116,16 @@ class FleetLaunch:
     def supervise(self) -> None:
         """Start the nodes, wait until every host is ready, say go, run until the plant is done, stop in order."""
         env = {**os.environ, **NODE_ENV}
-        with Supervisor(self.spec, node_command(self.run_dir), self.run_dir, env=env, host=self.host) as sup:
+        spawner = self.zygote.spawn if self.zygote is not None else None
+        with Supervisor(self.spec, node_command(self.run_dir), self.run_dir, env=env, host=self.host,
+                        spawner=spawner) as sup:  # fmt: skip
             restore = sup.install_signal_handlers()
             try:
                 self._start(sup)
                 self.ready_s = sup.ready_after_s()
                 self._go()
-                self.startup_s = round(self.t_go_s - sup.first_spawn_mono, 3)
+                first = sup.first_spawn_mono if self.zygote is None else self.zygote.started_mono
+                self.startup_s = round(self.t_go_s - first, 3)
                 self._run(sup)
                 self._drain(sup)
                 sup.stop("run finished")
@@ -126,6 +143,8 @@ class FleetLaunch:
             summary["host"] = self.host
         summary["launcher_wall_s"] = time.monotonic() - self.started_s
         summary["startup_s"] = self.startup_s
+        # [s] the zygote's imports and compiled-loop loads, once for all nodes; None: every node by exec
+        summary["zygote_warm_s"] = self.zygote.ready.get("ready") if self.zygote and self.zygote.ready else None
         summary["ready_s"] = self.ready_s
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary

@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import ctypes
 import os
+import pathlib
 import signal
+import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
@@ -30,18 +32,30 @@ def pdeathsig_supported() -> bool:
     return _libc is not None
 
 
+def set_death_signal(parent_pid: int) -> None:
+    """This process receives SIGKILL when parent_pid (its parent) dies; it exits at once if that already
+    happened (between fork and here, when the death signal would never come)."""
+    if _libc is not None:
+        _libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent_pid:
+        os._exit(70)
+
+
 def make_preexec(launcher_pid: int) -> Callable[[], None]:
     """A preexec_fn that makes the child receive SIGKILL when the launcher dies."""
-    libc = _libc
 
     def preexec() -> None:
-        if libc is not None:
-            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-        # The launcher may have died between fork and prctl; the death signal would then never come.
-        if os.getppid() != launcher_pid:
-            os._exit(70)
+        set_death_signal(launcher_pid)
 
     return preexec
+
+
+def popen_node(cmd: list[str], env: Mapping[str, str], log_path: pathlib.Path, launcher_pid: int) -> subprocess.Popen:
+    """Exec a node: its own session (a terminal's Ctrl-C reaches only the launcher), its log on stdout and
+    stderr, SIGKILL when the launcher dies. Raises OSError or SubprocessError when it cannot start."""
+    with open(log_path, "ab", buffering=0) as logf:
+        return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, env=dict(env),
+                                close_fds=True, start_new_session=True, preexec_fn=make_preexec(launcher_pid))  # fmt: skip
 
 
 def proc_stat(pid: int) -> tuple[str, int, int, int] | None:

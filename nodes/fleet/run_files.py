@@ -24,9 +24,14 @@ def node_command(run_dir: pathlib.Path):
     return command_for
 
 
+def run_dir_for(spec: FleetSpec, run_dir: str | None) -> pathlib.Path:
+    """The run folder: the one given, else out/fleet/<fleet name>."""
+    return pathlib.Path(run_dir or f"out/fleet/{spec.name}").resolve()
+
+
 def prepare_run_dir(spec: FleetSpec, run_dir: str | None, host: str | None) -> tuple[pathlib.Path, str]:
     """(the run folder, the run id): the folder wiped and made again, holding run.json."""
-    rd = pathlib.Path(run_dir or f"out/fleet/{spec.name}").resolve()
+    rd = run_dir_for(spec, run_dir)
     if rd.exists():
         shutil.rmtree(rd)
     rd.mkdir(parents=True)
@@ -47,13 +52,13 @@ def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str, host: st
         "go_timeout_s": 3 * spec.health_timeout_s + GO_MARGIN_S,
         "zenoh_connect": [node_connect(spec, host)],
         "zenoh_peer_listen": spec.hosts[host].peer_listen if host in spec.hosts else None,
-        "run": _resolved_run_table(spec),
+        "run": resolved_run_table(spec),
         "nodes": {n.id: {"kind": n.kind, "host": n.host, "args": dict(n.args)} for n in spec.nodes},
     }
     (run_dir / "run.json").write_text(json.dumps(meta, indent=2))
 
 
-def _resolved_run_table(spec: FleetSpec) -> dict:
+def resolved_run_table(spec: FleetSpec) -> dict:
     """[run] with a relative policy_path made absolute: nodes may run from another folder (or host)."""
     run = thaw(spec.run)
     if isinstance(run.get("policy_path"), str) and not pathlib.Path(run["policy_path"]).is_absolute():

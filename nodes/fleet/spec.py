@@ -176,6 +176,13 @@ class FleetSpec:
         return d
 
 
+def launch_spec(path: str | Path, clock: str | None = None, duration_s: float | None = None,
+                record: str | None = None) -> FleetSpec:
+    """The fleet `vhfi fleet up` runs: the file with the command line's overrides, and a recording monitor."""
+    spec = load_fleet(path).with_overrides(clock=clock, duration_s=duration_s)
+    return spec if record is None else spec.with_monitor(record)
+
+
 def load_fleet(path: str | Path) -> FleetSpec:
     """Read and validate a fleet file; every problem raises FleetSpecError naming file, node and field."""
     p = Path(path)

@@ -20,11 +20,11 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from vhfi.schema.errors import VhfiError
 
-from vhfi.nodes.fleet.procs import exit_reason, make_preexec, signal_group, signal_name, start_ticks, wait_groups_gone
+from vhfi.nodes.fleet.procs import exit_reason, popen_node, signal_group, signal_name, start_ticks, wait_groups_gone
 from vhfi.nodes.fleet.ready import ENV_FLEET, ENV_LAUNCHER_PID, ENV_NODE_ID, ENV_RUN_DIR, READY_DIR, ready_path
 from vhfi.nodes.fleet.spec import FleetSpec, NodeSpec
 from vhfi.nodes.fleet.status import STATUS_VERSION, format_status, read_status, write_status
@@ -44,6 +44,20 @@ REAP_TIMEOUT_S = 5.0  # after SIGKILL; only a process stuck in the kernel takes 
 
 class FleetStartError(VhfiError, RuntimeError):
     """The fleet could not be brought up: a node failed to spawn, or a dependency died before ready."""
+
+
+class NodeProcess(Protocol):
+    """What the supervisor needs of a node's process: a Popen, or a node forked by the zygote."""
+
+    pid: int
+
+    def poll(self) -> int | None: ...
+
+    def wait(self, timeout: float | None = None) -> int: ...
+
+
+# Starts one node: (argv, environment, log path) -> its process; raises OSError or SubprocessError.
+Spawner = Callable[[list[str], Mapping[str, str], Path], NodeProcess]
 
 
 @dataclass(frozen=True)
@@ -73,7 +87,7 @@ class _Node:
     spec: NodeSpec
     log_path: Path
     state: str = "pending"
-    proc: subprocess.Popen[bytes] | None = None
+    proc: NodeProcess | None = None
     command: list[str] = field(default_factory=list)
     pid: int | None = None
     start_ticks: int | None = None
@@ -102,12 +116,16 @@ class Supervisor:
     base environment (default: the launcher's); VHFI_RUN_DIR, VHFI_NODE_ID,
     VHFI_FLEET, VHFI_LAUNCHER_PID and PYTHONUNBUFFERED=1 are added to it.
     Each node gets its own session, so a terminal's Ctrl-C reaches only the
-    launcher, which then stops the nodes in order.
+    launcher, which then stops the nodes in order. `spawner` starts a node's
+    process (default: exec with procs.popen_node; the launcher passes its
+    zygote's, which forks nodes from a warm image).
     """
 
     def __init__(self, spec: FleetSpec, command_for: Callable[[NodeSpec], Sequence[str]], run_dir: str | Path,
-                 env: Mapping[str, str] | None = None, *, host: str | None = None) -> None:
+                 env: Mapping[str, str] | None = None, *, host: str | None = None,
+                 spawner: Spawner | None = None) -> None:
         self.spec = spec
+        self._spawner = spawner or (lambda cmd, env, log_path: popen_node(cmd, env, log_path, self._pid))
         self.run_dir = Path(run_dir).resolve()
         self._command_for = command_for
         self._env = dict(os.environ if env is None else env)
@@ -369,10 +387,7 @@ class Supervisor:
         rec.exit_code = rec.signal = None
         self._note(rec, f"spawning (attempt {rec.restarts + 1}): {' '.join(cmd)}")
         try:
-            with open(rec.log_path, "ab", buffering=0) as logf:
-                rec.proc = subprocess.Popen(
-                    cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, env=env,
-                    close_fds=True, start_new_session=True, preexec_fn=make_preexec(self._pid))
+            rec.proc = self._spawner(cmd, env, rec.log_path)
         except (OSError, subprocess.SubprocessError) as exc:
             rec.proc = None
             self._set(rec, "failed", f"cannot start {cmd[0]!r}: {exc}")

@@ -1,0 +1,278 @@
+"""The zygote: `python -m vhfi.nodes.zygote.server --run-dir D --kinds board,plant,...`.
+
+A node started by exec pays for its interpreter, numpy, numba, MuJoCo and Pinocchio and for loading its
+compiled loops from the disk cache: about 2 s of CPU each on the 2-core development VM, six processes at
+once. The zygote pays that once, then forks every node from its warm image (copy-on-write), so a node is
+ready in the time it takes to open its Zenoh session.
+
+The protocol, one JSON object per line. The launcher writes on our stdin: first {"run": table,
+"duration_s": s}, the fleet's [run] to warm up with; then {"node": id, "argv": [...], "env": {...},
+"log": path} per node to fork. We write on our stdout: {"ready": warm_s, "failed": {kind: error}} once,
+{"node": id, "pid": pid} or {"node": id, "error": text} per request, and {"exit": pid, "returncode": rc}
+(Popen's convention: -N for signal N) whenever a child ends. At EOF on stdin (the launcher is done, or
+gone) the zygote SIGKILLs whatever children are left, reaps them and exits.
+
+The zygote stays single-threaded, so that fork is safe: it never opens a Zenoh session, never runs a torch
+op, and each child gets its own session (setsid), dies with the zygote (PR_SET_PDEATHSIG), as the zygote
+dies with the launcher.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import select
+import signal
+import sys
+import threading
+import time
+import traceback
+
+from vhfi.nodes.fleet.procs import set_death_signal
+
+READ_CHUNK = 65536
+_REPLIES = sys.stdout  # main() gives the replies a descriptor of their own
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description="vhfi's fork server for one fleet's nodes")
+    parser.add_argument("--run-dir", required=True, help="the fleet's run folder (named here for `ps` and leftovers checks)")
+    parser.add_argument("--kinds", default="", help="comma-separated node kinds to warm up")
+    args = parser.parse_args(argv)
+    # Replies get stdout's pipe to themselves; whatever a library prints goes to stderr instead.
+    global _REPLIES
+    _REPLIES = os.fdopen(os.dup(sys.stdout.fileno()), "w", buffering=1)
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
+    inbox = _Lines(sys.stdin.fileno())
+    t0 = time.perf_counter()
+    kinds = [k for k in args.kinds.split(",") if k]
+    failed = _import_kinds(kinds)
+    first = inbox.next_message(block=True)
+    if first is None:
+        return 0  # the launcher left before it said what to run
+    failed.update(_warm_up(kinds, first))
+    threads = _thread_count()
+    _say({"ready": round(time.perf_counter() - t0, 3), "failed": failed, "threads": threads})
+    if threads != 1:
+        return _serve_nothing(inbox)  # the client execs every node then
+    return _serve(inbox)
+
+
+def _thread_count() -> int:
+    """This process's threads, native ones (a BLAS pool, a runtime) included: forking is safe only at 1."""
+    try:
+        return len(os.listdir("/proc/self/task"))
+    except OSError:
+        return threading.active_count()
+
+
+def _serve_nothing(inbox: "_Lines") -> int:
+    """Answer every request with an error until EOF."""
+    while inbox.fill():
+        while (request := inbox.next_message(block=False)) is not None:
+            _say({"node": request.get("node"), "error": "the zygote is not single-threaded; fork is unsafe"})
+    return 0
+
+
+def _import_kinds(kinds: list[str]) -> dict:
+    """Import the node modules (most of the warm-up) and say what will compile rather than load."""
+    failed = {}
+    try:
+        from vhfi.nodes.zygote.warmup import compiling, import_kind
+    except Exception as exc:  # noqa: BLE001 - the nodes then load on their own, and report any real error
+        return {"all": repr(exc)}
+    for kind in kinds:
+        try:
+            import_kind(kind)
+        except Exception as exc:  # noqa: BLE001 - as above
+            failed[kind] = repr(exc)
+    if compiling():
+        _say({"compiling": compiling()})
+    return failed
+
+
+def _warm_up(kinds: list[str], first: dict) -> dict:
+    failed = {}
+    try:
+        from vhfi.nodes.context import run_config_from_table
+        from vhfi.nodes.zygote.warmup import warm
+
+        cfg = run_config_from_table(first["run"], float(first["duration_s"]))
+    except Exception as exc:  # noqa: BLE001 - the nodes then load on their own, and report any real error
+        return {"all": repr(exc)}
+    for kind in kinds:
+        try:
+            warm(kind, cfg)
+        except Exception as exc:  # noqa: BLE001 - as above: a cold node, never a wrong one
+            failed[kind] = repr(exc)
+    return failed
+
+
+def _serve(inbox: "_Lines") -> int:
+    children: set[int] = set()
+    wake_r, wake_w = os.pipe()
+    os.set_blocking(wake_r, False)
+    os.set_blocking(wake_w, False)
+    signal.signal(signal.SIGCHLD, lambda *_: None)  # the wake-up fd does the work
+    signal.set_wakeup_fd(wake_w)
+    private_fds = (inbox.fd, _REPLIES.fileno(), wake_r, wake_w)
+    try:
+        while True:
+            _reap(children)
+            readable, _, _ = select.select([inbox.fd, wake_r], [], [], 1.0)
+            if wake_r in readable:
+                _drain(wake_r)
+            if inbox.fd not in readable:
+                continue
+            if not inbox.fill():
+                return 0  # EOF: the launcher is done
+            while (request := inbox.next_message(block=False)) is not None:
+                _fork(request, children, private_fds)
+    finally:
+        for pid in children:
+            _kill(pid)
+        for pid in list(children):
+            _wait(pid)
+
+
+def _fork(request: dict, children: set[int], private_fds: tuple[int, ...]) -> None:
+    node = request.get("node")
+    try:
+        log_fd = os.open(request["log"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    except (KeyError, OSError) as exc:
+        _say({"node": node, "error": f"cannot open the node's log: {exc}"})
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    zygote_pid = os.getpid()
+    pid = os.fork()
+    if pid == 0:
+        _child(request, log_fd, private_fds, zygote_pid)  # never returns
+    os.close(log_fd)
+    children.add(pid)
+    _say({"node": node, "pid": pid})
+
+
+def _child(request: dict, log_fd: int, private_fds: tuple[int, ...], zygote_pid: int) -> None:
+    rc = 1
+    try:
+        os.setsid()
+        set_death_signal(zygote_pid)
+        signal.set_wakeup_fd(-1)
+        for sig in (signal.SIGCHLD, signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_DFL)
+        devnull = os.open(os.devnull, os.O_RDONLY)
+        os.dup2(devnull, 0)
+        os.dup2(log_fd, 1)
+        os.dup2(log_fd, 2)
+        for fd in (devnull, log_fd, *private_fds):
+            if fd > 2:
+                os.close(fd)
+        os.environ.clear()
+        os.environ.update(request["env"])
+        sys.argv = ["vhfi.nodes.node_main", *request["argv"]]
+        from vhfi.nodes import node_main
+
+        rc = node_main.main(request["argv"])
+    except SystemExit as exc:
+        rc = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except BaseException:  # noqa: BLE001 - as an exec'd interpreter would: the traceback, exit code 1
+        traceback.print_exc()
+        rc = 1
+    finally:
+        # As an interpreter's exit: wait for the non-daemon threads, flush the logs; never the zygote's own
+        # cleanup (its finally blocks, its atexit functions).
+        try:
+            for thread in threading.enumerate():
+                if thread is not threading.main_thread() and not thread.daemon:
+                    thread.join()
+            logging.shutdown()
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(rc if isinstance(rc, int) and 0 <= rc < 256 else 1)
+
+
+def _reap(children: set[int]) -> None:
+    for pid in list(children):
+        try:
+            done, status = os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:
+            children.discard(pid)
+            continue
+        if done:
+            children.discard(pid)
+            _say({"exit": pid, "returncode": _returncode(status)})
+
+
+def _returncode(status: int) -> int:
+    return -os.WTERMSIG(status) if os.WIFSIGNALED(status) else os.WEXITSTATUS(status)
+
+
+def _kill(pid: int) -> None:
+    try:
+        os.killpg(pid, signal.SIGKILL)  # the node leads its own group; its children go too
+    except (ProcessLookupError, PermissionError):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def _wait(pid: int) -> None:
+    try:
+        os.waitpid(pid, 0)
+    except ChildProcessError:
+        pass
+
+
+def _drain(fd: int) -> None:
+    try:
+        while os.read(fd, READ_CHUNK):
+            pass
+    except BlockingIOError:
+        pass
+
+
+def _say(message: dict) -> None:
+    try:
+        _REPLIES.write(json.dumps(message) + "\n")
+        _REPLIES.flush()
+    except BrokenPipeError:
+        pass  # the launcher is gone; EOF on stdin follows
+
+
+class _Lines:
+    """JSON messages, one per line, from a file descriptor."""
+
+    def __init__(self, fd: int):
+        self.fd = fd
+        self._buf = b""
+
+    def fill(self) -> bool:
+        """Read what is there; False at EOF."""
+        chunk = os.read(self.fd, READ_CHUNK)
+        self._buf += chunk
+        return bool(chunk)
+
+    def next_message(self, block: bool) -> dict | None:
+        """The next message; None when none is complete (block: at EOF). A line that is not a JSON object
+        is answered with an error and skipped."""
+        while True:
+            while b"\n" not in self._buf:
+                if not block or not self.fill():
+                    return None
+            line, self._buf = self._buf.split(b"\n", 1)
+            try:
+                message = json.loads(line)
+            except ValueError:
+                message = None
+            if isinstance(message, dict):
+                return message
+            _say({"error": f"not a JSON object: {line[:200]!r}"})
+
+
+if __name__ == "__main__":
+    sys.exit(main())
