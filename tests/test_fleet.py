@@ -105,11 +105,15 @@ def test_lockstep_fleet_equals_in_process_bit_for_bit(fleet):
     assert set(summary["cpu_s"]) == {"plant", "board0", "board1", "board2", "controller", "linearizer"}
 
 
-def test_lockstep_rl_fleet_equals_in_process_bit_for_bit(tmp_path):
+def test_lockstep_rl_fleet_equals_in_process_bit_for_bit(tmp_path, monkeypatch):
+    import json
     import os
     import pathlib
 
     from vhfi.nodes.fleet.launcher import fleet_up
+
+    # Every node by exec, not forked from the zygote: this test keeps the exec path bit for bit too.
+    monkeypatch.setenv("VHFI_ZYGOTE", "0")
 
     repo = pathlib.Path(__file__).resolve().parents[1]
     text = (repo / "deploy" / "bolt-rl.toml").read_text()
@@ -125,6 +129,9 @@ def test_lockstep_rl_fleet_equals_in_process_bit_for_bit(tmp_path):
     cfg = RunConfig(controller="rl", policy_path=str(repo / "policies" / "circle"), controller_rate_hz=200.0,
                     mode="interp", duration_s=0.5, settle_s=0.125)  # fmt: skip
     assert summary["trajectory_sha256"] == InProcessExecutor(cfg).run().sha256()
+    status = json.loads((tmp_path / "rl" / "status.json").read_text())
+    assert {n["started_by"] for n in status["nodes"].values()} == {"exec"}
+    assert summary["zygote_warm_s"] is None
 
 
 def test_a_fleet_file_board_map_reaches_every_node_and_the_lockstep_fleet_equals_in_process(fleet, tmp_path):

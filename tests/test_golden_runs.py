@@ -48,4 +48,8 @@ def test_the_lockstep_fleet_of_deploy_bolt_id_gives_the_golden_trajectory(tmp_pa
     ready = summary["ready_s"]
     assert set(ready) == {n["id"] for n in tomllib.loads(shipped)["node"]}, ready
     assert all(0 < r <= summary["startup_s"] for r in ready.values()), (ready, summary["startup_s"])
+    # As a user starts it, every node is forked from the zygote (the exec path: test_fleet's RL run).
+    status = json.loads((tmp_path / "run" / "status.json").read_text())
+    assert {n["started_by"] for n in status["nodes"].values()} == {"zygote"}, status["nodes"]
+    assert 0 < summary["zygote_warm_s"] < summary["startup_s"]
     assert summary["realtime_warning"] is None  # lockstep: virtual time, nothing to warn of

@@ -6,7 +6,8 @@ main thread. A node's own children (grandchildren of the launcher) are not
 covered by it; they share the node's process group, and the supervisor kills
 that whole group on stop and whenever the node itself exits. If the launcher
 is SIGKILLed, a grandchild outlives its dead node unless the node arranged its
-own death signal for it.
+own death signal for it. A node forked by the zygote (nodes/zygote/) has its death signal tied to the
+zygote, whose own is tied to the launcher: the chain ends the same way.
 """
 
 from __future__ import annotations

@@ -50,6 +50,7 @@ class NodeProcess(Protocol):
     """What the supervisor needs of a node's process: a Popen, or a node forked by the zygote."""
 
     pid: int
+    started_by: str  # optional: "zygote" for a forked node; a Popen has none ("exec")
 
     def poll(self) -> int | None: ...
 
@@ -90,6 +91,7 @@ class _Node:
     proc: NodeProcess | None = None
     command: list[str] = field(default_factory=list)
     pid: int | None = None
+    started_by: str | None = None  # "exec", or "zygote" for a node forked from the warm image
     start_ticks: int | None = None
     started_wall: float | None = None
     started_mono: float = 0.0
@@ -289,6 +291,7 @@ class Supervisor:
         for k, r in self._nodes.items():
             nodes[k] = {
                 "kind": r.spec.kind, "host": r.spec.host, "state": r.state, "pid": r.pid, "pgid": r.pid,
+                "started_by": r.started_by,
                 "start_ticks": r.start_ticks, "started_at": _iso(r.started_wall), "started_unix": r.started_wall,
                 "ready_after_s": r.ready_after_s, "exit_code": r.exit_code, "signal": r.signal,
                 "reason": r.reason, "detail": r.detail, "last_failure": r.last_failure, "restarts": r.restarts,
@@ -393,6 +396,7 @@ class Supervisor:
             self._set(rec, "failed", f"cannot start {cmd[0]!r}: {exc}")
             return False
         rec.pid = rec.proc.pid
+        rec.started_by = getattr(rec.proc, "started_by", "exec")
         rec.start_ticks = start_ticks(rec.pid)
         rec.started_wall = time.time()
         rec.started_mono = time.monotonic()

@@ -52,6 +52,7 @@ class ForkedProc:
         self.pid = pid
         self.args = args
         self.returncode: int | None = None
+        self.started_by = "zygote"
 
     def poll(self) -> int | None:
         if self.returncode is None:
