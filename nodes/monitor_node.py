@@ -14,7 +14,7 @@ def main(ctx: NodeContext) -> int:
     ctx.install_signal_handlers()
     session = open_monitor_session(ctx.zenoh_connect)
     try:
-        mon = Monitor(session, robot=ctx.robot, record=ctx.args["record"])
+        mon = Monitor(session, robot=ctx.robot, record=ctx.args["record"], dashboard=False)
         ctx.mark_ready()  # subscribed: everything from the go on is recorded
         while not ctx.stop_event.is_set():
             mon.pump(0.25)

@@ -1,7 +1,8 @@
 """`vhfi monitor`: a read-only Zenoh session on a fleet, a live dashboard, and an optional MCAP recording.
 
 Zenoh's callbacks only queue (key, payload, receive time); the main thread
-decodes, records and updates the view, and redraws a few times a second.
+takes what arrived every BATCH_PERIOD_S (never woken per message), decodes,
+records and updates the view, and redraws a few times a second.
 """
 
 from __future__ import annotations
@@ -22,12 +23,13 @@ from vhfi.nodes.monitor.dashboard import render
 from vhfi.nodes.monitor.jsonwire import WireRejected, wire_to_json_dict
 from vhfi.nodes.monitor.readonly import ReadOnlySession
 from vhfi.nodes.monitor.recorder import McapRecorder
-from vhfi.nodes.monitor.view import FleetView, FootTracker
+from vhfi.nodes.monitor.view import FleetView, FootTracker, Tally
 
 log = logging.getLogger("vhfi.monitor")
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # deploy/bolt-id.toml's zenoh_listen
 REDRAW_HZ = 4.0
+BATCH_PERIOD_S = 0.02  # [s] the main thread handles what arrived in this long at once
 CONFIG_QUERY_TIMEOUT_S = 2.0
 DATA, ALIVE, GONE = "data", "alive", "gone"  # what an arrival is
 
@@ -60,18 +62,20 @@ def fetch_fleet_config(session: ReadOnlySession, robot: str) -> dict | None:
 
 
 class Monitor:
-    def __init__(self, session: ReadOnlySession, robot: str = "bolt", record: str | None = None):
+    def __init__(self, session: ReadOnlySession, robot: str = "bolt", record: str | None = None,
+                 dashboard: bool = True):
+        """dashboard: keep the FleetView a dashboard draws; False counts messages only (view.Tally)."""
         self.session = session
         self.robot = robot
         self.arrivals: queue.SimpleQueue = queue.SimpleQueue()
         self.config = fetch_fleet_config(session, robot)
         tracker = None
-        if self.config is not None:
+        if self.config is not None and dashboard:
             try:
                 tracker = FootTracker(self.config.get("run", {}))
             except Exception as exc:  # noqa: BLE001 - the view works without a foot error
                 log.warning("no foot tracking error: %s", exc)
-        self.view = FleetView(foot_tracker=tracker)
+        self.view = FleetView(foot_tracker=tracker) if dashboard else Tally()
         self.recorder = McapRecorder(record, metadata=self.config) if record else None
         self.busy_first: tuple[float, float] | None = None  # (process CPU s, wall s) at the first arrival
         self.busy_last: tuple[float, float] | None = None
@@ -99,9 +103,14 @@ class Monitor:
         n = 0
         while True:
             try:
-                what, key, payload, recv_ns = self.arrivals.get(timeout=max(0.0, deadline - time.monotonic()))
+                what, key, payload, recv_ns = self.arrivals.get_nowait()
             except queue.Empty:
-                return n
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return n
+                # Sleep, then take the batch: a blocking get would wake this thread for every message.
+                time.sleep(min(BATCH_PERIOD_S, left))
+                continue
             n += 1
             if what != DATA:
                 self.view.liveliness(key, alive=what == ALIVE)

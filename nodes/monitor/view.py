@@ -161,3 +161,21 @@ class FootTracker:
         self._pin.forwardKinematics(self.model, self.data, q_rad)
         self._pin.updateFramePlacement(self.model, self.data, self.fid)
         return float(np.linalg.norm(self.data.oMf[self.fid].translation - self.reference.position_m(t_s)))
+
+
+class Tally:
+    """A FleetView that only counts: for a monitor that records and draws nothing (the fleet's monitor node),
+    where the dashboard's bookkeeping would be a fifth of its cost."""
+
+    def __init__(self):
+        self.messages = 0
+        self.undecodable = 0
+
+    def liveliness(self, key: str, alive: bool) -> None:
+        pass
+
+    def add(self, key: str, msg: dict | None, now_ns: int) -> None:
+        if msg is None:
+            self.undecodable += 1
+        else:
+            self.messages += 1
