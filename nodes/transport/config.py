@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
 
 import zenoh
+
+# "1": Zenoh's lowlatency transport (and so no QoS) on every session of this process and of the nodes it
+# starts. Off by default, for a measured reason: docs/fleet.md, "Zenoh's lowlatency transport".
+LOWLATENCY_ENV = "VHFI_ZENOH_LOWLATENCY"
 
 # A peer listens for its peers' direct links. Zenoh's default is every interface ("tcp/[::]:0"), which on a
 # shared lab network would open each node to anyone; a one-host fleet needs loopback only. A fleet spread
@@ -24,4 +29,7 @@ def make_config(mode: str = "peer", connect: list[str] | None = None, listen: li
         listen = [PEER_LISTEN_DEFAULT]
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if os.environ.get(LOWLATENCY_ENV) == "1":
+        conf.insert_json5("transport/unicast/lowlatency", "true")
+        conf.insert_json5("transport/unicast/qos/enabled", "false")  # Zenoh refuses both at once
     return conf
