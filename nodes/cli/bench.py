@@ -186,6 +186,10 @@ def bench_fleet(duration_s: float) -> dict:
     out["fleet_startup_s"] = lock["startup_s"]
     out["fleet_ready_s"] = lock["ready_s"]
     out["fleet_rtf_lockstep"] = lock["rtf"]
+    # The scaling model's C (docs/fleet.md, "How it scales with cores"): the lockstep fleet's CPU, every node.
+    out["fleet_cpu_s_lockstep"] = sum(v for v in lock["cpu_s"].values() if v is not None)
+    out["fleet_run_wall_s_lockstep"] = lock["run_wall_s"]
+    out["fleet_usable_cores"] = len(os.sched_getaffinity(0))
     out["fleet_lockstep_completed"] = lock["completed"]
     out["fleet_rtf_realtime"] = real["rtf"]
     out["fleet_realtime_latency_us"] = real["latency_us"]
