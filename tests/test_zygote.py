@@ -47,6 +47,13 @@ def test_a_forked_node_gets_its_log_exit_code_and_own_session(fleet_dir):
         assert isinstance(proc, ForkedProc) and proc.started_by == "zygote"
         assert proc.wait(timeout=60) == 1  # an uncaught error, as an exec'd interpreter exits with it
         assert "'nope' is not in" in log.read_text()  # its traceback went to its log
+        # A request that cannot be served fails alone: here the log cannot be opened, so the exec fallback
+        # fails too (as Popen does), and the zygote forks the next node as before.
+        with pytest.raises(OSError):
+            zygote.spawn([*NODE, "--run-dir", str(run_dir), "--node", "nope"], dict(os.environ),
+                         run_dir / "no-such-folder" / "nope.log")  # fmt: skip
+        again = zygote.spawn([*NODE, "--run-dir", str(run_dir), "--node", "nope"], dict(os.environ), log)
+        assert isinstance(again, ForkedProc) and again.wait(timeout=60) == 1
         # Not a node's command: started by exec, as without a zygote.
         other = zygote.spawn(["true"], dict(os.environ), run_dir / "logs" / "true.log")
         assert isinstance(other, subprocess.Popen) and other.wait(timeout=30) == 0

@@ -175,6 +175,8 @@ class Tally:
         pass
 
     def add(self, key: str, msg: dict | None, now_ns: int) -> None:
+        if _parse(key) is None:
+            return  # not a vhfi key: FleetView counts it neither
         if msg is None:
             self.undecodable += 1
         else:

@@ -13,12 +13,15 @@ import logging
 import os
 import pathlib
 import select
+import shutil
+import signal
 import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
 
-from vhfi.nodes.fleet.procs import make_preexec, pid_alive, popen_node
+from vhfi.nodes.dataplane.layout import run_root
+from vhfi.nodes.fleet.procs import make_preexec, pid_alive, popen_node, signal_group, start_ticks
 from vhfi.nodes.fleet.run_files import NODE_ENV, resolved_run_table, run_dir_for
 from vhfi.nodes.fleet.spec import FleetSpec
 
@@ -66,7 +69,10 @@ class ForkedProc:
             left = 0.05 if deadline is None else min(0.05, deadline - time.monotonic())
             if left <= 0:
                 raise subprocess.TimeoutExpired(self.args, timeout)
-            self._zygote.pump(left)
+            if self._zygote.dead:
+                time.sleep(left)  # nothing more will come over the pipe; returncode_of reads /proc
+            else:
+                self._zygote.pump(left)
         return self.returncode
 
 
@@ -79,10 +85,14 @@ class Zygote:
         self._ready_timeout_s = ready_timeout_s
         self._launcher_pid = os.getpid()
         self._buf = b""
-        self._replies: dict[str, dict] = {}
+        self._replies: dict[int, dict] = {}  # by request id
+        self._next_id = 0
         self._returncodes: dict[int, int] = {}
-        self._forked: set[int] = set()
+        self._forked: dict[int, int | None] = {}  # pid -> its start ticks (a recycled pid is not it)
+        self.broken = False  # a request went unanswered: fork nothing more (its late answer is killed)
+        self._unwanted: set[int] = set()  # ids of the requests given up on
         self.started_mono = time.monotonic()  # [s] when it was started
+        self._ready_deadline = self.started_mono + ready_timeout_s  # one deadline, however many spawns wait
         self.ready: dict | None = None  # the zygote's {"ready": warm_s, "failed": {...}, "threads": n}
         self.compiling: list[str] = []  # what its warm-up compiles rather than loads
         self.dead = False
@@ -111,14 +121,16 @@ class Zygote:
             node = argv[argv.index("--node") + 1] if "--node" in argv else str(argv)
             reply = self._request({"node": node, "argv": argv, "env": dict(env), "log": str(log_path)})
             if reply is not None and "pid" in reply:
-                self._forked.add(int(reply["pid"]))
-                return ForkedProc(self, int(reply["pid"]), list(cmd))
+                pid = int(reply["pid"])
+                self._returncodes.pop(pid, None)  # a recycled pid: an earlier node's exit is not this one's
+                self._forked[pid] = start_ticks(pid)
+                return ForkedProc(self, pid, list(cmd))
             log.warning("zygote could not fork node %s (%s); starting it by exec", node,
                         "no answer" if reply is None else reply.get("error"))  # fmt: skip
         return popen_node(cmd, env, log_path, self._launcher_pid)
 
     def returncode_of(self, pid: int) -> int | None:
-        if pid not in self._returncodes and self.dead and pid in self._forked and not pid_alive(pid):
+        if pid not in self._returncodes and self.dead and pid in self._forked and not pid_alive(pid, self._forked[pid]):
             self._returncodes[pid] = -9  # the zygote died and took it along (its death signal)
         return self._returncodes.get(pid)
 
@@ -159,6 +171,8 @@ class Zygote:
             self._proc.kill()
             self._proc.wait()
         self.dead = True
+        # The warm-up's throwaway shared memory, should the zygote have been killed during it.
+        shutil.rmtree(run_root(f"zygote-{self._proc.pid}"), ignore_errors=True)
 
     def __enter__(self) -> "Zygote":
         return self
@@ -182,16 +196,22 @@ class Zygote:
             if self._say is not None:
                 self._say(f"compiling the 40 kHz loops, once ({len(self.compiling)} functions; later runs load "
                           "them from numba's cache)")  # fmt: skip
-        elif "node" in message:
-            self._replies[str(message["node"])] = message
+        elif "id" in message:
+            if message["id"] in self._unwanted:
+                if "pid" in message:  # a fork answered after its node was started by exec: not a second copy
+                    signal_group(int(message["pid"]), signal.SIGKILL)
+            else:
+                self._replies[message["id"]] = message
         else:
             log.warning("zygote: %s", message)
 
     def _wait_ready(self) -> bool:
-        deadline = time.monotonic() + self._ready_timeout_s
-        while self.ready is None and not self.dead and time.monotonic() < deadline:
+        """Whether to fork: the zygote is warm, alive, single-threaded and has answered every request. Waits
+        for its warm-up up to one deadline from its start; past it, every node is started by exec."""
+        while self.ready is None and not self.dead and time.monotonic() < self._ready_deadline:
             self.pump(0.05)
-        return self.ready is not None and not self.dead and self.ready.get("threads", 1) == 1
+        usable = self.ready is not None and not self.dead and not self.broken
+        return usable and self.ready.get("threads", 1) == 1
 
     def _send(self, message: dict) -> bool:
         try:
@@ -203,14 +223,19 @@ class Zygote:
             return False
 
     def _request(self, message: dict) -> dict | None:
-        node = message["node"]
-        self._replies.pop(node, None)
-        if not self._send(message):
+        self._next_id += 1
+        request_id = self._next_id
+        if not self._send({**message, "id": request_id}):
             return None
         deadline = time.monotonic() + REPLY_TIMEOUT_S
-        while node not in self._replies and not self.dead and time.monotonic() < deadline:
+        while request_id not in self._replies and not self.dead and time.monotonic() < deadline:
             self.pump(0.05)
-        return self._replies.pop(node, None)
+        reply = self._replies.pop(request_id, None)
+        if reply is None:
+            # The node is started by exec now; should this fork still happen, its answer must kill it.
+            self.broken = True
+            self._unwanted.add(request_id)
+        return reply
 
 
 def _node_argv(cmd: list[str]) -> list[str] | None:

@@ -7,8 +7,9 @@ ready in the time it takes to open its Zenoh session.
 
 The protocol, one JSON object per line. The launcher writes on our stdin: first {"run": table,
 "duration_s": s}, the fleet's [run] to warm up with; then {"node": id, "argv": [...], "env": {...},
-"log": path} per node to fork. We write on our stdout: {"ready": warm_s, "failed": {kind: error}} once,
-{"node": id, "pid": pid} or {"node": id, "error": text} per request, and {"exit": pid, "returncode": rc}
+"log": path, "id": n} per node to fork. We write on our stdout: {"ready": warm_s, "failed": {kind: error}} once,
+{"id": n, "node": id, "pid": pid} or {"id": n, "node": id, "error": text} per request (n: the
+request's "id"), and {"exit": pid, "returncode": rc}
 (Popen's convention: -N for signal N) whenever a child ends. At EOF on stdin (the launcher is done, or
 gone) the zygote SIGKILLs whatever children are left, reaps them and exits.
 
@@ -20,6 +21,7 @@ dies with the launcher.
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import logging
 import os
@@ -33,6 +35,7 @@ import traceback
 from vhfi.nodes.fleet.procs import set_death_signal
 
 READ_CHUNK = 65536
+CHILD_SETUP_TIMEOUT_S = 5.0  # a forked child takes microseconds to lead its own session
 _REPLIES = sys.stdout  # main() gives the replies a descriptor of their own
 
 
@@ -72,7 +75,8 @@ def _serve_nothing(inbox: "_Lines") -> int:
     """Answer every request with an error until EOF."""
     while inbox.fill():
         while (request := inbox.next_message(block=False)) is not None:
-            _say({"node": request.get("node"), "error": "the zygote is not single-threaded; fork is unsafe"})
+            _say({"id": request.get("id"), "node": request.get("node"),
+                  "error": "the zygote is not single-threaded; fork is unsafe"})
     return 0
 
 
@@ -138,31 +142,58 @@ def _serve(inbox: "_Lines") -> int:
 
 
 def _fork(request: dict, children: set[int], private_fds: tuple[int, ...]) -> None:
-    node = request.get("node")
+    """Fork the node of request; answer with its pid once it leads its own session, or with an error. A
+    failed fork (EAGAIN, ENOMEM) fails this request only: the client then starts the node by exec."""
+    reply = {"id": request.get("id"), "node": request.get("node")}
     try:
         log_fd = os.open(request["log"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     except (KeyError, OSError) as exc:
-        _say({"node": node, "error": f"cannot open the node's log: {exc}"})
+        _say({**reply, "error": f"cannot open the node's log: {exc}"})
+        return
+    try:
+        sync_r, sync_w = os.pipe()
+    except OSError as exc:
+        os.close(log_fd)
+        _say({**reply, "error": f"cannot make the start-up pipe: {exc}"})
         return
     sys.stdout.flush()
     sys.stderr.flush()
     zygote_pid = os.getpid()
-    pid = os.fork()
+    try:
+        pid = os.fork()
+    except OSError as exc:
+        for fd in (log_fd, sync_r, sync_w):
+            os.close(fd)
+        _say({**reply, "error": f"fork failed: {exc}"})
+        return
     if pid == 0:
-        _child(request, log_fd, private_fds, zygote_pid)  # never returns
+        os.close(sync_r)
+        _child(request, log_fd, sync_w, private_fds, zygote_pid)  # never returns
     os.close(log_fd)
+    os.close(sync_w)
     children.add(pid)
-    _say({"node": node, "pid": pid})
+    # The pid is said only once the child leads its own group, so that a signal to the group reaches it.
+    readable, _, _ = select.select([sync_r], [], [], CHILD_SETUP_TIMEOUT_S)
+    os.close(sync_r)
+    if not readable:
+        _kill(pid)
+        _say({**reply, "error": f"the forked child did not start within {CHILD_SETUP_TIMEOUT_S} s"})
+        return
+    _say({**reply, "pid": pid})
 
 
-def _child(request: dict, log_fd: int, private_fds: tuple[int, ...], zygote_pid: int) -> None:
+def _child(request: dict, log_fd: int, sync_w: int, private_fds: tuple[int, ...], zygote_pid: int) -> None:
     rc = 1
     try:
         os.setsid()
         set_death_signal(zygote_pid)
+        os.write(sync_w, b"1")
+        os.close(sync_w)
+        atexit._clear()  # the zygote's exit functions are not the node's
         signal.set_wakeup_fd(-1)
-        for sig in (signal.SIGCHLD, signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        for sig in (signal.SIGCHLD, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a fresh interpreter
         devnull = os.open(os.devnull, os.O_RDONLY)
         os.dup2(devnull, 0)
         os.dup2(log_fd, 1)
@@ -177,22 +208,39 @@ def _child(request: dict, log_fd: int, private_fds: tuple[int, ...], zygote_pid:
 
         rc = node_main.main(request["argv"])
     except SystemExit as exc:
-        rc = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        rc = _exit_code(exc)
+    except KeyboardInterrupt:
+        traceback.print_exc()
+        rc = -signal.SIGINT
     except BaseException:  # noqa: BLE001 - as an exec'd interpreter would: the traceback, exit code 1
         traceback.print_exc()
         rc = 1
     finally:
-        # As an interpreter's exit: wait for the non-daemon threads, flush the logs; never the zygote's own
-        # cleanup (its finally blocks, its atexit functions).
+        # As an interpreter's exit: wait for the non-daemon threads, run the node's exit functions, flush;
+        # never the zygote's own cleanup (its finally blocks).
         try:
             for thread in threading.enumerate():
                 if thread is not threading.main_thread() and not thread.daemon:
                     thread.join()
+            atexit._run_exitfuncs()
             logging.shutdown()
             sys.stdout.flush()
             sys.stderr.flush()
         finally:
-            os._exit(rc if isinstance(rc, int) and 0 <= rc < 256 else 1)
+            if rc == -signal.SIGINT:  # as CPython does after an uncaught KeyboardInterrupt
+                signal.signal(signal.SIGINT, signal.SIG_DFL)
+                os.kill(os.getpid(), signal.SIGINT)
+            os._exit(rc & 0xFF if isinstance(rc, int) else 1)
+
+
+def _exit_code(exc: SystemExit) -> int:
+    """An interpreter's exit status for SystemExit: its int, 0 for None, else 1 with the message printed."""
+    if exc.code is None:
+        return 0
+    if isinstance(exc.code, int):
+        return exc.code
+    print(exc.code, file=sys.stderr)
+    return 1
 
 
 def _reap(children: set[int]) -> None:
