@@ -30,7 +30,6 @@ from vhfi.schema.modes import MODE_SAFE, STATUS_OK, STATUS_SAFE
 from vhfi.schema import (
     LAW_WITHHELD,
     ArmCommand,
-    BoardState,
     FeedbackLaw,
     Health,
     Inbox,
@@ -41,6 +40,8 @@ from vhfi.schema import (
     encode,
     liveliness_key,
 )
+
+from vhfi.schema.state_encoder import BoardStateEncoder
 
 from vhfi.nodes.board_record import AppliedLawRecord, LatencyPairing
 from vhfi.nodes.dataplane.atomics import WAIT_OK, WAIT_STOP, atomic_load, publish
@@ -97,6 +98,8 @@ class BoardNode:
         self.ctr = self.plant["ctr"]
         self.ctr[pid_index(B, self.b)] = os.getpid()
         self.mb = Mailbox(self.fw.n_state)
+        # Its BoardState bytes, as encode(BoardState(...)) gives them, without building one per sample.
+        self.state_encoder = BoardStateEncoder(f"board{self.b}", self.b, tuple(int(j) for j in self.fw.joint_index[self.b]))
         # Commands from the linearizer only: order is then one sender's seq, and a law posing under another
         # name is counted (unexpected_sender), never staged.
         self.inbox_law = Inbox(FeedbackLaw, board_id=self.b, n_joints=N_JOINTS, name=f"board{self.b}/law",
@@ -183,11 +186,8 @@ class BoardNode:
         if mode == MODE_SAFE and self.first_safe is None:
             status = self.bank.status(self.b)  # re-arming takes a Health round trip: still this latch
             self.first_safe = (status.safe_tick, status.safe_reason)
-        pub_state.put(encode(BoardState(
-            sender=f"board{self.b}", seq=self.seq, tick=tick, board_id=self.b,
-            joint_index=tuple(int(j) for j in self.fw.joint_index[self.b]), q_rad=q, v_rad_s=v, tau_nm=tau,
-            mode=mode, safe_reason=REASON_NAMES[sample.reason] if mode == MODE_SAFE else "", law_seq=sample.law_seq,
-        )))  # fmt: skip
+        reason = REASON_NAMES[sample.reason] if mode == MODE_SAFE else ""
+        pub_state.put(self.state_encoder.encode(self.seq, tick, q, v, tau, mode, reason, sample.law_seq))
         self.seq += 1
         if tick % HEALTH_EVERY_TICKS == 0:
             pub_health.put(encode(self.health()))
