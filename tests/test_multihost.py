@@ -413,6 +413,7 @@ def _single_host_realtime(tmp: Path, until_s: float) -> Path:
 # One relayed delay and the run without the relay: the bounds below separate them (a 1 ms run was
 # dropped to keep the suite short; its figures are in docs/deployment.md).
 SLOW_LINK_DELAYS_MS = (5.0,)
+SLOW_LINK_RUN_S = 1.5  # [s] simulated: hundreds of laws, each a sample of the link's delay
 
 
 def test_a_slow_pi_link_adds_its_delay_to_the_law_latency(lab, cert_dirs, tmp_path):
@@ -437,7 +438,7 @@ def test_a_slow_pi_link_adds_its_delay_to_the_law_latency(lab, cert_dirs, tmp_pa
 
 def _slow_link_run(lab: dict, certs_dir: Path, tmp: Path, delay_ms: float) -> dict:
     tmp.mkdir()
-    fleet = _write_fleet(tmp, 4.0, certs_dir, robot_port=7448 if delay_ms else 7447)
+    fleet = _write_fleet(tmp, SLOW_LINK_RUN_S, certs_dir, robot_port=7448 if delay_ms else 7447)
     hosts = Hosts(tmp)
     try:
         if delay_ms:
