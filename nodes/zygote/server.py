@@ -323,4 +323,8 @@ class _Lines:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    _REPLIES.flush()
+    # Every child is reaped and every reply written: skip the interpreter's teardown of numba, MuJoCo and
+    # Pinocchio (0.4 s that the launcher would wait for at the end of every run).
+    os._exit(code)
