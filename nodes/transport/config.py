@@ -29,6 +29,10 @@ def make_config(mode: str = "peer", connect: list[str] | None = None, listen: li
         listen = [PEER_LISTEN_DEFAULT]
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if mode == "router" and not connect:
+        # A router that only listens has nobody to scout for (multicast is off): without this, zenoh.open
+        # waits out the scouting delay, 0.5 s of every fleet's start.
+        conf.insert_json5("scouting/delay", "0")
     if os.environ.get(LOWLATENCY_ENV) == "1":
         conf.insert_json5("transport/unicast/lowlatency", "true")
         conf.insert_json5("transport/unicast/qos/enabled", "false")  # Zenoh refuses both at once
