@@ -116,6 +116,8 @@ def test_sigkilling_the_launcher_takes_the_zygote_and_its_nodes(tmp_path):
         assert not [p for p in [*pids.values(), *zygotes] if pid_alive(p)], "orphans after the launcher's SIGKILL"
     finally:
         run.close()
+        # A SIGKILLed launcher cannot remove the fleet's shared memory (its run id: fleet name and its pid).
+        shutil.rmtree(run_root(f"test-fleet-{run.proc.pid}"), ignore_errors=True)
 
 
 def _children_of(pid: int) -> list[int]:
