@@ -15,11 +15,12 @@ from vhfi.nodes.fleet.spec import FleetSpec, thaw
 NODE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
 
 GO_MARGIN_S = 10.0
+NODE_MODULE = "vhfi.nodes.node_main"  # every node's entry point
 
 
 def node_command(run_dir: pathlib.Path):
     def command_for(node) -> list[str]:
-        return [sys.executable, "-m", "vhfi.nodes.node_main", "--run-dir", str(run_dir), "--node", node.id]
+        return [sys.executable, "-m", NODE_MODULE, "--run-dir", str(run_dir), "--node", node.id]
 
     return command_for
 

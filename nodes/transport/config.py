@@ -34,6 +34,11 @@ def make_config(mode: str = "peer", connect: list[str] | None = None, listen: li
         # waits out the scouting delay, 0.5 s of every fleet's start.
         conf.insert_json5("scouting/delay", "0")
     if os.environ.get(LOWLATENCY_ENV) == "1":
-        conf.insert_json5("transport/unicast/lowlatency", "true")
-        conf.insert_json5("transport/unicast/qos/enabled", "false")  # Zenoh refuses both at once
+        use_lowlatency(conf)
     return conf
+
+
+def use_lowlatency(conf: zenoh.Config) -> None:
+    """Zenoh's lowlatency transport, which needs QoS off (Zenoh refuses both at once)."""
+    conf.insert_json5("transport/unicast/lowlatency", "true")
+    conf.insert_json5("transport/unicast/qos/enabled", "false")

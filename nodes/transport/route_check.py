@@ -8,34 +8,31 @@ router (its failover brokering needs gossip); clients always do.
 
 from __future__ import annotations
 
-import json
 import time
 
 import zenoh
+
+from vhfi.nodes.transport.config import make_config, use_lowlatency
 
 KEY = "vhfi/route-check"
 PUTS = 100
 
 
-def _config(mode: str, lowlatency: bool, **entries) -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+def _config(mode: str, lowlatency: bool, connect=None, listen=None) -> zenoh.Config:
+    """The fleet's config (transport/config.py) with gossip off: a session knows only the endpoints given."""
+    conf = make_config(mode, connect=connect, listen=listen)
     conf.insert_json5("scouting/gossip/enabled", "false")
-    for key, value in entries.items():
-        conf.insert_json5(key, json.dumps(value))
     if lowlatency:
-        conf.insert_json5("transport/unicast/lowlatency", "true")
-        conf.insert_json5("transport/unicast/qos/enabled", "false")
+        use_lowlatency(conf)
     return conf
 
 
 def received(mode: str, lowlatency: bool, port: int) -> int:
     """Puts of one session that a second one received, both connected to one router only."""
     endpoint = f"tcp/127.0.0.1:{port}"
-    router = zenoh.open(_config("router", lowlatency, **{"listen/endpoints": [endpoint]}))
-    a = zenoh.open(_config(mode, lowlatency, **{"connect/endpoints": [endpoint]}))
-    b = zenoh.open(_config(mode, lowlatency, **{"connect/endpoints": [endpoint]}))
+    router = zenoh.open(_config("router", lowlatency, listen=[endpoint]))
+    a = zenoh.open(_config(mode, lowlatency, connect=[endpoint]))
+    b = zenoh.open(_config(mode, lowlatency, connect=[endpoint]))
     try:
         got = []
         b.declare_subscriber(KEY, lambda sample: got.append(1))

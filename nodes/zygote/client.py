@@ -8,7 +8,6 @@ VHFI_ZYGOTE=0 turns it off.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import pathlib
@@ -22,13 +21,13 @@ from collections.abc import Callable, Iterable, Mapping
 
 from vhfi.nodes.dataplane.layout import run_root
 from vhfi.nodes.fleet.procs import make_preexec, pid_alive, popen_node, signal_group, start_ticks
-from vhfi.nodes.fleet.run_files import NODE_ENV, resolved_run_table, run_dir_for
+from vhfi.nodes.fleet.run_files import NODE_ENV, NODE_MODULE, resolved_run_table, run_dir_for
 from vhfi.nodes.fleet.spec import FleetSpec
+from vhfi.nodes.zygote.jsonlines import JsonLines, line_of
 
 log = logging.getLogger("vhfi.zygote")
 
 ENV_SWITCH = "VHFI_ZYGOTE"  # "0": start every node by exec
-NODE_MODULE = "vhfi.nodes.node_main"
 REPLY_TIMEOUT_S = 10.0  # a fork takes milliseconds; this long means the zygote is stuck
 CLOSE_TIMEOUT_S = 5.0
 
@@ -84,7 +83,7 @@ class Zygote:
         self._say = say  # tells the user what takes long (a first run's compilation); None: quiet
         self._ready_timeout_s = ready_timeout_s
         self._launcher_pid = os.getpid()
-        self._buf = b""
+        self._lines = JsonLines()
         self._replies: dict[int, dict] = {}  # by request id
         self._next_id = 0
         self._returncodes: dict[int, int] = {}
@@ -94,7 +93,6 @@ class Zygote:
         self.started_mono = time.monotonic()  # [s] when it was started
         self._ready_deadline = self.started_mono + ready_timeout_s  # one deadline, however many spawns wait
         self.ready: dict | None = None  # the zygote's {"ready": warm_s, "failed": {...}, "threads": n}
-        self.compiling: list[str] = []  # what its warm-up compiles rather than loads
         self.dead = False
         os.set_blocking(proc.stdout.fileno(), False)
 
@@ -149,14 +147,8 @@ class Zygote:
         if not chunk:
             self.dead = True
             return
-        self._buf += chunk
-        while b"\n" in self._buf:
-            line, self._buf = self._buf.split(b"\n", 1)
-            try:
-                message = json.loads(line)
-            except ValueError:
-                message = {"unreadable": line[:200].decode(errors="replace")}
-            self._note(message if isinstance(message, dict) else {"unreadable": str(message)[:200]})
+        for message in self._lines.feed(chunk):
+            self._note(message if isinstance(message, dict) else {"unreadable": message})
 
     def close(self) -> None:
         """EOF to the zygote: it kills what it forked that is still running (nothing, after a supervisor's
@@ -192,10 +184,9 @@ class Zygote:
                 log.warning("the zygote runs %s threads after its warm-up: forking would be unsafe, so every node "
                             "starts by exec", message.get("threads"))  # fmt: skip
         elif "compiling" in message:
-            self.compiling = list(message["compiling"])
             if self._say is not None:
-                self._say(f"compiling the 40 kHz loops, once ({len(self.compiling)} functions; later runs load "
-                          "them from numba's cache)")  # fmt: skip
+                self._say(f"compiling the 40 kHz loops, once ({len(message['compiling'])} functions; later runs "
+                          "load them from numba's cache)")  # fmt: skip
         elif "id" in message:
             if message["id"] in self._unwanted:
                 if "pid" in message:  # a fork answered after its node was started by exec: not a second copy
@@ -215,7 +206,7 @@ class Zygote:
 
     def _send(self, message: dict) -> bool:
         try:
-            self._proc.stdin.write((json.dumps(message) + "\n").encode())
+            self._proc.stdin.write(line_of(message))
             self._proc.stdin.flush()
             return True
         except OSError:

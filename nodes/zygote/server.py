@@ -7,7 +7,8 @@ ready in the time it takes to open its Zenoh session.
 
 The protocol, one JSON object per line. The launcher writes on our stdin: first {"run": table,
 "duration_s": s}, the fleet's [run] to warm up with; then {"node": id, "argv": [...], "env": {...},
-"log": path, "id": n} per node to fork. We write on our stdout: {"ready": warm_s, "failed": {kind: error}} once,
+"log": path, "id": n} per node to fork. We write on our stdout: {"compiling": [functions]} when the warm-up
+will compile rather than load, {"ready": warm_s, "failed": {kind: error}, "threads": n} once,
 {"id": n, "node": id, "pid": pid} or {"id": n, "node": id, "error": text} per request (n: the
 request's "id"), and {"exit": pid, "returncode": rc}
 (Popen's convention: -N for signal N) whenever a child ends. At EOF on stdin (the launcher is done, or
@@ -22,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import atexit
-import json
 import logging
 import os
 import select
@@ -33,10 +33,11 @@ import time
 import traceback
 
 from vhfi.nodes.fleet.procs import set_death_signal
+from vhfi.nodes.zygote.jsonlines import JsonLines, line_of
 
 READ_CHUNK = 65536
 CHILD_SETUP_TIMEOUT_S = 5.0  # a forked child takes microseconds to lead its own session
-_REPLIES = sys.stdout  # main() gives the replies a descriptor of their own
+_REPLIES = sys.stdout.buffer  # main() gives the replies a descriptor of their own
 
 
 def main(argv=None) -> int:
@@ -46,7 +47,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     # Replies get stdout's pipe to themselves; whatever a library prints goes to stderr instead.
     global _REPLIES
-    _REPLIES = os.fdopen(os.dup(sys.stdout.fileno()), "w", buffering=1)
+    _REPLIES = os.fdopen(os.dup(sys.stdout.fileno()), "wb", buffering=0)
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
     inbox = _Lines(sys.stdin.fileno())
     t0 = time.perf_counter()
@@ -82,34 +83,34 @@ def _serve_nothing(inbox: "_Lines") -> int:
 
 def _import_kinds(kinds: list[str]) -> dict:
     """Import the node modules (most of the warm-up) and say what will compile rather than load."""
-    failed = {}
     try:
         from vhfi.nodes.zygote.warmup import compiling, import_kind
     except Exception as exc:  # noqa: BLE001 - the nodes then load on their own, and report any real error
         return {"all": repr(exc)}
-    for kind in kinds:
-        try:
-            import_kind(kind)
-        except Exception as exc:  # noqa: BLE001 - as above
-            failed[kind] = repr(exc)
+    failed = _for_each_kind(kinds, import_kind)
     if compiling():
         _say({"compiling": compiling()})
     return failed
 
 
 def _warm_up(kinds: list[str], first: dict) -> dict:
-    failed = {}
     try:
         from vhfi.nodes.context import run_config_from_table
         from vhfi.nodes.zygote.warmup import warm
 
         cfg = run_config_from_table(first["run"], float(first["duration_s"]))
-    except Exception as exc:  # noqa: BLE001 - the nodes then load on their own, and report any real error
+    except Exception as exc:  # noqa: BLE001 - as above
         return {"all": repr(exc)}
+    return _for_each_kind(kinds, lambda kind: warm(kind, cfg))
+
+
+def _for_each_kind(kinds: list[str], step) -> dict:
+    """step(kind) for each kind; {kind: error} of those that failed (a cold node later, never a wrong one)."""
+    failed = {}
     for kind in kinds:
         try:
-            warm(kind, cfg)
-        except Exception as exc:  # noqa: BLE001 - as above: a cold node, never a wrong one
+            step(kind)
+        except Exception as exc:  # noqa: BLE001 - reported in the ready message; the node loads on its own
             failed[kind] = repr(exc)
     return failed
 
@@ -286,40 +287,36 @@ def _drain(fd: int) -> None:
 
 def _say(message: dict) -> None:
     try:
-        _REPLIES.write(json.dumps(message) + "\n")
+        _REPLIES.write(line_of(message))
         _REPLIES.flush()
     except BrokenPipeError:
         pass  # the launcher is gone; EOF on stdin follows
 
 
 class _Lines:
-    """JSON messages, one per line, from a file descriptor."""
+    """The launcher's requests, from a file descriptor."""
 
     def __init__(self, fd: int):
         self.fd = fd
-        self._buf = b""
+        self._lines = JsonLines()
+        self._ready: list[dict] = []
 
     def fill(self) -> bool:
-        """Read what is there; False at EOF."""
+        """Read what is there; False at EOF. A line that is not a JSON object is answered and skipped."""
         chunk = os.read(self.fd, READ_CHUNK)
-        self._buf += chunk
+        for message in self._lines.feed(chunk):
+            if isinstance(message, dict):
+                self._ready.append(message)
+            else:
+                _say({"error": f"not a JSON object: {message!r}"})
         return bool(chunk)
 
     def next_message(self, block: bool) -> dict | None:
-        """The next message; None when none is complete (block: at EOF). A line that is not a JSON object
-        is answered with an error and skipped."""
-        while True:
-            while b"\n" not in self._buf:
-                if not block or not self.fill():
-                    return None
-            line, self._buf = self._buf.split(b"\n", 1)
-            try:
-                message = json.loads(line)
-            except ValueError:
-                message = None
-            if isinstance(message, dict):
-                return message
-            _say({"error": f"not a JSON object: {line[:200]!r}"})
+        """The next message; None when none is complete (block: at EOF)."""
+        while not self._ready:
+            if not block or not self.fill():
+                return None
+        return self._ready.pop(0)
 
 
 if __name__ == "__main__":
