@@ -129,10 +129,15 @@ class NodeContext:
         ready.mkdir(parents=True, exist_ok=True)
         (ready / self.node_id).write_text(str(os.getpid()))
 
+    @property
+    def go_path(self) -> pathlib.Path:
+        """The launcher's go: this file exists from the moment every node may run."""
+        return self.run_dir / "go"
+
     def wait_go(self) -> bool:
         """Block until the launcher says every node is ready (run_dir/go), at most go_timeout_s."""
         deadline = time.monotonic() + self.go_timeout_s
-        while not (self.run_dir / "go").exists():
+        while not self.go_path.exists():
             if self.stop_event.is_set() or time.monotonic() > deadline:
                 return False
             time.sleep(0.005)

@@ -43,7 +43,7 @@ class ControllerLoop:
     about as much as the work. Callbacks may come from more than one thread, hence the lock.
     """
 
-    def __init__(self, cfg, pub, n_boards: int):
+    def __init__(self, cfg, pub, n_boards: int, go_path=None):
         self.cfg = cfg
         self.pub = pub
         self.n_boards = n_boards
@@ -57,11 +57,17 @@ class ControllerLoop:
         self.last_tick = -1
         self.withheld = 0  # outputs the wire cannot carry (NaN, shape): only their reason is sent
         self.lock = threading.Lock()
-        self.running = False  # set at the go: before it, states are dropped unread
+        self.running = False  # from the go: before it, states are dropped unread
+        self.stopped = False
+        self.go_path = go_path  # the launcher's go file, looked at when a state comes before we saw the go
 
     def on_payload(self, payload: bytes) -> None:
         if not self.running:
-            return
+            # Boards publish once they see the go, which may be before this process's poll does: a state
+            # dropped here would stall lockstep for its law. Any state means the go exists; look.
+            if self.stopped or self.go_path is None or not self.go_path.exists():
+                return
+            self.running = True
         with self.lock:
             self._step(payload)
 
@@ -123,7 +129,7 @@ def main(ctx: NodeContext) -> int:
     set_thread_command_path(True)  # the whole process is command path
     with ctx.open_session() as session:
         pub = session.declare_publisher(linearization_key(ctx.robot), **COMMAND)
-        loop = ControllerLoop(cfg, pub, cfg.firmware_config().n_boards)
+        loop = ControllerLoop(cfg, pub, cfg.firmware_config().n_boards, go_path=ctx.go_path)
         sub = session.declare_subscriber(topic_pattern(ctx.robot, "board", "state"),
                                          ctx.in_callback(lambda sample: loop.on_payload(sample.payload.to_bytes())))  # fmt: skip
         token = session.liveliness().declare_token(liveliness_key(ctx.robot, "controller", 0))
@@ -132,7 +138,7 @@ def main(ctx: NodeContext) -> int:
         loop.running = True
         while not ctx.stop_event.wait(0.1):  # the work happens in Zenoh's callback (ControllerLoop)
             pass
-        loop.running = False
+        loop.stopped, loop.running = True, False
         sub.undeclare()
         ctx.write_result(loop.result())
         token.undeclare()

@@ -42,7 +42,7 @@ class LinearizerLoop:
     also orders the callbacks against the go and the disarm: nothing is commanded outside them.
     """
 
-    def __init__(self, cfg, law_pubs, arm_pubs, clock=time.monotonic):
+    def __init__(self, cfg, law_pubs, arm_pubs, clock=time.monotonic, go_path=None):
         fw = cfg.firmware_config()
         self.lin = Linearizer(fw.joint_index, cfg.mode, cfg.latency_ticks)
         self.arm_policy = ArmPolicy(fw.n_boards)
@@ -57,6 +57,8 @@ class LinearizerLoop:
         self.transit_us: list[float] = []
         self.lock = threading.Lock()
         self.commanding = False  # from the go until the disarm, under the lock
+        self.stopped = False
+        self.go_path = go_path  # the launcher's go file, looked at when a linearization comes before we saw it
 
     # -- callbacks -------------------------------------------------------------------------------------------
     def on_health(self, payload: bytes) -> None:
@@ -64,6 +66,8 @@ class LinearizerLoop:
 
     def on_payload(self, payload: bytes) -> None:
         with self.lock:
+            if not self.commanding and not self.stopped and self.go_path is not None and self.go_path.exists():
+                self.commanding = True  # it came from a state sent after the go, which our poll has not seen yet
             if self.commanding:  # not before the go, nor for a callback still running after the disarm
                 self._step(payload)
 
@@ -75,7 +79,7 @@ class LinearizerLoop:
     def stop(self) -> None:
         """A callback still running finishes its laws first; then the boards go to their safe law."""
         with self.lock:
-            self.commanding = False
+            self.commanding, self.stopped = False, True
             for order in self.arm_policy.disarm_orders():
                 self._send_arm(order)
 
@@ -141,7 +145,7 @@ def main(ctx: NodeContext) -> int:
     with ctx.open_session() as session:
         law_pubs = [session.declare_publisher(board_law_key(robot, b), **COMMAND) for b in range(n_boards)]
         arm_pubs = [session.declare_publisher(board_arm_key(robot, b), **COMMAND) for b in range(n_boards)]
-        loop = LinearizerLoop(ctx.run, law_pubs, arm_pubs)
+        loop = LinearizerLoop(ctx.run, law_pubs, arm_pubs, go_path=ctx.go_path)
         sub = session.declare_subscriber(linearization_key(robot),
                                          ctx.in_callback(lambda sample: loop.on_payload(sample.payload.to_bytes())))  # fmt: skip
         sub_health = session.declare_subscriber(topic_pattern(robot, "board", "health"),
