@@ -1,4 +1,4 @@
-"""The monitor's fast wire-to-JSON path gives the strict decoder's values, bytes and refusals exactly."""
+"""The monitor's fast wire-to-JSON path gives the strict decoder's values, bits and refusals exactly."""
 
 from __future__ import annotations
 
@@ -26,7 +26,9 @@ def test_a_wire_array_gives_the_strict_decoders_nested_lists(shape):
     wire = encode_array(values)
     fast = _array_as_lists(wire, "a")
     assert fast == decode_array(wire, "a").tolist()
-    assert json_bytes({"a": fast}) == json.dumps({"a": decode_array(wire, "a").tolist()}, separators=(",", ":")).encode()
+    # The recording's JSON text reads back to the very bits (-0.0 and subnormals included).
+    back = np.asarray(json.loads(json_bytes({"a": fast}))["a"], dtype=np.float64).reshape(values.shape)
+    assert np.array_equal(back.view(np.uint64), values.view(np.uint64))
 
 
 BAD = {

@@ -19,7 +19,7 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from vhfi.nodes.monitor.jsonwire import WireRejected, json_schema, wire_to_json_dict
+from vhfi.nodes.monitor.jsonwire import WireRejected, json_bytes, json_schema, wire_to_json_dict
 from vhfi.nodes.monitor.monitor import Monitor
 from vhfi.nodes.monitor.readonly import ReadOnlySession, ReadOnlyViolation
 from vhfi.nodes.monitor.recorder import FLUSH_PERIOD_S, McapRecorder, stream_of
@@ -27,7 +27,7 @@ from vhfi.nodes.monitor.recording_reader import ReadStatus, iter_recorded_messag
 from vhfi.nodes.monitor.seqgaps import EPOCH_JUMP, SeqTracker
 from vhfi.nodes.cli.plot import PlotError, read_recording
 from vhfi.nodes.transport.config import make_config
-from vhfi.schema import (BoardState, FeedbackLaw, Linearization, board_arm_key, board_health_key, board_law_key,
+from vhfi.schema import (BoardState, FeedbackLaw, Health, Linearization, Telemetry, board_arm_key, board_health_key, board_law_key,
                          board_state_key, decode, encode, fleet_config_key, health_key, linearization_key, liveliness_key,
                          telemetry_key)  # fmt: skip
 from vhfi.schema.codec import optional_wire_fields
@@ -51,8 +51,11 @@ def read_mcap(path) -> list[tuple]:
 def test_json_form_holds_exactly_the_published_values():
     law = FeedbackLaw(sender="linearizer", seq=7, tick=40, board_id=1, A_rows=np.random.default_rng(0).normal(size=(2, 12)),
                       b_nm=np.array([1 / 3, -2e-17]), apply_tick=80, state_tick=40, mode="interp")  # fmt: skip
-    for msg in (board_state(0, 5, 200), law):
-        obj = json.loads(json.dumps(wire_to_json_dict(encode(msg))))
+    awkward = BoardState(sender="board1", seq=6, tick=240, board_id=1, joint_index=(1, 4),
+                         q_rad=np.array([5e-324, -1e-300]), v_rad_s=np.array([1.7976931348623157e308, 0.1 + 0.2]),
+                         tau_nm=np.array([-0.0, 1 / 3]), mode="armed", safe_reason="", law_seq=6)  # fmt: skip
+    for msg in (board_state(0, 5, 200), law, awkward):
+        obj = json.loads(json_bytes(wire_to_json_dict(encode(msg))))  # the recording's encoder
         for name in ("seq", "tick", "wall_ns", "sender"):
             assert obj[name] == getattr(msg, name)
         arrays = ("q_rad", "v_rad_s", "tau_nm") if isinstance(msg, BoardState) else ("A_rows", "b_nm")
@@ -78,11 +81,28 @@ def test_a_withheld_linearization_is_recorded_with_its_reason():
     assert wire_to_json_dict(encode(withheld))["withheld"] == "controller output holds NaN"
 
 
-def _packed(edit):
+def _packed(edit, message=None):
     import msgpack
 
-    good = msgpack.unpackb(encode(board_state(0, 1, 40)), raw=False)
+    good = msgpack.unpackb(encode(message or board_state(0, 1, 40)), raw=False)
     return msgpack.packb(edit(good), use_bin_type=True)
+
+
+def _ext(code: int):
+    import msgpack
+
+    return msgpack.ExtType(code, b"x")
+
+
+def _nan_in(name: str):
+    """A board state whose array `name` holds a NaN (the wire's little-endian float64 bytes)."""
+    return _packed(lambda m: {**m, name: {**m[name], "data": np.float64(np.nan).tobytes() + m[name]["data"][8:]}})
+
+
+HEALTH = Health(sender="board0", seq=1, tick=400, node="board0", status="ok", counters={"law_stale": 0})
+TELEMETRY = Telemetry(sender="plant", seq=1, tick=400, node="plant", values={"rtf": 0.5})
+LINEARIZATION = Linearization(sender="controller", seq=3, tick=800, state_tick=800, x=np.zeros(12), controller="id",
+                              compute_us=1.0, tau_nm=np.ones(6), A=np.ones((6, 12)))  # fmt: skip
 
 
 BAD_PAYLOADS = {
@@ -96,6 +116,13 @@ BAD_PAYLOADS = {
     "tick negative": (lambda: _packed(lambda m: {**m, "tick": -1}), "malformed"),
     "array bytes cut": (lambda: _packed(lambda m: {**m, "q_rad": {**m["q_rad"], "data": m["q_rad"]["data"][:-3]}}),
                         "malformed"),
+    "trailing bytes": (lambda: encode(board_state(0, 1, 40)) + b"\x00", "malformed"),
+    "an extension type": (lambda: _packed(lambda m: {**m, "mode": _ext(5)}), "malformed"),
+    "a counter keyed by a number": (lambda: _packed(lambda m: {**m, "counters": {1: 0}}, HEALTH), "malformed"),
+    "NaN in an array": (lambda: _nan_in("v_rad_s"), "non_finite"),
+    "inf in a telemetry value": (lambda: _packed(lambda m: {**m, "values": {"rtf": float("inf")}}, TELEMETRY),
+                                 "non_finite"),
+    "NaN in a scalar": (lambda: _packed(lambda m: {**m, "compute_us": float("nan")}, LINEARIZATION), "non_finite"),
 }  # fmt: skip
 
 
@@ -103,8 +130,15 @@ BAD_PAYLOADS = {
 def test_bad_payloads_are_rejected_with_a_reason(case):
     payload, reason = BAD_PAYLOADS[case]
     with pytest.raises(WireRejected) as exc:
-        wire_to_json_dict(payload())
+        json_bytes(wire_to_json_dict(payload()))
     assert exc.value.reason == reason, exc.value
+
+
+def test_the_checks_pass_the_good_forms_of_the_bad_payloads():
+    """Each bad case above is one edit away from a message that records: the checks refuse the edit, not the kind."""
+    for message in (board_state(0, 1, 40), HEALTH, TELEMETRY, LINEARIZATION):
+        assert json.loads(json_bytes(wire_to_json_dict(encode(message))))["kind"] == message.KIND
+    assert json.loads(json_bytes(wire_to_json_dict(_packed(lambda m: {**m, "values": {"rtf": 1e308}}, TELEMETRY))))
 
 
 def test_the_recorder_checks_the_envelope_not_the_values(tmp_path):
@@ -628,6 +662,36 @@ def mcap_tail(whole: bytes) -> McapTail:
     assert (opcode, length) == (0x02, 20), (opcode, length)  # the footer record
     assert 0 < summary_start < summary_offset_start < footer_start, (summary_start, summary_offset_start)
     return McapTail(summary_start, summary_offset_start, footer_start)
+
+
+def test_a_finalized_recording_holds_the_summary_a_seeking_reader_uses(tmp_path):
+    """vhfi writes its MCAP records itself (nodes/monitor/mcap_file.py); mcap's own readers are the judges."""
+    import zlib
+
+    path = tmp_path / "r.mcap"
+    rec = McapRecorder(path, metadata={"fleet": "t"})
+    keys = [board_state_key("bolt", 0), board_state_key("bolt", 1), linearization_key("bolt")]
+    log_ns = [1_000 + 7 * i for i in range(9)]
+    for i, t in enumerate(log_ns):
+        payload = encode(LINEARIZATION) if i % 3 == 2 else encode(board_state(i % 3, i + 1, 40 * i))
+        rec.record(keys[i % 3], payload, t)
+    rec.close()
+    whole = path.read_bytes()
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        by_topic = {c.topic: summary.statistics.channel_message_counts[cid] for cid, c in summary.channels.items()}
+        metadata = [m.name for m in reader.iter_metadata()]
+        seeked = [(c.topic, m.log_time) for _, c, m in reader.iter_messages(starting_at=log_ns[3])]
+    assert summary.statistics.message_count == 9 and by_topic == dict.fromkeys(keys, 3)
+    assert (summary.statistics.message_start_time, summary.statistics.message_end_time) == (log_ns[0], log_ns[-1])
+    assert sorted(s.name for s in summary.schemas.values()) == ["vhfi.board_state", "vhfi.linearization"]
+    assert summary.statistics.channel_count == 3 and summary.statistics.metadata_count == 2
+    assert metadata == ["vhfi.run", "vhfi.recording"]
+    assert seeked == [(keys[i % 3], t) for i, t in enumerate(log_ns) if t >= log_ns[3]]
+    tail = mcap_tail(whole)
+    (crc,) = struct.unpack_from("<I", whole, tail.footer_start + 25)
+    assert crc == zlib.crc32(whole[tail.summary_start:tail.footer_start + 25])  # the summary's CRC, as MCAP defines it
 
 
 def test_a_recording_cut_anywhere_reads_every_message_complete_before_the_cut(tmp_path):

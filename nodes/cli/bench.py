@@ -223,11 +223,17 @@ def cmd_bench(args) -> int:
     if (SHIPPED_POLICY / "policy.json").is_file():
         result.update(bench_rl(args.samples))
     if not args.skip_fleet:
+        from vhfi.nodes.monitor.cost import monitor_cost_us
         from vhfi.nodes.transport.ping import round_trip_us
 
         console.print("fleet runs and the Zenoh round trip (about two minutes)...")
         result.update(bench_fleet(args.fleet_duration))
         result["zenoh_round_trip_us"] = round_trip_us()
+        # The monitor on a steady 2000 msg/s stream, against Zenoh's receive alone (nodes/monitor/cost.py).
+        cost = monitor_cost_us()
+        result["monitor_floor_us_per_message"] = cost["floor"]["us_per_message"]
+        result["monitor_stream_us_per_message"] = cost["monitor"]["us_per_message"]
+        result["monitor_own_us_per_message"] = cost["own_us_per_message"]
     table = Table(title="vhfi bench")
     table.add_column("figure")
     table.add_column("value", justify="right")
@@ -252,6 +258,8 @@ def cmd_bench(args) -> int:
         table.add_row("monitor_cpu_pct (recording, lockstep fleet)",
                       f"{result['monitor_cpu_pct']:.1f} % at {result['monitor_messages_per_s']:.0f} msg/s "
                       f"({result['monitor_cpu_us_per_message']:.0f} µs/msg)")
+        table.add_row("monitor at 2000 msg/s: Zenoh's receive alone / whole monitor [µs/msg]",
+                      f"{result['monitor_floor_us_per_message']:.0f} / {result['monitor_stream_us_per_message']:.0f}")
         lat = result["fleet_realtime_latency_us"] or {}
         if lat:
             table.add_row("realtime latency p50/p99/p99.9 [µs]", f"{lat['p50']:.0f} / {lat['p99']:.0f} / {lat['p999']:.0f}")

@@ -1,9 +1,16 @@
 """Schema messages as JSON, with a JSON Schema per kind: what Foxglove and PlotJuggler read.
 
 JSON rather than the msgpack on the wire: both tools decode JSON channels with
-a "jsonschema" schema out of the box, and Python's float repr round-trips
-every float64 exactly, so a recording holds the very values published.
-Arrays become nested lists (row-major), mappings become objects.
+a "jsonschema" schema out of the box, and a float is written as the shortest
+text that reads back to the same float64, so a recording holds the very
+values published. Arrays become nested lists (row-major), mappings become
+objects.
+
+msgspec decodes the msgpack and encodes the JSON (both in C): at full rate the
+monitor handles thousands of messages a second, and the standard library's
+msgpack and json took most of its time (docs/monitor.md, "Cost"). Its JSON
+encoder writes NaN and infinities as null rather than refusing them, so the
+float fields are checked here, before encoding.
 """
 
 from __future__ import annotations
@@ -12,12 +19,13 @@ import array
 import dataclasses
 import functools
 import json
+import math
 import sys
 import typing
 from collections.abc import Mapping
 
-
-import msgpack
+import msgspec
+import numpy as np
 
 from vhfi.schema.arrays import MAX_ARRAY_ELEMENTS, WIRE_DTYPE, decode_array, is_array_field
 from vhfi.schema.codec import KINDS, optional_wire_fields, wire_fields
@@ -47,13 +55,29 @@ class _KindShape(typing.NamedTuple):
     arrays: tuple[str, ...]  # the array fields
     fields: tuple[str, ...]  # wire order, for the error message
     optional: tuple[str, ...]
+    floats: tuple[str, ...]  # scalar float fields (optional ones included), checked for NaN and infinities
+    mappings: tuple[tuple[str, bool], ...]  # mapping fields, and whether their values are floats
 
 
 @functools.cache
 def _shape_of(cls: type[Message]) -> _KindShape:
     required, optional = frozenset(wire_fields(cls)), tuple(sorted(optional_wire_fields(cls)))
+    hints = typing.get_type_hints(cls)
+    scalars = [f.name for f in dataclasses.fields(cls) if not is_array_field(f)]
+    mappings = tuple((n, typing.get_args(hints[n])[1] is float) for n in scalars
+                     if typing.get_origin(hints[n]) is Mapping)  # fmt: skip
+    floats = tuple(n for n in scalars if n not in dict(mappings) and float in (hints[n], *typing.get_args(hints[n])))
     return _KindShape(required, required | set(optional) | {KIND_FIELD}, tuple(sorted(_array_fields(cls))),
-                      wire_fields(cls), optional)  # fmt: skip
+                      wire_fields(cls), optional, floats, mappings)  # fmt: skip
+
+
+_DECODER = msgspec.msgpack.Decoder()  # untyped: maps, lists, str, bytes, int, float as msgpack.unpackb gives them
+
+
+def _non_finite(values) -> bool:
+    """Whether any float is NaN or infinite; a finite sum (one C loop) rules both out for all of them."""
+    total = sum(values)
+    return total - total != 0.0 and not all(map(math.isfinite, values))
 
 
 def wire_to_json_dict(payload: bytes) -> dict:
@@ -64,9 +88,9 @@ def wire_to_json_dict(payload: bytes) -> dict:
     arrays) and not the value ranges a board checks before applying a law.
     """
     try:
-        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
-    except Exception as exc:  # noqa: BLE001 - msgpack raises many types on garbage
-        raise WireRejected(REASON_MALFORMED, f"not msgpack: {type(exc).__name__}") from None
+        obj = _DECODER.decode(payload)
+    except msgspec.DecodeError as exc:
+        raise WireRejected(REASON_MALFORMED, f"not msgpack: {exc}") from None
     if not isinstance(obj, dict):
         raise WireRejected(REASON_MALFORMED, "not a msgpack map")
     cls = KINDS.get(obj.get(KIND_FIELD)) if isinstance(obj.get(KIND_FIELD), str) else None
@@ -84,7 +108,20 @@ def wire_to_json_dict(payload: bytes) -> dict:
             raise WireRejected(REASON_MALFORMED, f"{cls.KIND}: field {name!r} is {obj[name]!r}, expected an int >= 0")
     for name in shape.arrays:
         obj[name] = _array_as_lists(obj[name], name)
+    for name in shape.floats:
+        value = obj.get(name)
+        if type(value) is float and not math.isfinite(value):
+            raise WireRejected(REASON_NON_FINITE, f"{cls.KIND}: field {name!r} is {value!r}; JSON holds no NaN or inf")
+    for name, float_values in shape.mappings:
+        _check_mapping(cls.KIND, name, obj[name], float_values)
     return obj
+
+
+def _check_mapping(kind: str, name: str, value: object, float_values: bool) -> None:
+    if type(value) is not dict or not all(type(k) is str for k in value):
+        raise WireRejected(REASON_MALFORMED, f"{kind}: field {name!r} is {value!r}, expected a map with string keys")
+    if float_values and _non_finite([v for v in value.values() if type(v) is float]):
+        raise WireRejected(REASON_NON_FINITE, f"{kind}: field {name!r} holds NaN or inf; JSON holds neither")
 
 
 _NATIVE_IS_WIRE = sys.byteorder == "little"  # array('d') is native float64; the wire's is little-endian
@@ -105,26 +142,33 @@ def _array_as_lists(wire: object, name: str) -> list:
             count = dims[0] if len(dims) == 1 else dims[0] * dims[1]
             if count <= MAX_ARRAY_ELEMENTS and len(data) == 8 * count:
                 flat = array.array("d", data).tolist()
+                if _non_finite(flat):
+                    raise WireRejected(REASON_NON_FINITE, f"array {name!r} holds NaN or inf; JSON holds neither")
                 if len(dims) == 1:
                     return flat
                 cols = dims[1]
                 return [flat[i * cols:(i + 1) * cols] for i in range(dims[0])]
     try:
-        return decode_array(wire, name).tolist()
+        values = decode_array(wire, name)
     except DecodeError as exc:
         raise WireRejected(exc.reason, str(exc)) from None
+    if not np.isfinite(values).all():
+        raise WireRejected(REASON_NON_FINITE, f"array {name!r} holds NaN or inf; JSON holds neither")
+    return values.tolist()
 
 
-# One encoder, made once: json.dumps with non-default options builds a new one per call.
-_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+_ENCODER = msgspec.json.Encoder()
 
 
 def json_bytes(obj: dict) -> bytes:
-    """Compact JSON; NaN and inf are refused (JSON has none), so the caller counts such a message."""
+    """Compact JSON of wire_to_json_dict's output, whose floats are already checked finite.
+
+    A value JSON cannot hold (an extension type the wire may carry) is refused, so the caller counts it.
+    """
     try:
-        return _JSON.encode(obj).encode()
-    except (ValueError, TypeError) as exc:
-        raise WireRejected(REASON_NON_FINITE, f"not representable in JSON: {exc}") from None
+        return _ENCODER.encode(obj)
+    except (TypeError, ValueError, msgspec.EncodeError) as exc:
+        raise WireRejected(REASON_MALFORMED, f"not representable in JSON: {exc}") from None
 
 
 _SCALARS = {int: {"type": "integer"}, float: {"type": "number"}, str: {"type": "string"}, bool: {"type": "boolean"}}

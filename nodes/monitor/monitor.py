@@ -101,10 +101,14 @@ class Monitor:
     def _handle_arrivals(self, budget_s: float) -> int:
         deadline = time.monotonic() + budget_s
         n = 0
+        clock_due = False  # data handled since the cost clock was last read
         while True:
             try:
                 what, key, payload, recv_ns = self.arrivals.get_nowait()
             except queue.Empty:
+                if clock_due:  # read once per batch: the process CPU clock is a system call
+                    self._busy_clock()
+                    clock_due = False
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return n
@@ -115,7 +119,9 @@ class Monitor:
             if what != DATA:
                 self.view.liveliness(key, alive=what == ALIVE)
                 continue
-            self._busy_clock()
+            if self.busy_first is None:
+                self._busy_clock()
+            clock_due = True
             if self.recorder is not None:
                 self.view.add(key, self.recorder.record(key, payload, recv_ns), recv_ns)
             else:
@@ -125,6 +131,7 @@ class Monitor:
                     msg = None
                 self.view.add(key, msg, recv_ns)
             if time.monotonic() >= deadline:
+                self._busy_clock()
                 return n
 
     def _busy_clock(self) -> None:

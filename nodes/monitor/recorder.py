@@ -21,10 +21,9 @@ import json
 import pathlib
 import time
 
-from mcap.writer import CompressionType, Writer
-
 from vhfi.schema.codec import KINDS
 
+from vhfi.nodes.monitor.mcap_file import McapFile
 from vhfi.nodes.monitor.jsonwire import WireRejected, json_bytes, json_schema, wire_to_json_dict
 from vhfi.nodes.monitor.seqgaps import SeqTracker
 
@@ -55,9 +54,8 @@ class McapRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, "wb")
         # Unchunked: a chunk reaches the file only when complete, so a kill would lose the whole open chunk.
-        self._writer = Writer(self._fh, compression=CompressionType.NONE, use_chunking=False)
+        self._writer = McapFile(self._fh, profile="", library="vhfi")
         self._flushed_at = self._clock()
-        self._writer.start(profile="", library="vhfi")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: collections.Counter = collections.Counter()
@@ -76,9 +74,9 @@ class McapRecorder:
         if cid is None:
             sid = self._schemas.get(kind)
             if sid is None:
-                sid = self._schemas[kind] = self._writer.register_schema(
+                sid = self._schemas[kind] = self._writer.add_schema(
                     name=f"vhfi.{kind}", encoding="jsonschema", data=json_schema(KINDS[kind]))
-            cid = self._channels[key] = self._writer.register_channel(
+            cid = self._channels[key] = self._writer.add_channel(
                 topic=key, message_encoding="json", schema_id=sid, metadata={"kind": kind})
         return cid
 
@@ -92,8 +90,7 @@ class McapRecorder:
             return None
         cid = self._channel(key, msg["kind"])
         self._sequence[cid] += 1
-        self._writer.add_message(channel_id=cid, log_time=recv_ns, data=data, publish_time=int(msg["wall_ns"]),
-                                 sequence=self._sequence[cid] & 0xFFFFFFFF)  # fmt: skip
+        self._writer.add_message(cid, self._sequence[cid], recv_ns, msg["wall_ns"], data)
         stream = stream_of(key, msg)
         if stream is not None:
             self.seq.see(stream, int(msg["seq"]))
