@@ -94,6 +94,12 @@ def _ext(code: int):
     return msgpack.ExtType(code, b"x")
 
 
+def _timestamp():
+    import msgpack
+
+    return msgpack.Timestamp(1, 0)  # packed as msgpack's extension -1, which msgspec decodes to a datetime
+
+
 def _nan_in(name: str):
     """A board state whose array `name` holds a NaN (the wire's little-endian float64 bytes)."""
     return _packed(lambda m: {**m, name: {**m[name], "data": np.float64(np.nan).tobytes() + m[name]["data"][8:]}})
@@ -123,6 +129,15 @@ BAD_PAYLOADS = {
     "inf in a telemetry value": (lambda: _packed(lambda m: {**m, "values": {"rtf": float("inf")}}, TELEMETRY),
                                  "non_finite"),
     "NaN in a scalar": (lambda: _packed(lambda m: {**m, "compute_us": float("nan")}, LINEARIZATION), "non_finite"),
+    # What msgspec decodes but JSON (or the channel's JSON Schema) cannot hold: each field's type is checked.
+    "nested too deep": (lambda: b"\x81\xa4kind" + b"\x91" * 5000 + b"\x01", "malformed"),
+    "NaN in a counter": (lambda: _packed(lambda m: {**m, "counters": {"law_stale": float("nan")}}, HEALTH), "non_finite"),
+    "NaN in a list field": (lambda: _packed(lambda m: {**m, "joint_index": [0, float("nan")]}), "non_finite"),
+    "bytes in a text field": (lambda: _packed(lambda m: {**m, "node": b"abc"}, HEALTH), "malformed"),
+    "a timestamp extension": (lambda: _packed(lambda m: {**m, "mode": _timestamp()}), "malformed"),
+    "a map in an int field": (lambda: _packed(lambda m: {**m, "board_id": {1: 2}}), "malformed"),
+    "a bool as an int": (lambda: _packed(lambda m: {**m, "board_id": True}), "malformed"),
+    "a float version": (lambda: _packed(lambda m: {**m, "version": 1.0}), "version"),
 }  # fmt: skip
 
 

@@ -259,7 +259,8 @@ def cmd_bench(args) -> int:
                       f"{result['monitor_cpu_pct']:.1f} % at {result['monitor_messages_per_s']:.0f} msg/s "
                       f"({result['monitor_cpu_us_per_message']:.0f} µs/msg)")
         table.add_row("monitor at 2000 msg/s: Zenoh's receive alone / whole monitor [µs/msg]",
-                      f"{result['monitor_floor_us_per_message']:.0f} / {result['monitor_stream_us_per_message']:.0f}")
+                      " / ".join("n/a" if result[k] is None else f"{result[k]:.0f}"
+                                 for k in ("monitor_floor_us_per_message", "monitor_stream_us_per_message")))
         lat = result["fleet_realtime_latency_us"] or {}
         if lat:
             table.add_row("realtime latency p50/p99/p99.9 [µs]", f"{lat['p50']:.0f} / {lat['p99']:.0f} / {lat['p999']:.0f}")

@@ -6,11 +6,12 @@ text that reads back to the same float64, so a recording holds the very
 values published. Arrays become nested lists (row-major), mappings become
 objects.
 
-msgspec decodes the msgpack and encodes the JSON (both in C): at full rate the
-monitor handles thousands of messages a second, and the standard library's
-msgpack and json took most of its time (docs/monitor.md, "Cost"). Its JSON
-encoder writes NaN and infinities as null rather than refusing them, so the
-float fields are checked here, before encoding.
+msgspec decodes the msgpack and encodes the JSON: at full rate the monitor
+handles thousands of messages a second, and the msgpack package and the
+standard library's json (both with C parts) took most of its time
+(docs/monitor.md, "Cost"). msgspec decodes more than JSON can hold (bytes,
+datetimes, extension objects) and writes NaN and infinities as null rather
+than refusing them, so every field's type is checked here, before encoding.
 """
 
 from __future__ import annotations
@@ -55,20 +56,62 @@ class _KindShape(typing.NamedTuple):
     arrays: tuple[str, ...]  # the array fields
     fields: tuple[str, ...]  # wire order, for the error message
     optional: tuple[str, ...]
-    floats: tuple[str, ...]  # scalar float fields (optional ones included), checked for NaN and infinities
-    mappings: tuple[tuple[str, bool], ...]  # mapping fields, and whether their values are floats
+    # Every other field with a check of its type: the JSON Schema's type, and no NaN or inf in a float.
+    typed: tuple[tuple[str, typing.Callable[[object], bool], str], ...]  # (name, check, what was expected)
+
+
+_HEADER_CHECKED = ("version", "seq", "tick", "wall_ns")  # checked first, each with its own reason
 
 
 @functools.cache
 def _shape_of(cls: type[Message]) -> _KindShape:
     required, optional = frozenset(wire_fields(cls)), tuple(sorted(optional_wire_fields(cls)))
     hints = typing.get_type_hints(cls)
-    scalars = [f.name for f in dataclasses.fields(cls) if not is_array_field(f)]
-    mappings = tuple((n, typing.get_args(hints[n])[1] is float) for n in scalars
-                     if typing.get_origin(hints[n]) is Mapping)  # fmt: skip
-    floats = tuple(n for n in scalars if n not in dict(mappings) and float in (hints[n], *typing.get_args(hints[n])))
+    typed = tuple((f.name, _type_check(hints[f.name]), _type_name(hints[f.name])) for f in dataclasses.fields(cls)
+                  if not is_array_field(f) and f.name not in _HEADER_CHECKED)  # fmt: skip
     return _KindShape(required, required | set(optional) | {KIND_FIELD}, tuple(sorted(_array_fields(cls))),
-                      wire_fields(cls), optional, floats, mappings)  # fmt: skip
+                      wire_fields(cls), optional, typed)  # fmt: skip
+
+
+def _is_finite_number(value: object) -> bool:
+    return type(value) is int or (type(value) is float and math.isfinite(value))
+
+
+def _type_check(hint) -> typing.Callable[[object], bool]:
+    """A predicate for one field's wire value: exactly the field's type (a bool is no int), floats finite.
+
+    msgspec decodes msgpack to plain values, but also to bytes, datetimes and extension objects, and writes
+    NaN as null: without this, such a value would be recorded where the channel's JSON Schema says otherwise.
+    """
+    if hint in (int, str, bool):
+        return lambda value: type(value) is hint
+    if hint is float:
+        return _is_finite_number
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is tuple:  # tuple[int, int] or tuple[int, ...]: a list of such elements
+        element = _type_check(args[0])
+        return lambda value: type(value) is list and all(map(element, value))
+    if origin is Mapping or hint is Mapping:
+        entry = _type_check(args[1])
+        return lambda value: type(value) is dict and all(type(k) is str and entry(v) for k, v in value.items())
+    inner = [a for a in args if a is not type(None)]
+    if len(inner) == 1 and type(None) in args:  # Optional[X]
+        present = _type_check(inner[0])
+        return lambda value: value is None or present(value)
+    raise TypeError(f"no wire check for {hint!r}")
+
+
+def _type_name(hint) -> str:
+    return hint.__name__ if isinstance(hint, type) else str(hint).replace("typing.", "").replace("collections.abc.", "")
+
+
+def _holds_non_finite(value: object, depth: int = 0) -> bool:
+    """Whether a wire value holds a NaN or an infinity anywhere (depth-limited: msgspec caps nesting too)."""
+    if type(value) is float:
+        return not math.isfinite(value)
+    if depth < 8 and type(value) in (list, dict):
+        return any(_holds_non_finite(v, depth + 1) for v in (value.values() if type(value) is dict else value))
+    return False
 
 
 _DECODER = msgspec.msgpack.Decoder()  # untyped: maps, lists, str, bytes, int, float as msgpack.unpackb gives them
@@ -84,44 +127,38 @@ def wire_to_json_dict(payload: bytes) -> dict:
     """Msgpack wire bytes straight to the recording's JSON form, without building the message.
 
     The monitor only looks and records, so it checks the envelope (a map of a
-    known kind, this schema version, exactly the kind's fields, well-formed
-    arrays) and not the value ranges a board checks before applying a law.
+    known kind, this schema version, exactly the kind's fields, each of the
+    field's type, well-formed arrays, no NaN or inf) and not the value ranges
+    a board checks before applying a law.
     """
     try:
         obj = _DECODER.decode(payload)
-    except msgspec.DecodeError as exc:
-        raise WireRejected(REASON_MALFORMED, f"not msgpack: {exc}") from None
+    except (msgspec.DecodeError, RecursionError) as exc:  # msgspec raises RecursionError on deep nesting
+        raise WireRejected(REASON_MALFORMED, f"not msgpack: {type(exc).__name__}: {exc}") from None
     if not isinstance(obj, dict):
         raise WireRejected(REASON_MALFORMED, "not a msgpack map")
     cls = KINDS.get(obj.get(KIND_FIELD)) if isinstance(obj.get(KIND_FIELD), str) else None
     if cls is None:
-        raise WireRejected(REASON_UNKNOWN_KIND, f"unknown kind {obj.get(KIND_FIELD)!r}")
-    if obj.get("version") != SCHEMA_VERSION or isinstance(obj.get("version"), bool):
-        raise WireRejected(REASON_VERSION, f"version {obj.get('version')!r}, expected {SCHEMA_VERSION}")
+        raise WireRejected(REASON_UNKNOWN_KIND, f"unknown kind {obj.get(KIND_FIELD)!r:.80}")
+    if obj.get("version") != SCHEMA_VERSION or type(obj.get("version")) is not int:
+        raise WireRejected(REASON_VERSION, f"version {obj.get('version')!r:.80}, expected {SCHEMA_VERSION}")
     shape = _shape_of(cls)
     keys = obj.keys()
     if not (shape.required <= keys and keys <= shape.allowed):
         raise WireRejected(REASON_MALFORMED, f"{cls.KIND}: fields {sorted(map(str, obj))}, expected {list(shape.fields)}"
                                              f" and optionally {list(shape.optional)}")  # fmt: skip
-    for name in ("seq", "tick", "wall_ns"):
-        if isinstance(obj[name], bool) or not isinstance(obj[name], int) or obj[name] < 0:
-            raise WireRejected(REASON_MALFORMED, f"{cls.KIND}: field {name!r} is {obj[name]!r}, expected an int >= 0")
+    for name in _HEADER_CHECKED[1:]:
+        if type(obj[name]) is not int or obj[name] < 0:
+            raise WireRejected(REASON_MALFORMED, f"{cls.KIND}: field {name!r} is {obj[name]!r:.80}, expected an int >= 0")
+    for name, check, expected in shape.typed:
+        if name in obj and not check(obj[name]):  # an optional field may be absent
+            value = obj[name]
+            if _holds_non_finite(value):
+                raise WireRejected(REASON_NON_FINITE, f"{cls.KIND}: field {name!r} holds NaN or inf; JSON holds neither")
+            raise WireRejected(REASON_MALFORMED, f"{cls.KIND}: field {name!r} is {value!r:.80}, expected {expected}")
     for name in shape.arrays:
         obj[name] = _array_as_lists(obj[name], name)
-    for name in shape.floats:
-        value = obj.get(name)
-        if type(value) is float and not math.isfinite(value):
-            raise WireRejected(REASON_NON_FINITE, f"{cls.KIND}: field {name!r} is {value!r}; JSON holds no NaN or inf")
-    for name, float_values in shape.mappings:
-        _check_mapping(cls.KIND, name, obj[name], float_values)
     return obj
-
-
-def _check_mapping(kind: str, name: str, value: object, float_values: bool) -> None:
-    if type(value) is not dict or not all(type(k) is str for k in value):
-        raise WireRejected(REASON_MALFORMED, f"{kind}: field {name!r} is {value!r}, expected a map with string keys")
-    if float_values and _non_finite([v for v in value.values() if type(v) is float]):
-        raise WireRejected(REASON_NON_FINITE, f"{kind}: field {name!r} holds NaN or inf; JSON holds neither")
 
 
 _NATIVE_IS_WIRE = sys.byteorder == "little"  # array('d') is native float64; the wire's is little-endian
@@ -167,7 +204,7 @@ def json_bytes(obj: dict) -> bytes:
     """
     try:
         return _ENCODER.encode(obj)
-    except (TypeError, ValueError, msgspec.EncodeError) as exc:
+    except (TypeError, ValueError, RecursionError, msgspec.EncodeError) as exc:
         raise WireRejected(REASON_MALFORMED, f"not representable in JSON: {exc}") from None
 
 

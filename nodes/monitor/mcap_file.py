@@ -3,7 +3,7 @@
 Why not mcap's own Writer: its add_message builds a record object, updates
 statistics in Python and takes several struct packs and writes per message,
 about a third of the monitor's cost at full rate. Here a message is one
-struct pack of its 31-byte header and one buffered write. Everything else
+struct pack of its 31-byte header and two buffered writes (header, data). Everything else
 (header, schemas, channels, metadata, the summary section, the summary
 offsets and the footer) follows the MCAP specification, and mcap's readers
 (seeking and streaming) read the result: tests/test_monitor.py reads every
@@ -52,7 +52,7 @@ def _record(opcode: int, content: bytes) -> bytes:
 
 
 class McapFile:
-    """Write an MCAP file to a binary stream; ids are assigned from 1 (0 means "no schema")."""
+    """Write an MCAP file to a binary stream; schema and channel ids count from 1 (schema id 0 means "none")."""
 
     def __init__(self, stream: typing.BinaryIO, profile: str = "", library: str = "vhfi"):
         self._out = stream
@@ -116,6 +116,7 @@ class McapFile:
         """DataEnd, the summary, its offsets, the footer and the closing magic (idempotent)."""
         if self.finished:
             return
+        self.finished = True  # a failed finish (a full disk) is not retried over a half-written tail
         self._write(_record(OP_DATA_END, struct.pack("<I", 0)))
         summary_start = self._offset
         groups = [(OP_SCHEMA, self._schemas), (OP_CHANNEL, self._channels), (OP_STATISTICS, [self._statistics()]),
@@ -131,4 +132,3 @@ class McapFile:
         footer_head = struct.pack("<BQQQ", OP_FOOTER, 8 + 8 + 4, summary_start, summary_offset_start)
         crc = zlib.crc32(bytes(summary) + bytes(offsets) + footer_head)
         self._write(bytes(summary) + bytes(offsets) + footer_head + struct.pack("<I", crc) + MAGIC)
-        self.finished = True
