@@ -831,13 +831,14 @@ def test_a_late_monitor_records_the_fleet_at_full_rate(fleet_run, tmp_path):
     # Nodes forked by the zygote carry its command line (which names the run dir); status.json names their pids.
     assert {run.pid(n) for n in nodes} <= {p.pid for p in running}, running
     endpoint = run.endpoint
-    # An independent subscriber keeps the raw bytes the boards published, to compare with the file.
-    raw = {}
+    # An independent subscriber keeps the raw bytes the boards published, to compare with the file. It only
+    # appends in its callback: a probe that decoded there fell behind the monitor on a loaded machine, and the
+    # router dropped what it could not take (the states' QoS drops under congestion).
+    arrived: list[tuple[str, bytes]] = []
     probe = zenoh.open(make_config("client", connect=[endpoint]))
     probe_sub = probe.declare_subscriber("vhfi/bolt/board/*/state",
-                                         lambda s: raw.setdefault((str(s.key_expr), decode(s.payload.to_bytes()).seq),
-                                                                  s.payload.to_bytes()))  # fmt: skip
-    wait_for(lambda: {k for k, _ in list(raw)} == {board_state_key("bolt", b) for b in range(3)}, 60,
+                                         lambda s: arrived.append((str(s.key_expr), s.payload.to_bytes())))  # fmt: skip
+    wait_for(lambda: {k for k, _ in list(arrived)} == {board_state_key("bolt", b) for b in range(3)}, 60,
              "the probe receiving every board's state")  # fmt: skip
     record = tmp_path / "late.mcap"
     report_path = tmp_path / "monitor.json"
@@ -859,6 +860,9 @@ def test_a_late_monitor_records_the_fleet_at_full_rate(fleet_run, tmp_path):
         assert make_reader(fh).get_summary() is not None, "SIGTERM left the recording without its summary"
     probe_sub.undeclare()
     probe.close()
+    raw = {}
+    for key, payload in arrived:
+        raw.setdefault((key, decode(payload).seq), payload)
     run.stop()  # the launcher stops its nodes and exits; what it left is noted before any cleanup
     assert run.leftovers == [], run.leftovers
     report = json.loads(report_path.read_text())
