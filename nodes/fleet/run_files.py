@@ -8,7 +8,6 @@ import pathlib
 import shutil
 import sys
 
-from vhfi.nodes.fleet.router import node_connect
 from vhfi.nodes.fleet.spec import FleetSpec, thaw
 
 # Same numerics everywhere, and no BLAS thread pools spinning on 2 cores.
@@ -42,6 +41,10 @@ def prepare_run_dir(spec: FleetSpec, run_dir: str | None, host: str | None) -> t
 
 
 def write_run_file(spec: FleetSpec, run_dir: pathlib.Path, run_id: str, host: str | None = None) -> None:
+    # Here, not at the top: the router module imports Zenoh and the TLS code, and the zygote's client (which
+    # imports this module) should start the zygote before the launcher pays for those.
+    from vhfi.nodes.fleet.router import node_connect
+
     meta = {
         "fleet": spec.name,
         "robot": spec.robot,

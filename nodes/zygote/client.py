@@ -19,7 +19,6 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
 
-from vhfi.nodes.dataplane.layout import run_root
 from vhfi.nodes.fleet.procs import make_preexec, pid_alive, popen_node, signal_group, start_ticks
 from vhfi.nodes.fleet.run_files import NODE_ENV, NODE_MODULE, resolved_run_table, run_dir_for
 from vhfi.nodes.fleet.spec import FleetSpec
@@ -164,6 +163,8 @@ class Zygote:
             self._proc.wait()
         self.dead = True
         # The warm-up's throwaway shared memory, should the zygote have been killed during it.
+        from vhfi.nodes.dataplane.layout import run_root  # here: it loads numpy, which the zygote's start need not
+
         shutil.rmtree(run_root(f"zygote-{self._proc.pid}"), ignore_errors=True)
 
     def __enter__(self) -> "Zygote":
