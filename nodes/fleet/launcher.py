@@ -35,7 +35,7 @@ from vhfi.nodes.fleet.run_files import (
 from vhfi.nodes.fleet.spec import FleetSpec, launch_spec
 from vhfi.nodes.fleet.summary import summarize
 from vhfi.nodes.fleet.supervisor import Supervisor
-from vhfi.nodes.fleet.tracking import tracking_summary
+from vhfi.nodes.fleet.tracking import prepare_tracking, tracking_summary
 from vhfi.nodes.zygote.client import Zygote, start_zygote
 
 # Re-exported: the CLI, bench and tests import them from here.
@@ -116,6 +116,8 @@ class FleetLaunch:
     def supervise(self) -> None:
         """Start the nodes, wait until every host is ready, say go, run until the plant is done, stop in order."""
         env = {**os.environ, **NODE_ENV}
+        if self.plant_here:
+            prepare_tracking()  # while the zygote warms up: the first spawn below waits for it
         spawner = self.zygote.spawn if self.zygote is not None else None
         with Supervisor(self.spec, node_command(self.run_dir), self.run_dir, env=env, host=self.host,
                         spawner=spawner) as sup:  # fmt: skip
