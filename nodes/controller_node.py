@@ -6,8 +6,7 @@ import logging
 import threading
 import time
 
-import msgpack
-
+import msgspec
 import numpy as np
 
 from vhfi.dynamics.controllers.factory import make_controller
@@ -24,13 +23,20 @@ from vhfi.nodes.sched import set_thread_command_path
 log = logging.getLogger("vhfi.controller")
 
 
+class _TickOnly(msgspec.Struct):
+    """The one field the pre-filter reads; msgspec skips the others without building them."""
+
+    tick: int
+
+
+_TICK_DECODER = msgspec.msgpack.Decoder(_TickOnly)
+
+
 def _due(payload: bytes, period: int, last_tick: int) -> bool:
     """Cheap look at the tick; anything odd goes on to the strict decoder, which rejects it."""
     try:
-        tick = msgpack.unpackb(payload, raw=False).get("tick")
-    except Exception:  # noqa: BLE001 - malformed input is the strict decoder's to count
-        return True
-    if not isinstance(tick, int):
+        tick = _TICK_DECODER.decode(payload).tick
+    except Exception:  # noqa: BLE001 - malformed input (msgspec's errors, RecursionError) is the strict decoder's
         return True
     return tick % period == 0 and tick > last_tick
 

@@ -206,6 +206,22 @@ def test_controller_node_sends_only_the_reason_for_what_the_wire_cannot_carry():
     assert "rejected_linearizations" not in result  # the fleet's count is the linearizer's alone
 
 
+def test_the_controllers_tick_prefilter_drops_only_well_formed_states_between_evaluations():
+    """_due reads the tick alone: a state off the controller's period is dropped unread; anything odd goes on
+    to the strict decoder, which counts it (a bool, a float or a missing tick, garbage, deep nesting)."""
+    import msgpack
+
+    from vhfi.nodes.controller_node import _due
+
+    def state(tick) -> bytes:
+        return msgpack.packb({"kind": "board_state", "tick": tick, "q_rad": {"data": b"\0" * 16}}, use_bin_type=True)
+
+    assert _due(state(80), period=80, last_tick=0) and not _due(state(80), period=80, last_tick=80)
+    assert not _due(state(40), period=80, last_tick=0)  # a 1 kHz sample between 500 Hz evaluations
+    odd = [state(True), state(80.0), state("80"), msgpack.packb({"kind": "board_state"}), b"\xc1", b"\x91" * 5000]
+    assert all(_due(p, period=80, last_tick=0) for p in odd)
+
+
 def test_a_withheld_apply_tick_releases_a_lockstep_board_as_a_law_would():
     """Mailbox.post_withheld: READY_APPLY (the tick the firmware thread may run through) under the arm rule."""
     from vhfi.nodes.dataplane.mailbox import LAWS_IN, READY_APPLY, Mailbox
