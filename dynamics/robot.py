@@ -13,26 +13,23 @@ import pathlib
 import numpy as np
 
 from vhfi.dynamics.errors import ConfigError, ModelError
+from vhfi.dynamics.robot_file import cmeel_prefixes, load_robot
 
-JOINT_NAMES: tuple[str, ...] = ("FL_HAA", "FL_HFE", "FL_KFE", "FR_HAA", "FR_HFE", "FR_KFE")
+# Bolt's numbers come from its robot file (dynamics/robots/bolt.toml), each with its source there.
+BOLT = load_robot("bolt", check_urdf=False)  # the URDF is checked where a model is built from it
+
+JOINT_NAMES: tuple[str, ...] = BOLT.joints
 N_JOINTS = len(JOINT_NAMES)
 N_STATE = 2 * N_JOINTS  # x = (q, v)
 
-RIGHT_FOOT_FRAME = "FR_FOOT"
-LEFT_FOOT_FRAME = "FL_FOOT"
+(RIGHT_FOOT_FRAME,) = BOLT.task_frames  # the foot the inverse-dynamics controller tracks
+(LEFT_FOOT_FRAME,) = (f for f in BOLT.feet if f != RIGHT_FOOT_FRAME)
 
-# Three uOmodri boards of two motors each. The hip abduction pair sits in the
-# body; each leg's flexion pair is on its own board. This map is an
-# assumption (Bolt's wiring is not published) and is the only place it lives.
-DEFAULT_BOARD_MAP: tuple[tuple[str, str], ...] = (
-    ("FL_HAA", "FR_HAA"),
-    ("FL_HFE", "FL_KFE"),
-    ("FR_HFE", "FR_KFE"),
-)
+# Three uOmodri boards of two motors each (the file says why this map).
+DEFAULT_BOARD_MAP: tuple[tuple[str, str], ...] = BOLT.boards
 
-# Posture held by the left leg and the start of every run [rad]; knees bent
-# so the right leg's 3x3 foot Jacobian is far from singular.
-Q_HOME_RAD = np.array([0.0, 0.8, -1.6, 0.0, 0.8, -1.6])
+# Posture held by the left leg and the start of every run [rad].
+Q_HOME_RAD = np.array(BOLT.home_rad)
 Q_HOME_RAD.setflags(write=False)
 
 
@@ -82,7 +79,7 @@ def find_bolt_urdf(urdf_path: str | pathlib.Path | None = None) -> pathlib.Path:
     # example-robot-data installs its files under site-packages/cmeel.prefix.
     candidates = [
         pathlib.Path(p) / "share/example-robot-data/robots/bolt_description/robots/bolt.urdf"
-        for p in _cmeel_prefixes()
+        for p in cmeel_prefixes()
     ]
     for candidate in candidates:
         if candidate.is_file():
@@ -91,14 +88,6 @@ def find_bolt_urdf(urdf_path: str | pathlib.Path | None = None) -> pathlib.Path:
         "Bolt URDF not found: example-robot-data is not installed in this environment "
         f"(looked in {[str(c) for c in candidates]}); run `make .venv` or pass --urdf"
     )
-
-
-def _cmeel_prefixes() -> list[str]:
-    import site
-    import sys
-
-    roots = list(site.getsitepackages()) + [p for p in sys.path if p.endswith("site-packages")]
-    return [str(pathlib.Path(r) / "cmeel.prefix") for r in dict.fromkeys(roots)]
 
 
 @functools.lru_cache(maxsize=4)

@@ -1,0 +1,325 @@
+"""A robot described by a file: its URDF, joints, boards, stand, frames and physical parameters.
+
+Built-in robots are `dynamics/robots/<name>.toml`; a path loads a user's own file the same way.
+`load_robot` checks everything before anything starts and names the file and the field of the first
+problem. The format is documented in docs/architecture.md ("Robot files").
+
+Physical parameters are written `{ value = X, source = "..." }` for a published figure or
+`{ value = X, estimate = "why" }` where none is published, as dynamics/parameters.py does for
+Bolt's defaults. [actuator], [transmission] and [friction] hold every joint's values; a
+[per_joint.<JOINT>] table overrides some of them for one joint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+import tomllib
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping
+
+from vhfi.dynamics.errors import ConfigError
+
+BUILT_IN_DIR = pathlib.Path(__file__).resolve().parent / "robots"
+ERD_PREFIX = "example-robot-data/"  # a URDF inside the installed example-robot-data package
+JOINTS_PER_BOARD = 2  # a uOmodri drives two motors
+
+# Each per-joint parameter group, its parameters, and whether a value must be > 0 (else >= 0).
+PARAMETERS: dict[str, dict[str, bool]] = {
+    "actuator": {"kt_nm_per_a": True, "gear_ratio": True, "current_limit_a": True, "rotor_inertia_kgm2": True,
+                 "encoder_counts_per_motor_turn": True},
+    "transmission": {"belt_stiffness_nm_per_rad": True, "belt_damping_nms_per_rad": False},
+    "friction": {"coulomb_nm": False, "viscous_nms_per_rad": False},
+    "safety": {"safe_damping_nms_per_rad": False},
+}  # fmt: skip
+INTEGER_PARAMETERS = frozenset({"encoder_counts_per_motor_turn"})
+TOP_KEYS = frozenset({"name", "urdf", "joints", "home_rad", "boards", "stand", "frames", "per_joint", *PARAMETERS})
+
+
+class RobotFileError(ConfigError):
+    """A robot file that cannot be used: the message names the file and the field."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Sourced:
+    """A physical value and where it comes from: a citation, or why it is an estimate."""
+
+    value: float
+    source: str = ""
+    estimate: str = ""
+
+    @property
+    def is_estimate(self) -> bool:
+        return bool(self.estimate)
+
+
+@dataclasses.dataclass(frozen=True)
+class Stand:
+    fixed_base: bool
+    height_m: float  # [m] the base link's origin above the world's
+    attitude_rpy_rad: tuple[float, float, float]  # [rad] roll, pitch, yaw of the base
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotFile:
+    """One robot, checked: joints in the joint vector's order, boards of two motors each (board 0 first)."""
+
+    name: str
+    path: pathlib.Path  # the file it was read from
+    urdf: pathlib.Path
+    joints: tuple[str, ...]
+    home_rad: tuple[float, ...]
+    boards: tuple[tuple[str, str], ...]
+    boards_provenance: Sourced  # value unused: where the wiring comes from
+    stand: Stand
+    feet: tuple[str, ...]
+    task_frames: tuple[str, ...]
+    # group -> parameter -> one Sourced per joint, in joint order
+    parameters: Mapping[str, Mapping[str, tuple[Sourced, ...]]]
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joints)
+
+    @property
+    def n_boards(self) -> int:
+        return len(self.boards)
+
+    def parameter(self, group: str, name: str) -> tuple[Sourced, ...]:
+        return self.parameters[group][name]
+
+    def uniform(self, group: str, name: str) -> float:
+        """A parameter every joint shares; an error if the joints differ (per_joint overrides)."""
+        values = {p.value for p in self.parameters[group][name]}
+        if len(values) != 1:
+            raise RobotFileError(f"{self.path}: [{group}] {name} differs between joints; this part of vhfi "
+                                 "takes one value for the whole robot")  # fmt: skip
+        return values.pop()
+
+
+def built_in_robots() -> list[str]:
+    return sorted(p.stem for p in BUILT_IN_DIR.glob("*.toml"))
+
+
+def robot_path(name_or_path: str | pathlib.Path) -> pathlib.Path:
+    """A built-in robot's file by name, or a file of the user's own by path."""
+    text = str(name_or_path)
+    path = pathlib.Path(text)
+    if text.endswith(".toml") or path.is_file():
+        if not path.is_file():
+            raise RobotFileError(f"robot file {path} not found")
+        return path
+    built_in = BUILT_IN_DIR / f"{text}.toml"
+    if not built_in.is_file():
+        raise RobotFileError(f"unknown robot {text!r}: expected a built-in robot ({', '.join(built_in_robots())}) "
+                             "or the path of a robot .toml file")  # fmt: skip
+    return built_in
+
+
+def load_robot(name_or_path: str | pathlib.Path, check_urdf: bool = True) -> RobotFile:
+    """Read and check a robot file; check_urdf also checks its joints and frames against the URDF."""
+    path = robot_path(name_or_path)
+    try:
+        table = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise RobotFileError(f"{path}: not a readable TOML file: {exc}") from None
+    robot = _Reader(path, table).robot()
+    if check_urdf:
+        check_against_urdf(robot)
+    return robot
+
+
+def check_against_urdf(robot: RobotFile) -> None:
+    """The URDF's actuated joints are exactly the file's joints, and every frame named exists in it."""
+    if not robot.urdf.is_file():
+        hint = " (is example-robot-data installed?)" if str(robot.urdf).startswith(ERD_PREFIX) else ""
+        raise RobotFileError(f"{robot.path}: urdf: {robot.urdf} not found{hint}")
+    try:
+        root = ET.parse(robot.urdf).getroot()
+    except ET.ParseError as exc:
+        raise RobotFileError(f"{robot.path}: urdf: {robot.urdf} is not XML: {exc}") from None
+    actuated = {j.get("name") for j in root.iter("joint") if j.get("type") in ("revolute", "continuous", "prismatic")}
+    frames = {e.get("name") for e in root.iter() if e.tag in ("link", "joint")}
+    extra, missing = sorted(actuated - set(robot.joints)), sorted(set(robot.joints) - actuated)
+    if extra or missing:
+        raise RobotFileError(f"{robot.path}: joints: they do not match the URDF {robot.urdf.name}: the URDF has "
+                             f"{extra or 'no'} more, the file {missing or 'no'} more")  # fmt: skip
+    for field, names in (("frames.feet", robot.feet), ("frames.task", robot.task_frames)):
+        for name in names:
+            if name not in frames:
+                raise RobotFileError(f"{robot.path}: {field}: {name!r} is no link or joint of {robot.urdf.name}")
+
+
+def cmeel_prefixes() -> list[str]:
+    """Where pip-installed cmeel packages (example-robot-data, Pinocchio) keep their files."""
+    import site
+    import sys
+
+    roots = list(site.getsitepackages()) + [p for p in sys.path if p.endswith("site-packages")]
+    return [str(pathlib.Path(r) / "cmeel.prefix") for r in dict.fromkeys(roots)]
+
+
+def _erd_robots_dir() -> pathlib.Path | None:
+    for prefix in cmeel_prefixes():
+        candidate = pathlib.Path(prefix) / "share" / "example-robot-data" / "robots"
+        if candidate.is_dir():
+            return candidate
+    return None
+
+
+class _Reader:
+    """Reads one file's table, field by field, into a RobotFile; every error names the file and field."""
+
+    def __init__(self, path: pathlib.Path, table: dict):
+        self.path = path
+        self.table = table
+
+    def fail(self, field: str, problem: str) -> RobotFileError:
+        return RobotFileError(f"{self.path}: {field}: {problem}")
+
+    def robot(self) -> RobotFile:
+        unknown = sorted(set(self.table) - TOP_KEYS)
+        if unknown:
+            raise self.fail(unknown[0], f"unknown key; expected one of {', '.join(sorted(TOP_KEYS))}")
+        joints = self._names("joints", self._require("joints"))
+        if len(set(joints)) != len(joints):
+            raise self.fail("joints", f"a joint is listed twice: {list(joints)}")
+        home = self._numbers("home_rad", self._require("home_rad"), len(joints))
+        return RobotFile(
+            name=self._text("name"), path=self.path, urdf=self._urdf(), joints=joints, home_rad=home,
+            boards=self._boards(joints), boards_provenance=self._provenance("boards", self._table("boards")),
+            stand=self._stand(), feet=self._frames("feet"), task_frames=self._frames("task"),
+            parameters=self._parameters(joints),
+        )  # fmt: skip
+
+    def _require(self, key: str, table: dict | None = None, where: str = ""):
+        table = self.table if table is None else table
+        if key not in table:
+            raise self.fail(f"{where}{key}", "missing")
+        return table[key]
+
+    def _table(self, key: str) -> dict:
+        value = self._require(key)
+        if not isinstance(value, dict):
+            raise self.fail(key, f"expected a table, got {value!r}")
+        return value
+
+    def _text(self, key: str) -> str:
+        value = self._require(key)
+        if not isinstance(value, str) or not value:
+            raise self.fail(key, f"expected a non-empty string, got {value!r}")
+        return value
+
+    def _names(self, field: str, value) -> tuple[str, ...]:
+        if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
+            raise self.fail(field, f"expected a list of names, got {value!r}")
+        return tuple(value)
+
+    def _numbers(self, field: str, value, length: int) -> tuple[float, ...]:
+        if not isinstance(value, list) or len(value) != length or not all(_finite(v) for v in value):
+            raise self.fail(field, f"expected {length} finite numbers, got {value!r}")
+        return tuple(float(v) for v in value)
+
+    def _urdf(self) -> pathlib.Path:
+        text = self._text("urdf")
+        if text.startswith(ERD_PREFIX):
+            robots = _erd_robots_dir()
+            # Not installed: kept as written, and check_against_urdf says so where a model needs it.
+            return pathlib.Path(text) if robots is None else robots / text[len(ERD_PREFIX):]
+        path = pathlib.Path(text)
+        return path if path.is_absolute() else (self.path.parent / path)
+
+    def _boards(self, joints: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
+        boards = self._table("boards")
+        unknown = sorted(set(boards) - {"map", "source", "estimate"})
+        if unknown:
+            raise self.fail(f"boards.{unknown[0]}", "unknown key; expected map, and source or estimate")
+        board_map = self._require("map", boards, "boards.")
+        if not isinstance(board_map, list) or not board_map:
+            raise self.fail("boards.map", f"expected a list of boards, each a list of {JOINTS_PER_BOARD} joints")
+        seen: dict[str, int] = {}
+        for b, pair in enumerate(board_map):
+            names = self._names(f"boards.map[{b}]", pair)
+            if len(names) != JOINTS_PER_BOARD:
+                raise self.fail(f"boards.map[{b}]", f"board {b} drives {len(names)} joints; a uOmodri drives "
+                                                    f"exactly {JOINTS_PER_BOARD}")  # fmt: skip
+            for name in names:
+                if name not in joints:
+                    raise self.fail(f"boards.map[{b}]", f"unknown joint {name!r}; the joints are {', '.join(joints)}")
+                if name in seen:
+                    raise self.fail(f"boards.map[{b}]", f"joint {name!r} is also on board {seen[name]}")
+                seen[name] = b
+        missing = [j for j in joints if j not in seen]
+        if missing:
+            raise self.fail("boards.map", f"joints on no board: {missing}")
+        return tuple((pair[0], pair[1]) for pair in board_map)
+
+    def _provenance(self, field: str, table: dict) -> Sourced:
+        source, estimate = table.get("source", ""), table.get("estimate", "")
+        if not isinstance(source, str) or not isinstance(estimate, str) or bool(source) == bool(estimate):
+            raise self.fail(field, "expected exactly one of source = \"...\" (published) or estimate = \"why\"")
+        return Sourced(0.0, source, estimate)
+
+    def _stand(self) -> Stand:
+        stand = self._table("stand")
+        fixed = self._require("fixed_base", stand, "stand.")
+        if not isinstance(fixed, bool):
+            raise self.fail("stand.fixed_base", f"expected true or false, got {fixed!r}")
+        if not fixed:
+            raise self.fail("stand.fixed_base", "a floating base is not supported yet: every robot hangs on a stand")
+        height = self._require("height_m", stand, "stand.")
+        if not _finite(height):
+            raise self.fail("stand.height_m", f"expected a finite number, got {height!r}")
+        rpy = self._numbers("stand.attitude_rpy_rad", self._require("attitude_rpy_rad", stand, "stand."), 3)
+        return Stand(fixed_base=fixed, height_m=float(height), attitude_rpy_rad=(rpy[0], rpy[1], rpy[2]))
+
+    def _frames(self, key: str) -> tuple[str, ...]:
+        frames = self._table("frames")
+        return self._names(f"frames.{key}", self._require(key, frames, "frames."))
+
+    def _parameters(self, joints: tuple[str, ...]) -> dict[str, dict[str, tuple[Sourced, ...]]]:
+        per_joint = self.table.get("per_joint", {})
+        if not isinstance(per_joint, dict):
+            raise self.fail("per_joint", "expected tables [per_joint.<JOINT>]")
+        for joint, overrides in per_joint.items():
+            if joint not in joints:
+                raise self.fail(f"per_joint.{joint}", f"unknown joint; the joints are {', '.join(joints)}")
+            if not isinstance(overrides, dict):
+                raise self.fail(f"per_joint.{joint}", "expected a table of parameters")
+            known = {name for group in PARAMETERS.values() for name in group}
+            for name in overrides:
+                if name not in known:
+                    raise self.fail(f"per_joint.{joint}.{name}", f"unknown parameter; expected one of {sorted(known)}")
+        out: dict[str, dict[str, tuple[Sourced, ...]]] = {}
+        for group, names in PARAMETERS.items():
+            table = self._table(group)
+            unknown = sorted(set(table) - set(names))
+            if unknown:
+                raise self.fail(f"{group}.{unknown[0]}", f"unknown parameter; expected one of {sorted(names)}")
+            out[group] = {}
+            for name, positive in names.items():
+                default = self._sourced(f"{group}.{name}", self._require(name, table, f"{group}."), name, positive)
+                out[group][name] = tuple(
+                    self._sourced(f"per_joint.{j}.{name}", per_joint[j][name], name, positive)
+                    if name in per_joint.get(j, {}) else default
+                    for j in joints
+                )  # fmt: skip
+        return out
+
+    def _sourced(self, field: str, entry, name: str, positive: bool) -> Sourced:
+        if not isinstance(entry, dict) or "value" not in entry or set(entry) - {"value", "source", "estimate"}:
+            raise self.fail(field, f"expected {{ value = X, source = \"...\" }} or {{ value = X, estimate = \"why\" }}, "
+                                   f"got {entry!r}")  # fmt: skip
+        value = entry["value"]
+        integer = name in INTEGER_PARAMETERS
+        if integer and (isinstance(value, bool) or not isinstance(value, int)):
+            raise self.fail(field, f"expected an integer, got {value!r}")
+        if not _finite(value) or (value <= 0 if positive else value < 0):
+            raise self.fail(field, f"expected a finite number {'> 0' if positive else '>= 0'}, got {value!r}")
+        provenance = self._provenance(field, entry)
+        return Sourced(value if integer else float(value), provenance.source, provenance.estimate)
+
+
+def _finite(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)

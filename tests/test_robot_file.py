@@ -1,0 +1,127 @@
+"""Robot files (dynamics/robot_file.py): the built-in ones, a user's own, and every refusal naming file and field."""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+
+import numpy as np
+import pytest
+
+from vhfi.boards.config import SAFE_DAMPING_NMS_PER_RAD
+from vhfi.dynamics.parameters import ActuatorParams, FrictionParams, TransmissionParams
+from vhfi.dynamics.robot import DEFAULT_BOARD_MAP, JOINT_NAMES, LEFT_FOOT_FRAME, Q_HOME_RAD, RIGHT_FOOT_FRAME
+from vhfi.dynamics.robot_file import BUILT_IN_DIR, PARAMETERS, RobotFileError, built_in_robots, load_robot
+
+
+def test_bolts_file_holds_exactly_the_parameters_the_plant_and_firmware_use_today():
+    """dynamics/robot.py takes Bolt's joints, boards, home and frames from the file (the golden trajectories pin
+    those); the plant's and the firmware's parameters still have their defaults in code, and must agree to the bit."""
+    bolt = load_robot("bolt")
+    assert (bolt.joints, bolt.boards, bolt.task_frames) == (JOINT_NAMES, DEFAULT_BOARD_MAP, (RIGHT_FOOT_FRAME,))
+    assert set(bolt.feet) == {LEFT_FOOT_FRAME, RIGHT_FOOT_FRAME} and np.array_equal(bolt.home_rad, Q_HOME_RAD)
+    code = {"actuator": ActuatorParams(), "transmission": TransmissionParams(), "friction": FrictionParams()}
+    for group, params in code.items():
+        for name in PARAMETERS[group]:
+            assert bolt.uniform(group, name) == getattr(params, name), (group, name)
+    assert bolt.uniform("safety", "safe_damping_nms_per_rad") == SAFE_DAMPING_NMS_PER_RAD
+
+
+def test_solo12_is_twelve_joints_on_six_boards_with_odris_published_figures():
+    solo = load_robot("solo12")  # checked against example-robot-data's solo12.urdf
+    assert solo.n_joints == 12 and solo.n_boards == 6
+    assert sorted(j for pair in solo.boards for j in pair) == sorted(solo.joints)
+    assert [solo.uniform("actuator", n) for n in ("kt_nm_per_a", "gear_ratio", "current_limit_a")] == [0.025, 9.0, 8.0]
+    assert solo.uniform("safety", "safe_damping_nms_per_rad") == 0.2
+    assert solo.parameter("transmission", "belt_stiffness_nm_per_rad")[0].is_estimate  # belts: not published
+    assert len(solo.task_frames) == 4
+
+
+@pytest.mark.parametrize("name", built_in_robots())
+def test_every_built_in_value_says_where_it_comes_from(name):
+    robot = load_robot(name)
+    assert bool(robot.boards_provenance.source) != bool(robot.boards_provenance.estimate)
+    for group, params in robot.parameters.items():
+        for param, per_joint in params.items():
+            assert len(per_joint) == robot.n_joints
+            for value in per_joint:
+                assert bool(value.source) != bool(value.estimate), (group, param)
+                assert math.isfinite(value.value)
+
+
+def test_a_users_own_file_next_to_their_work_loads_like_the_built_in_one(tmp_path):
+    built_in = load_robot("bolt")
+    shutil.copy(built_in.urdf, tmp_path / "my_bolt.urdf")
+    text = (BUILT_IN_DIR / "bolt.toml").read_text()
+    own = tmp_path / "my_bolt.toml"
+    own.write_text(text.replace('"example-robot-data/bolt_description/robots/bolt.urdf"', '"my_bolt.urdf"'))
+    mine = load_robot(str(own))
+    assert mine.urdf == tmp_path / "my_bolt.urdf" and mine.path == own
+    for field in ("name", "joints", "home_rad", "boards", "stand", "feet", "task_frames", "parameters"):
+        assert getattr(mine, field) == getattr(built_in, field), field
+
+
+def test_a_per_joint_table_overrides_one_joints_value(tmp_path):
+    path = tmp_path / "r.toml"
+    path.write_text((BUILT_IN_DIR / "bolt.toml").read_text().replace(
+        '"example-robot-data/', '"' + str(load_robot("bolt").urdf).rsplit("bolt_description", 1)[0]) +
+        '\n[per_joint.FR_KFE]\ncoulomb_nm = { value = 0.05, estimate = "a stiffer knee" }\n')  # fmt: skip
+    robot = load_robot(str(path))
+    coulomb = [p.value for p in robot.parameter("friction", "coulomb_nm")]
+    assert coulomb == [0.02] * 5 + [0.05]
+    with pytest.raises(RobotFileError, match=r"friction\] coulomb_nm differs between joints"):
+        robot.uniform("friction", "coulomb_nm")
+
+
+BOLT_MAP = 'map = [["FL_HAA", "FR_HAA"], ["FL_HFE", "FL_KFE"], ["FR_HFE", "FR_KFE"]]'
+BAD_EDITS = {  # case: (old text, replaced everywhere by new text, the field named, what the message says)
+    "unknown joint on a board": (BOLT_MAP, BOLT_MAP.replace('"FL_HAA", "FR_HAA"', '"FL_HAA", "XX_HAA"'),
+                                 r"boards\.map\[0\]", "unknown joint 'XX_HAA'"),
+    "a board with one joint": (BOLT_MAP, BOLT_MAP.replace('["FL_HAA", "FR_HAA"]', '["FL_HAA"]'),
+                               r"boards\.map\[0\]", "drives 1 joints; a uOmodri drives exactly 2"),
+    "a board with three joints": (BOLT_MAP, BOLT_MAP.replace('["FL_HAA", "FR_HAA"]', '["FL_HAA", "FR_HAA", "FL_HFE"]'),
+                                  r"boards\.map\[0\]", "drives 3 joints"),
+    "a joint on two boards": (BOLT_MAP, BOLT_MAP.replace('["FR_HFE", "FR_KFE"]', '["FR_HFE", "FL_KFE"]'),
+                              r"boards\.map\[2\]", "'FL_KFE' is also on board 1"),
+    "a joint on no board": (BOLT_MAP, BOLT_MAP.replace(', ["FR_HFE", "FR_KFE"]', ''),
+                            r"boards\.map", r"joints on no board: \['FR_HFE', 'FR_KFE'\]"),
+    "joints that do not match the URDF": ('"FR_KFE"', '"FR_KNEE"', "joints",  # renamed everywhere in the file
+                                          "the URDF has \\['FR_KFE'\\] more, the file \\['FR_KNEE'\\] more"),
+    "a task frame that does not exist": ('task = ["FR_FOOT"]', 'task = ["FR_TOE"]', r"frames\.task",
+                                         "'FR_TOE' is no link or joint"),
+    "a non-finite parameter": ("{ value = 0.025, source", "{ value = nan, source", r"actuator\.kt_nm_per_a",
+                               "expected a finite number > 0, got nan"),
+    "a negative parameter": ("{ value = 0.02, estimate", "{ value = -0.02, estimate", r"friction\.coulomb_nm",
+                             "expected a finite number >= 0, got -0.02"),
+    "a zero gear ratio": ("{ value = 9.0, source", "{ value = 0.0, source", r"actuator\.gear_ratio", "> 0, got 0.0"),
+    "a fractional encoder": ("{ value = 20000,", "{ value = 20000.5,", r"actuator\.encoder_counts_per_motor_turn",
+                             "expected an integer"),
+    "a value without its provenance": ('{ value = 12.0, source = "ODRI uOmodri / Bolt configs" }', "{ value = 12.0 }",
+                                       r"actuator\.current_limit_a", "exactly one of source"),
+    "an unknown parameter": ("[friction]\n", "[friction]\nstiction_nm = { value = 1.0, estimate = \"x\" }\n",
+                             r"friction\.stiction_nm", "unknown parameter"),
+    "a home posture of the wrong length": ("home_rad = [0.0, 0.8, -1.6, 0.0, 0.8, -1.6]", "home_rad = [0.0, 0.8]",
+                                           "home_rad", "expected 6 finite numbers"),
+    "a floating base": ("fixed_base = true", "fixed_base = false", r"stand\.fixed_base", "not supported yet"),
+    "an unknown top-level key": ('name = "bolt"', 'name = "bolt"\ncolour = "red"', "colour", "unknown key"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", sorted(BAD_EDITS))
+def test_a_bad_robot_file_is_one_error_naming_the_file_and_the_field(case, tmp_path):
+    old, new, field, message = BAD_EDITS[case]
+    text = (BUILT_IN_DIR / "bolt.toml").read_text()
+    assert old in text, case  # the edit applies: the case tests what it says
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace(old, new))
+    with pytest.raises(RobotFileError) as exc:
+        load_robot(str(path))
+    assert re.search(f"^{re.escape(str(path))}: {field}: .*{message}", str(exc.value)), str(exc.value)
+
+
+def test_an_unknown_robot_name_lists_the_built_in_ones():
+    with pytest.raises(RobotFileError, match="unknown robot 'bolt2'.*bolt, solo12"):
+        load_robot("bolt2")
+    with pytest.raises(RobotFileError, match="robot file nowhere.toml not found"):
+        load_robot("nowhere.toml")
