@@ -309,7 +309,7 @@ class _Reader:
 
     def _sourced(self, field: str, entry, name: str, positive: bool) -> Sourced:
         if not isinstance(entry, dict) or "value" not in entry or set(entry) - {"value", "source", "estimate"}:
-            raise self.fail(field, f"expected {{ value = X, source = \"...\" }} or {{ value = X, estimate = \"why\" }}, "
+            raise self.fail(field, 'expected { value = X, source = "..." } or { value = X, estimate = "why" }, '
                                    f"got {entry!r}")  # fmt: skip
         value = entry["value"]
         integer = name in INTEGER_PARAMETERS

@@ -10,6 +10,7 @@ import msgspec
 import numpy as np
 
 from vhfi.dynamics.controllers.factory import make_controller
+from vhfi.dynamics.controllers.jacobian import jacobian_source
 from vhfi.dynamics.linearizer import output_problem
 from vhfi.boards.config import TICK_S
 from vhfi.dynamics.robot import N_JOINTS
@@ -122,7 +123,7 @@ class ControllerLoop:
 
     def result(self) -> dict:
         with self.lock:
-            return {"evaluations": self.evaluated,
+            return {"evaluations": self.evaluated, "jacobian_source": jacobian_source(self.controller),
                     "compute_us_p50": float(np.median(self.compute_us)) if self.compute_us else None,
                     "callback_cpu_s": dict(self.cpu),
                     "state_transit_us_p50": float(np.median(self.transit_us)) if self.transit_us else None,

@@ -22,6 +22,18 @@ class TorqueController(Protocol):
         ...
 
 
+@runtime_checkable
+class TorqueLaw(Protocol):
+    """The least a user's controller gives: τ(x; t). The linearizer derives A (controllers/jacobian.py)."""
+
+    name: str
+    rate_hz: float
+
+    def torque(self, t_s: float, x: np.ndarray) -> np.ndarray:
+        """Return τ (N_JOINTS,) [Nm] at time t_s [s] and state x = (q [rad], v [rad/s])."""
+        ...
+
+
 def finite_difference_jacobian(
     controller: TorqueController, t_s: float, x: np.ndarray, eps: float = 1e-6
 ) -> np.ndarray:

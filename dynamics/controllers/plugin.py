@@ -2,9 +2,11 @@
 
 The class is imported when the RunConfig is built (a bad name fails there, not at
 the first tick) and constructed as ``Class(cfg)`` by make_controller, in-process
-and in the fleet's controller node alike. The instance must fit TorqueController:
-``name``, ``rate_hz`` equal to cfg.controller_rate_hz, and ``evaluate(t_s, x) ->
-(τ, A)``. What it returns is the linearizer's to validate, like any controller's.
+and in the fleet's controller node alike. The instance has ``name``, ``rate_hz``
+equal to cfg.controller_rate_hz, and either ``evaluate(t_s, x) -> (τ, A)`` (its
+own Jacobian) or only ``torque(t_s, x) -> τ``, whose A the linearizer derives
+(controllers/jacobian.py: torch.func for a torch module, finite differences
+otherwise). What it returns is the linearizer's to validate, like any controller's.
 """
 
 from __future__ import annotations
@@ -13,11 +15,12 @@ import importlib
 import re
 
 from vhfi.dynamics.errors import ConfigError
-from vhfi.dynamics.controllers.base import TorqueController
+from vhfi.dynamics.controllers.base import TorqueController, TorqueLaw
+from vhfi.dynamics.controllers.jacobian import with_jacobian
 
 # package.module:Class, each part a Python identifier.
 _REFERENCE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*")
-API = "name (str), rate_hz (float) and evaluate(t_s, x) -> (tau (n,), A (n, 2n))"
+API = "name (str), rate_hz (float), and evaluate(t_s, x) -> (tau (n,), A (n, 2n)) or torque(t_s, x) -> tau (n,)"
 
 
 def is_user_controller(name: str) -> bool:
@@ -38,8 +41,8 @@ def load_controller_class(reference: str) -> type:
     cls = getattr(module, class_name, None)
     if not isinstance(cls, type):
         raise ConfigError(f"controller {reference!r}: module {module_name!r} has no class {class_name!r}")
-    if not callable(getattr(cls, "evaluate", None)):
-        raise ConfigError(f"controller {reference!r}: class {class_name} has no evaluate method; "
+    if not any(callable(getattr(cls, m, None)) for m in ("evaluate", "torque", "forward")):
+        raise ConfigError(f"controller {reference!r}: class {class_name} has no evaluate or torque method; "
                           f"a controller needs {API}")  # fmt: skip
     return cls
 
@@ -53,11 +56,13 @@ def make_user_controller(cfg) -> TorqueController:
         raise
     except Exception as exc:  # noqa: BLE001 - a constructor's failure, named with the class
         raise ConfigError(f"controller {cfg.controller!r}: {cls.__name__}(cfg) failed: {type(exc).__name__}: {exc}") from exc
-    if not isinstance(controller, TorqueController) or not isinstance(controller.name, str):
+    fits = isinstance(controller, (TorqueController, TorqueLaw)) or (
+        callable(getattr(controller, "forward", None)) and hasattr(controller, "rate_hz"))  # a torch module
+    if not fits or not isinstance(getattr(controller, "name", None), str):
         raise ConfigError(f"controller {cfg.controller!r}: {cls.__name__}(cfg) does not fit the controller API; "
                           f"it needs {API}")  # fmt: skip
     if controller.rate_hz != cfg.controller_rate_hz:
         # The fleet schedules evaluations from the RunConfig, the in-process executor from the controller.
         raise ConfigError(f"controller {cfg.controller!r}: rate_hz is {controller.rate_hz!r} but the run's "
                           f"controller_rate_hz is {cfg.controller_rate_hz!r}; they must be equal")  # fmt: skip
-    return controller
+    return with_jacobian(controller)

@@ -10,6 +10,7 @@ import time
 import numpy as np
 
 from vhfi.boards.config import PUBLISH_HZ
+from vhfi.dynamics.controllers.jacobian import SOURCE_CONTROLLER, jacobian_source
 from vhfi.dynamics.inprocess.executor import InProcessExecutor, Trajectory
 from vhfi.dynamics.metrics import foot_track, percentiles, vibration_rms
 from vhfi.dynamics.reference import CircleReference
@@ -30,7 +31,8 @@ class RunResult:
     trajectory: Trajectory  # the 1 kHz log, for the per-run figures (run_plots)
 
 
-def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float) -> RunResult:
+def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str = SOURCE_CONTROLLER) -> RunResult:
+    """The run's record and curves; jacobian: where the controller's A came from (controllers/jacobian.py)."""
     reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane)
     track = foot_track(traj.t_s, traj.q_rad, traj.v_rad_s, reference)
     window = traj.t_s >= cfg.settle_window_s
@@ -40,6 +42,7 @@ def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float) -> RunResult:
     simulated_s = float(traj.t_s[-1]) if len(traj.t_s) else 0.0
     record = {
         "controller": cfg.controller,
+        "jacobian_source": jacobian,
         "kp": float(cfg.kp),
         "kd": _kd(cfg),
         "kd_rule": cfg.kd_rule,
@@ -91,7 +94,7 @@ def run_one(cfg: RunConfig) -> RunResult:
     executor = InProcessExecutor(cfg)
     start = time.perf_counter()
     traj = executor.run()
-    return evaluate_run(cfg, traj, time.perf_counter() - start)
+    return evaluate_run(cfg, traj, time.perf_counter() - start, jacobian_source(executor.controller))
 
 
 def default_workers() -> int:

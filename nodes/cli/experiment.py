@@ -108,6 +108,22 @@ def cmd_experiment_id(args) -> int:
     return 0
 
 
+def cmd_experiment_run(args) -> int:
+    """Any controller (built-in or 'package.module:Class'), a Kp and mode sweep on the foot circle: table and JSON."""
+    kps = parse_floats(args.kp, "--kp")
+    modes = parse_modes(args.mode)
+    base = run_config_from_args(args)
+    configs = sweep_configs(base, kps, modes)  # validates every run, and imports the controller, before any runs
+    label = f"{base.controller}, {len(configs)} runs of {base.duration_s:g} s"
+    records = [r.record for r in run_with_progress(configs, args.workers, label)]
+    title = f"controller {base.controller}, {base.profile.name} profile, {base.duration_s:g} s per run"
+    print_table(records, title, extra_cols=("jacobian_source",))
+    if args.json:
+        _write_json(args.json, {"experiment": "run", "controller": base.controller, "profile": base.profile.name,
+                                "runs": records})  # fmt: skip
+    return 0
+
+
 def cmd_experiment_rl(args) -> int:
     """The learned policy on the hardware profile, zoh against interp: paper Fig. 4 and the ID experiment's JSON."""
     import dataclasses

@@ -61,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                               "help": "folder for the figures"}),
                                                 exclude=("controller",), required=("policy_path",),
                                                 defaults={"controller_rate_hz": 200.0}))  # the paper's policy rate  # fmt: skip
+    exp_sub.add_parser("run", help="any controller (id, rl, or 'package.module:Class'): Kp and mode sweep",
+                       fill=_experiment_options())
     exp_sub.add_parser("sensitivity", help="sweep the estimated plant/firmware parameters",
                        fill=_experiment_options(exclude=ID_FIXED, defaults={"kp": "500,2000", "duration_s": 2.0}))
 
@@ -150,6 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
 COMMANDS = {
     ("experiment", "id"): ("experiment", "cmd_experiment_id"),
     ("experiment", "rl"): ("experiment", "cmd_experiment_rl"),
+    ("experiment", "run"): ("experiment", "cmd_experiment_run"),
     ("experiment", "sensitivity"): ("experiment", "cmd_experiment_sensitivity"),
     ("fleet", None): ("fleet", "cmd_fleet"),
     ("train", None): ("train", "cmd_train_rl"),

@@ -47,6 +47,7 @@ def summarize(rd: pathlib.Path, spec: FleetSpec, events: list[str], run_wall_s: 
         "realtime_warning": dilation_warning(spec.clock, plant.get("time_dilation")),
         "cpu_s": {k: v.get("cpu_s") for k, v in results.items()},
         "recording": results.get("monitor", {}).get("recording"),
+        "jacobian_source": results.get("controller", {}).get("jacobian_source"),  # where A came from; None: elsewhere
         # Linearizations refused (a withheld law sent instead), counted once, by the linearizer: the controller
         # forwards its own refusals to it (Linearization.withheld).
         **RejectionRecord.from_dict(results.get("linearizer", {})).as_dict(),

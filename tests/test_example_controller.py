@@ -1,0 +1,78 @@
+"""The controller API from a user's side: examples/joint_pd, and controllers that give τ only."""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+import pytest
+
+from vhfi.dynamics.controllers.base import finite_difference_jacobian
+from vhfi.dynamics.controllers.factory import make_controller
+from vhfi.dynamics.controllers.jacobian import jacobian_source
+from vhfi.dynamics.inprocess.experiment import run_one
+from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
+from vhfi.dynamics.run_config import RunConfig
+
+from .fakes import torque_only_controllers as fakes
+
+EXAMPLE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "joint_pd"
+RNG = np.random.default_rng(11)
+
+
+def states(n: int) -> list[np.ndarray]:
+    return [np.concatenate([Q_HOME_RAD + RNG.uniform(-0.3, 0.3, N_JOINTS), RNG.uniform(-2, 2, N_JOINTS)])
+            for _ in range(n)]  # fmt: skip
+
+
+@pytest.fixture
+def example_on_path(monkeypatch):
+    monkeypatch.syspath_prepend(str(EXAMPLE))  # as its README's PYTHONPATH does
+
+
+def test_the_examples_own_jacobian_equals_finite_differences(example_on_path):
+    controller = make_controller(RunConfig(controller="joint_pd:JointPD", kp=1000.0))
+    assert jacobian_source(controller) == "controller"  # it gives its own: vhfi takes it as it is
+    for i, x in enumerate(states(5)):
+        tau, A = controller.evaluate(0.01 * i, x)
+        np.testing.assert_allclose(tau, controller.torque(0.01 * i, x))
+        np.testing.assert_allclose(A, finite_difference_jacobian(controller, 0.01 * i, x), atol=1e-6)
+
+
+def test_the_example_runs_zoh_and_interp_and_its_record_names_the_jacobians_source(example_on_path):
+    for mode in ("zoh", "interp"):
+        record = run_one(RunConfig(controller="joint_pd:JointPD", kp=1000.0, mode=mode, duration_s=1.0)).record
+        assert record["jacobian_source"] == "controller" and record["controller"] == "joint_pd:JointPD"
+        assert not record["aborted"], record["abort_reason"]
+        assert record["pos_err_mm"]["p50"] < 10.0, record["pos_err_mm"]  # on the circle, roughly: a joint PD
+
+
+@pytest.mark.parametrize(("name", "source", "atol"), [("LinearTorque", "finite_differences", 1e-6),
+                                                      ("TorchTorque", "torch.func", 1e-12)])
+def test_a_controller_that_gives_only_torque_gets_its_jacobian_derived(name, source, atol):
+    controller = make_controller(RunConfig(controller=f"tests.fakes.torque_only_controllers:{name}"))
+    assert jacobian_source(controller) == source
+    exact = fakes.LinearTorque(RunConfig())
+    for x in states(3):
+        tau, A = controller.evaluate(0.0, x)
+        np.testing.assert_allclose(tau, exact.torque(0.0, x), atol=1e-12)
+        np.testing.assert_allclose(A, exact.exact_A(x), atol=atol)
+
+
+def test_a_built_in_controller_gives_its_own_jacobian():
+    assert jacobian_source(make_controller(RunConfig())) == "controller"
+    assert run_one(RunConfig(duration_s=0.05)).record["jacobian_source"] == "controller"
+
+
+def test_vhfi_experiment_run_sweeps_a_user_controller_and_writes_its_json(example_on_path, tmp_path):
+    import json
+
+    from vhfi.nodes.cli.main import main
+
+    out = tmp_path / "run.json"
+    assert main(["experiment", "run", "--controller", "joint_pd:JointPD", "--kp", "500,1000", "--modes", "zoh,interp",
+                 "--duration", "0.2", "--workers", "1", "--json", str(out)]) == 0  # fmt: skip
+    payload = json.loads(out.read_text())
+    assert payload["experiment"] == "run" and payload["controller"] == "joint_pd:JointPD"
+    runs = {(r["kp"], r["mode"]): r["jacobian_source"] for r in payload["runs"]}
+    assert runs == {(kp, mode): "controller" for kp in (500.0, 1000.0) for mode in ("zoh", "interp")}
