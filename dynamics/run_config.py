@@ -15,9 +15,11 @@ from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS, SafetyParams
 from vhfi.dynamics.plant_profile import PlantProfile
 from vhfi.dynamics.robot import BoardMap, find_bolt_urdf
 from vhfi.schema.rules import is_finite_non_negative, is_finite_positive, is_int_at_least
-from vhfi.dynamics.run_options import board_map_from, kwargs_from_table, option, safety_from, show_board_map, show_safety
+from vhfi.dynamics.run_options import (ControllerParams, board_map_from, controller_params_from, kwargs_from_table,
+                                       option, safety_from, show_board_map, show_controller_params, show_safety)
 
 CONTROLLERS = ("id", "rl")
+RL_PREFIX = "rl:"  # controller = "rl:<policy folder>": the rl controller with that policy
 KD_RULES = ("paper", "critical")
 
 
@@ -34,7 +36,12 @@ class RunConfig:
     flags and a fleet file's [run] keys are generated from them.
     """
 
-    controller: str = option("id", "id, rl, or a user controller 'package.module:Class' (controllers/plugin.py)")
+    controller: str = option("id", "id, rl, rl:<policy folder>, or a user controller 'package.module:Class' "
+                                   "(controllers/plugin.py)")  # fmt: skip
+    controller_params: ControllerParams = option((), "a user controller's parameters, KEY=VALUE items "
+                                                 "([run.controller_params]; read with RunConfig.param)",
+                                                 parse=controller_params_from, show=show_controller_params,
+                                                 flag="--controller-param")  # fmt: skip
     kp: float = option(500.0, "task-space stiffness Kp", unit="1/s^2")
     kd_rule: str = option("paper", "paper: Kd = sqrt(2 Kp); critical: 2 sqrt(Kp)")
     mode: str = option("interp", f"linearizer mode: {', '.join(MODES)}", flag="--modes")
@@ -69,12 +76,24 @@ class RunConfig:
         return cls(duration_s=duration_s, **kwargs_from_table(cls, table))
 
     def __post_init__(self) -> None:
+        if isinstance(self.controller, str) and self.controller.startswith(RL_PREFIX):
+            if self.policy_path not in (None, self.controller[len(RL_PREFIX):]):
+                raise self._bad("controller", "rl:<folder> or policy_path, not two different policies",
+                                f"controller {self.controller!r} names a policy, and policy_path another "
+                                f"({self.policy_path!r})")  # fmt: skip
+            # One spelling from here on: controller "rl" with its policy_path, as the rest of vhfi reads it.
+            object.__setattr__(self, "policy_path", self.controller[len(RL_PREFIX):])
+            object.__setattr__(self, "controller", "rl")
         if is_user_controller(self.controller):
             load_controller_class(self.controller)  # a bad name or class fails here, not at the first tick
         elif self.controller not in CONTROLLERS:
             raise self._bad("controller", f"one of {', '.join(CONTROLLERS)}, or 'package.module:Class'",
                             f"unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}, "
                             "or a user controller 'package.module:Class'")  # fmt: skip
+        if self.controller_params and not is_user_controller(self.controller):
+            raise self._bad("controller_params", "none for a built-in controller",
+                            f"controller {self.controller!r} takes no controller_params (got "
+                            f"{show_controller_params(self.controller_params)}); they are for a user controller")  # fmt: skip
         if not is_finite_positive(self.kp):
             raise self._bad("kp", "a finite number > 0 [1/s^2]", f"kp must be a finite number > 0 [1/s^2], got {self.kp!r}")
         if self.kd_rule not in KD_RULES:
@@ -111,6 +130,10 @@ class RunConfig:
 
     def _bad(self, field: str, expected: str, message: str) -> ConfigError:
         return ConfigError(message, field=field, value=getattr(self, field), expected=expected)
+
+    def param(self, name: str, default=None):
+        """A user controller's parameter from controller_params ([run.controller_params], --controller-param)."""
+        return dict(self.controller_params).get(name, default)
 
     @property
     def n_ticks(self) -> int:

@@ -127,6 +127,48 @@ def show_board_map(board_map: BoardMap) -> str:
     return ";".join(",".join(b) for b in board_map.boards)
 
 
+ParamValue = bool | int | float | str
+ControllerParams = tuple[tuple[str, ParamValue], ...]  # sorted by name: hashable, so RunConfig stays comparable
+
+
+def controller_params_from(value: Mapping | str) -> ControllerParams:
+    """[run.controller_params] = {gain = 2.0, label = "a"}, or the flag's 'gain=2.0,label=a'.
+
+    From the flag, a value reads as a bool (true, false), an int, a float, or else as the text itself.
+    """
+    if isinstance(value, str):
+        table = {}
+        for item in (p.strip() for p in value.split(",") if p.strip()):
+            key, sep, text = (part.strip() for part in item.partition("="))
+            if not sep or not key:
+                raise ConfigError(field="--controller-param", value=item, expected="KEY=VALUE items, e.g. gain=2.0")
+            table[key] = _scalar(text)
+        value = table
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"[run.controller_params] must be a table of name = value, got {type(value).__name__}",
+                          field="[run.controller_params]", value=value, expected="a table")  # fmt: skip
+    for key, item in value.items():
+        if not isinstance(key, str) or not isinstance(item, (bool, int, float, str)):
+            raise ConfigError(f"[run.controller_params] {key!r} = {item!r}: a parameter is a bool, number or string",
+                              field="[run.controller_params]", value=item, expected="a bool, number or string")  # fmt: skip
+    return tuple(sorted(value.items()))
+
+
+def show_controller_params(params: ControllerParams) -> str:
+    return ",".join(f"{k}={v}" for k, v in params)
+
+
+def _scalar(text: str) -> ParamValue:
+    if text in ("true", "false"):
+        return text == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
 def _number(key: str, text: str) -> float:
     try:
         return float(text)

@@ -10,6 +10,7 @@ import pytest
 from vhfi.dynamics.controllers.base import finite_difference_jacobian
 from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.controllers.jacobian import jacobian_source
+from vhfi.dynamics.errors import ConfigError
 from vhfi.dynamics.inprocess.experiment import run_one
 from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
 from vhfi.dynamics.run_config import RunConfig
@@ -76,3 +77,33 @@ def test_vhfi_experiment_run_sweeps_a_user_controller_and_writes_its_json(exampl
     assert payload["experiment"] == "run" and payload["controller"] == "joint_pd:JointPD"
     runs = {(r["kp"], r["mode"]): r["jacobian_source"] for r in payload["runs"]}
     assert runs == {(kp, mode): "controller" for kp in (500.0, 1000.0) for mode in ("zoh", "interp")}
+
+
+def test_a_controller_parameter_reaches_the_users_class_from_the_flag_and_the_fleet_table(example_on_path):
+    from vhfi.nodes.cli.main import build_parser
+    from vhfi.nodes.cli.run_flags import run_config_from_args
+
+    default = make_controller(RunConfig(controller="joint_pd:JointPD", kp=1000.0))
+    args = build_parser().parse_args(["experiment", "run", "--controller", "joint_pd:JointPD",
+                                      "--controller-param", "joint_kp_per_task_kp=0.008"])  # fmt: skip
+    from_flag = make_controller(run_config_from_args(args).replace(kp=1000.0))  # Kp is a sweep axis: set per run
+    from_table = make_controller(RunConfig.from_table({"controller": "joint_pd:JointPD", "kp": 1000.0,
+                                                       "controller_params": {"joint_kp_per_task_kp": 0.008}}, 1.0))
+    assert from_flag.kp == from_table.kp == 2 * default.kp == 8.0
+    record = run_one(RunConfig(controller="joint_pd:JointPD", controller_params=(("joint_kp_per_task_kp", 0.008),),
+                               duration_s=0.05)).record  # fmt: skip
+    assert record["controller_params"] == {"joint_kp_per_task_kp": 0.008}
+
+
+def test_rl_with_its_folder_is_one_controller_spec():
+    from vhfi.dynamics.controllers.policy import PolicyController
+
+    policy = str(pathlib.Path(__file__).resolve().parents[1] / "policies" / "circle")
+    cfg = RunConfig(controller=f"rl:{policy}", controller_rate_hz=200.0)
+    assert (cfg.controller, cfg.policy_path) == ("rl", policy) and cfg == RunConfig(controller="rl", policy_path=policy,
+                                                                                    controller_rate_hz=200.0)
+    assert isinstance(make_controller(cfg), PolicyController)
+    with pytest.raises(ConfigError, match="names a policy, and policy_path another"):
+        RunConfig(controller=f"rl:{policy}", policy_path="elsewhere", controller_rate_hz=200.0)
+    with pytest.raises(ConfigError, match="controller 'id' takes no controller_params"):
+        RunConfig(controller_params=(("gain", 1.0),))

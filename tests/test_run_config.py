@@ -25,7 +25,8 @@ NOT_RUN_KEYS = {"duration_s"}
 
 # A value other than the default for every field, as a fleet file writes it and as a flag spells it.
 SAMPLE_TABLE = {
-    "controller": "rl",
+    "controller": "tests.fakes.torque_only_controllers:LinearTorque",  # a user controller: it takes parameters
+    "controller_params": {"gain": 2.0, "label": "a"},
     "kp": 1000.0,
     "kd_rule": "critical",
     "mode": "zoh",
@@ -45,7 +46,8 @@ SAMPLE_TABLE = {
     "urdf_path": str(find_bolt_urdf(None)),
     "policy_path": str(REPO / "policies" / "circle"),
 }
-SAMPLE_FLAGS = {**{k: str(v) for k, v in SAMPLE_TABLE.items()}, "safety": "law_timeout_s=0.02,safe_mode=zero"}
+SAMPLE_FLAGS = {**{k: str(v) for k, v in SAMPLE_TABLE.items()}, "safety": "law_timeout_s=0.02,safe_mode=zero",
+                "controller_params": "gain=2.0,label=a"}
 DURATION_S = 1.5
 
 
@@ -61,7 +63,7 @@ def experiment_parser(command: str) -> argparse.ArgumentParser:
 def test_every_field_is_declared_as_an_option_with_a_flag_and_a_run_key():
     assert [o.name for o in OPTIONS] == [f.name for f in dataclasses.fields(RunConfig)]
     # Each command has a flag for every field but those it fixes; the command itself names the controller.
-    fixed = {"id": set(ID_FIXED), "sensitivity": set(ID_FIXED), "rl": {"controller"}}
+    fixed = {"id": set(ID_FIXED), "sensitivity": set(ID_FIXED), "rl": {"controller", "controller_params"}, "run": set()}
     for command, fixed_here in fixed.items():
         flags = {a.dest: a.option_strings for a in experiment_parser(command)._actions}
         for opt in OPTIONS:

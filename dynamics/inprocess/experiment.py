@@ -43,6 +43,7 @@ def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str 
     record = {
         "controller": cfg.controller,
         "jacobian_source": jacobian,
+        "controller_params": dict(cfg.controller_params),
         "kp": float(cfg.kp),
         "kd": _kd(cfg),
         "kd_rule": cfg.kd_rule,

@@ -36,7 +36,8 @@ class JointPD:
         self.rate_hz = cfg.controller_rate_hz
         self.model = pinocchio_model(cfg.urdf_path)
         self.data = self.model.createData()
-        self.kp = JOINT_KP_PER_TASK_KP * cfg.kp
+        # A parameter of this controller's own: [run.controller_params] or --controller-param k=v.
+        self.kp = cfg.param("joint_kp_per_task_kp", JOINT_KP_PER_TASK_KP) * cfg.kp
         self.kd = DAMPING_RATIO_S * self.kp
         reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane, model=self.model)
         self.period_s = 1.0 / cfg.frequency_hz

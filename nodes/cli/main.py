@@ -26,7 +26,7 @@ class _FilledOnUse(argparse.ArgumentParser):
 
 # The ID experiments run the inverse-dynamics controller: a controller or policy flag there would run
 # another one under the ID experiment's name.
-ID_FIXED = ("controller", "policy_path")
+ID_FIXED = ("controller", "controller_params", "policy_path")
 
 
 def _experiment_options(*extra: tuple[tuple, dict], **run_flags):
@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp_sub.add_parser("rl", help="learned torque policy, zoh against interp (paper Fig. 4)",
                        fill=_experiment_options((("--out",), {"default": "out/experiment-rl",
                                                               "help": "folder for the figures"}),
-                                                exclude=("controller",), required=("policy_path",),
+                                                exclude=("controller", "controller_params"), required=("policy_path",),
                                                 defaults={"controller_rate_hz": 200.0}))  # the paper's policy rate  # fmt: skip
     exp_sub.add_parser("run", help="any controller (id, rl, or 'package.module:Class'): Kp and mode sweep",
                        fill=_experiment_options())
