@@ -94,7 +94,7 @@ class RobotFile:
         values = {p.value for p in self.parameters[group][name]}
         if len(values) != 1:
             raise RobotFileError(f"{self.path}: [{group}] {name} differs between joints; this part of vhfi "
-                                 "takes one value for the whole robot")  # fmt: skip
+                                 "takes one value for the whole robot", field=f"{group}.{name}")  # fmt: skip
         return values.pop()
 
 
@@ -108,12 +108,12 @@ def robot_path(name_or_path: str | pathlib.Path) -> pathlib.Path:
     path = pathlib.Path(text)
     if text.endswith(".toml") or path.is_file():
         if not path.is_file():
-            raise RobotFileError(f"robot file {path} not found")
-        return path
+            raise RobotFileError(f"robot file {path} not found", field="robot")
+        return path.resolve()
     built_in = BUILT_IN_DIR / f"{text}.toml"
     if not built_in.is_file():
         raise RobotFileError(f"unknown robot {text!r}: expected a built-in robot ({', '.join(built_in_robots())}) "
-                             "or the path of a robot .toml file")  # fmt: skip
+                             "or the path of a robot .toml file", field="robot")  # fmt: skip
     return built_in
 
 
@@ -121,8 +121,9 @@ def load_robot(name_or_path: str | pathlib.Path, check_urdf: bool = True) -> Rob
     """Read and check a robot file; check_urdf also checks its joints and frames against the URDF."""
     path = robot_path(name_or_path)
     try:
-        table = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
+        with path.open("rb") as fh:  # TOML is UTF-8 whatever the locale
+            table = tomllib.load(fh)
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise RobotFileError(f"{path}: not a readable TOML file: {exc}") from None
     robot = _Reader(path, table).robot()
     if check_urdf:
@@ -134,21 +135,43 @@ def check_against_urdf(robot: RobotFile) -> None:
     """The URDF's actuated joints are exactly the file's joints, and every frame named exists in it."""
     if not robot.urdf.is_file():
         hint = " (is example-robot-data installed?)" if str(robot.urdf).startswith(ERD_PREFIX) else ""
-        raise RobotFileError(f"{robot.path}: urdf: {robot.urdf} not found{hint}")
+        raise RobotFileError(f"{robot.path}: urdf: {robot.urdf} not found{hint}", field="urdf")
     try:
         root = ET.parse(robot.urdf).getroot()
-    except ET.ParseError as exc:
-        raise RobotFileError(f"{robot.path}: urdf: {robot.urdf} is not XML: {exc}") from None
-    actuated = {j.get("name") for j in root.iter("joint") if j.get("type") in ("revolute", "continuous", "prismatic")}
+    except (OSError, ET.ParseError) as exc:
+        raise RobotFileError(f"{robot.path}: urdf: {robot.urdf} cannot be read as XML: {exc}", field="urdf") from None
+    moving = {j.get("name"): j.get("type") for j in root.iter("joint") if j.get("type") != "fixed"}
     frames = {e.get("name") for e in root.iter() if e.tag in ("link", "joint")}
-    extra, missing = sorted(actuated - set(robot.joints)), sorted(set(robot.joints) - actuated)
+    extra, missing = sorted(set(moving) - set(robot.joints)), sorted(set(robot.joints) - set(moving))
     if extra or missing:
         raise RobotFileError(f"{robot.path}: joints: they do not match the URDF {robot.urdf.name}: the URDF has "
-                             f"{extra or 'no'} more, the file {missing or 'no'} more")  # fmt: skip
+                             f"{extra or 'no'} more, the file {missing or 'no'} more", field="joints")  # fmt: skip
+    odd = sorted(name for name, kind in moving.items() if kind != "revolute")
+    if odd:
+        raise RobotFileError(f"{robot.path}: joints: {odd} are not revolute in {robot.urdf.name}; a uOmodri motor "
+                             "drives a revolute joint (one angle, one velocity)", field="joints")  # fmt: skip
+    tree_order = _tree_order(robot.urdf)
+    if tree_order is not None and tree_order != robot.joints:
+        raise RobotFileError(f"{robot.path}: joints: listed as {list(robot.joints)}, but the models built from "
+                             f"{robot.urdf.name} order them {list(tree_order)}; list them in that order",
+                             field="joints")  # fmt: skip
     for field, names in (("frames.feet", robot.feet), ("frames.task", robot.task_frames)):
         for name in names:
             if name not in frames:
-                raise RobotFileError(f"{robot.path}: {field}: {name!r} is no link or joint of {robot.urdf.name}")
+                raise RobotFileError(f"{robot.path}: {field}: {name!r} is no link or joint of {robot.urdf.name}",
+                                     field=field)  # fmt: skip
+
+
+def _tree_order(urdf: pathlib.Path) -> tuple[str, ...] | None:
+    """The joint order Pinocchio (and so the controllers) gives the URDF; None without Pinocchio."""
+    try:
+        import pinocchio as pin
+    except ImportError:
+        return None
+    try:
+        return tuple(pin.buildModelFromUrdf(str(urdf)).names[1:])
+    except Exception:  # noqa: BLE001 - Pinocchio raises bare RuntimeErrors; the XML checks above stand
+        return None
 
 
 def cmeel_prefixes() -> list[str]:
@@ -176,7 +199,7 @@ class _Reader:
         self.table = table
 
     def fail(self, field: str, problem: str) -> RobotFileError:
-        return RobotFileError(f"{self.path}: {field}: {problem}")
+        return RobotFileError(f"{self.path}: {field}: {problem}", field=field)
 
     def robot(self) -> RobotFile:
         unknown = sorted(set(self.table) - TOP_KEYS)
@@ -228,7 +251,7 @@ class _Reader:
             # Not installed: kept as written, and check_against_urdf says so where a model needs it.
             return pathlib.Path(text) if robots is None else robots / text[len(ERD_PREFIX):]
         path = pathlib.Path(text)
-        return path if path.is_absolute() else (self.path.parent / path)
+        return path if path.is_absolute() else (self.path.parent / path).resolve()
 
     def _boards(self, joints: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
         boards = self._table("boards")
@@ -256,13 +279,20 @@ class _Reader:
         return tuple((pair[0], pair[1]) for pair in board_map)
 
     def _provenance(self, field: str, table: dict) -> Sourced:
-        source, estimate = table.get("source", ""), table.get("estimate", "")
-        if not isinstance(source, str) or not isinstance(estimate, str) or bool(source) == bool(estimate):
+        given = [k for k in ("source", "estimate") if k in table]
+        if len(given) != 1 or not isinstance(table[given[0]], str) or not table[given[0]].strip():
             raise self.fail(field, "expected exactly one of source = \"...\" (published) or estimate = \"why\"")
+        source, estimate = table.get("source", ""), table.get("estimate", "")
         return Sourced(0.0, source, estimate)
+
+    def _known_keys(self, key: str, table: dict, known: tuple[str, ...]) -> None:
+        unknown = sorted(set(table) - set(known))
+        if unknown:
+            raise self.fail(f"{key}.{unknown[0]}", f"unknown key; expected {', '.join(known)}")
 
     def _stand(self) -> Stand:
         stand = self._table("stand")
+        self._known_keys("stand", stand, ("fixed_base", "height_m", "attitude_rpy_rad"))
         fixed = self._require("fixed_base", stand, "stand.")
         if not isinstance(fixed, bool):
             raise self.fail("stand.fixed_base", f"expected true or false, got {fixed!r}")
@@ -276,7 +306,11 @@ class _Reader:
 
     def _frames(self, key: str) -> tuple[str, ...]:
         frames = self._table("frames")
-        return self._names(f"frames.{key}", self._require(key, frames, "frames."))
+        self._known_keys("frames", frames, ("feet", "task"))
+        names = self._names(f"frames.{key}", self._require(key, frames, "frames."))
+        if len(set(names)) != len(names):
+            raise self.fail(f"frames.{key}", f"a frame is listed twice: {list(names)}")
+        return names
 
     def _parameters(self, joints: tuple[str, ...]) -> dict[str, dict[str, tuple[Sourced, ...]]]:
         per_joint = self.table.get("per_joint", {})
@@ -321,5 +355,10 @@ class _Reader:
         return Sourced(value if integer else float(value), provenance.source, provenance.estimate)
 
 
+MAX_INT = 2**31  # larger integers are typos, not robots (TOML's integers are unbounded)
+
+
 def _finite(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    return abs(value) < MAX_INT if isinstance(value, int) else math.isfinite(value)

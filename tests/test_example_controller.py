@@ -18,11 +18,9 @@ from vhfi.dynamics.run_config import RunConfig
 from .fakes import torque_only_controllers as fakes
 
 EXAMPLE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "joint_pd"
-RNG = np.random.default_rng(11)
-
-
-def states(n: int) -> list[np.ndarray]:
-    return [np.concatenate([Q_HOME_RAD + RNG.uniform(-0.3, 0.3, N_JOINTS), RNG.uniform(-2, 2, N_JOINTS)])
+def states(n: int, seed: int = 11) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return [np.concatenate([Q_HOME_RAD + rng.uniform(-0.3, 0.3, N_JOINTS), rng.uniform(-2, 2, N_JOINTS)])
             for _ in range(n)]  # fmt: skip
 
 
@@ -33,7 +31,7 @@ def example_on_path(monkeypatch):
 
 def test_the_examples_own_jacobian_equals_finite_differences(example_on_path):
     controller = make_controller(RunConfig(controller="joint_pd:JointPD", kp=1000.0))
-    assert jacobian_source(controller) == "controller"  # it gives its own: vhfi takes it as it is
+    assert type(controller).__name__ == "JointPD"  # it gives its own A: vhfi takes the controller as it is
     for i, x in enumerate(states(5)):
         tau, A = controller.evaluate(0.01 * i, x)
         np.testing.assert_allclose(tau, controller.torque(0.01 * i, x))
@@ -49,15 +47,30 @@ def test_the_example_runs_zoh_and_interp_and_its_record_names_the_jacobians_sour
 
 
 @pytest.mark.parametrize(("name", "source", "atol"), [("LinearTorque", "finite_differences", 1e-6),
-                                                      ("TorchTorque", "torch.func", 1e-12)])
+                                                      ("ReusesItsBuffer", "finite_differences", 1e-6),
+                                                      # its weights were float32: rounded at 1e-7
+                                                      ("TorchTorque", "torch.func", 1e-6)])  # fmt: skip
 def test_a_controller_that_gives_only_torque_gets_its_jacobian_derived(name, source, atol):
-    controller = make_controller(RunConfig(controller=f"tests.fakes.torque_only_controllers:{name}"))
+    spec = f"tests.fakes.torque_only_controllers:{name}"
+    controller = make_controller(RunConfig(controller=spec))
     assert jacobian_source(controller) == source
     exact = fakes.LinearTorque(RunConfig())
     for x in states(3):
         tau, A = controller.evaluate(0.0, x)
-        np.testing.assert_allclose(tau, exact.torque(0.0, x), atol=1e-12)
-        np.testing.assert_allclose(A, exact.exact_A(x), atol=atol)
+        assert tau.dtype == A.dtype == np.float64
+        np.testing.assert_allclose(tau, exact.torque(0.0, x), rtol=0, atol=atol)
+        np.testing.assert_allclose(A, exact.exact_A(x), rtol=0, atol=atol)
+    # Through a run, and through the fleet's controller loop, the record names the source.
+    assert run_one(RunConfig(controller=spec, duration_s=0.05)).record["jacobian_source"] == source
+    from vhfi.nodes.controller_node import ControllerLoop
+
+    loop = ControllerLoop(RunConfig(controller=spec), pub=None, n_boards=3)
+    assert loop.result()["jacobian_source"] == source
+
+
+def test_a_forward_method_without_a_torch_module_is_no_controller():
+    with pytest.raises(ConfigError, match="gives neither evaluate.*nor torque.*nor \\(a torch.nn.Module\\) forward"):
+        make_controller(RunConfig(controller="tests.fakes.torque_only_controllers:ForwardOnly"))
 
 
 def test_a_built_in_controller_gives_its_own_jacobian():

@@ -61,7 +61,9 @@ def watchdog_schedule(cfg: RunConfig, from_tick: int) -> WatchdogPlan:
 # -- in-process --------------------------------------------------------------------------------------
 def test_always_nan_sends_no_law_and_the_boards_never_arm():
     cfg = faulty("NanAlways")
-    ex = InProcessExecutor(cfg)
+    # Built here and handed over: make_controller would refuse it up front (its first evaluation is NaN), and
+    # this test is about what the linearizer and boards do when such outputs come at run time.
+    ex = InProcessExecutor(cfg, controller=faulty_controllers.NanAlways(cfg))
     traj = ex.run()  # no traceback: the run goes to its end
     assert not traj.aborted, traj.abort_reason
     assert traj.t_s[-1] == pytest.approx(cfg.duration_s + 1 / 40_000)
@@ -132,6 +134,17 @@ def test_the_runs_json_record_carries_the_rejections():
 
 
 # -- user controllers ("package.module:Class") -------------------------------------------------------
+@pytest.mark.parametrize(("name", "message"), [
+    ("NanAlways", r"at the home posture its tau or A holds NaN or inf"),
+    ("RaisesInEvaluate", r"evaluate\(0, home posture\) raised ZeroDivisionError: no gains"),
+    ("WrongShape", r"gave tau of shape \(5,\) and A of shape \(6, 12\); expected \(6,\) and \(6, 12\)"),
+])  # fmt: skip
+def test_a_controller_whose_first_evaluation_fails_is_refused_before_any_tick(name, message):
+    module = MISFITS if name != "NanAlways" else FAKES
+    with pytest.raises(ConfigError, match=message):
+        make_controller(RunConfig(controller=f"{module}:{name}"))
+
+
 def test_a_user_controller_is_built_from_the_run_config():
     cfg = faulty("NanFrom800")
     controller = make_controller(cfg)

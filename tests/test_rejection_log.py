@@ -8,12 +8,15 @@ import re
 from vhfi.dynamics.inprocess.executor import REJECTION_LOG_EVERY_TICKS, InProcessExecutor
 from vhfi.dynamics.run_config import RunConfig
 
+from .fakes.faulty_controllers import NanAlways
+
 
 def test_rejections_log_one_line_per_simulated_second_and_count_the_rest(caplog):
     # Every linearization rejected at 500 Hz for 2.1 s: 1051 rejections, 3 lines (ticks 0, 40000, 80000).
     cfg = RunConfig(controller="tests.fakes.faulty_controllers:NanAlways", kp=1000.0, duration_s=2.1, settle_s=0.0)
     with caplog.at_level(logging.WARNING, logger="vhfi.executor"):
-        traj = InProcessExecutor(cfg).run()
+        # Handed over: make_controller refuses a controller whose first evaluation is NaN before any tick.
+        traj = InProcessExecutor(cfg, controller=NanAlways(cfg)).run()
     lines = [r.getMessage() for r in caplog.records if r.name == "vhfi.executor"]
     n = traj.rejections.count
     assert n == len(range(0, cfg.last_tick + 1, cfg.controller_period_ticks)) == 1051

@@ -105,6 +105,15 @@ BAD_EDITS = {  # case: (old text, replaced everywhere by new text, the field nam
                                            "home_rad", "expected 6 finite numbers"),
     "a floating base": ("fixed_base = true", "fixed_base = false", r"stand\.fixed_base", "not supported yet"),
     "an unknown top-level key": ('name = "bolt"', 'name = "bolt"\ncolour = "red"', "colour", "unknown key"),
+    "a typo in the stand": ("height_m = 0.0", "heigth_m = 0.0", r"stand\.heigth_m", "unknown key"),
+    "a foot listed twice": ('feet = ["FL_FOOT", "FR_FOOT"]', 'feet = ["FR_FOOT", "FR_FOOT"]', r"frames\.feet",
+                            "listed twice"),
+    "an integer too large to be a robot's": ("height_m = 0.0", "height_m = " + "9" * 400, r"stand\.height_m",
+                                             "expected a finite number"),
+    "joints out of the URDF's order": ('joints = ["FL_HAA", "FL_HFE"', 'joints = ["FL_HFE", "FL_HAA"', "joints",
+                                       "the models built from bolt.urdf order them"),
+    "an empty provenance": ('estimate = "Bolt\'s wiring is not published"', 'source = ""', "boards",
+                            "exactly one of source"),
 }  # fmt: skip
 
 
@@ -118,6 +127,21 @@ def test_a_bad_robot_file_is_one_error_naming_the_file_and_the_field(case, tmp_p
     with pytest.raises(RobotFileError) as exc:
         load_robot(str(path))
     assert re.search(f"^{re.escape(str(path))}: {field}: .*{message}", str(exc.value)), str(exc.value)
+
+
+def test_a_file_that_is_not_utf8_is_one_error_naming_it(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes((BUILT_IN_DIR / "bolt.toml").read_bytes().replace(b"# Bolt", b"# Bolt \xe9"))
+    with pytest.raises(RobotFileError, match=f"^{re.escape(str(path))}: not a readable TOML file"):
+        load_robot(str(path))
+
+
+def test_solo12s_boards_are_odris_motor_pairs():
+    """ODRI's Solo12 driver: joint i (URDF order) is motor motor_numbers[i]; board k drives motors 2k and 2k+1."""
+    solo = load_robot("solo12")
+    motor_numbers = [0, 3, 2, 1, 5, 4, 6, 9, 8, 7, 11, 10]
+    by_motor = {m: solo.joints[i] for i, m in enumerate(motor_numbers)}
+    assert solo.boards == tuple((by_motor[2 * k], by_motor[2 * k + 1]) for k in range(6))
 
 
 def test_an_unknown_robot_name_lists_the_built_in_ones():

@@ -56,9 +56,9 @@ def finite_difference_jacobian(
     x_probe = x.copy()
     for j in range(N_STATE):
         x_probe[j] = x[j] + eps
-        tau_plus = torque(t_s, x_probe)
+        tau_plus = np.array(torque(t_s, x_probe), dtype=float)  # copies: a law may hand back its own buffer
         x_probe[j] = x[j] - eps
-        tau_minus = torque(t_s, x_probe)
+        tau_minus = np.array(torque(t_s, x_probe), dtype=float)
         x_probe[j] = x[j]
         A[:, j] = (tau_plus - tau_minus) / (2.0 * eps)
     return A

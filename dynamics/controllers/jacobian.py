@@ -5,9 +5,12 @@ give only τ (a TorqueLaw). `with_jacobian` wraps it, choosing the derivative au
 source is the wrapper's `jacobian_source`, which the run's JSON records:
 
 - "controller": the controller computes A itself (the built-in ID and RL controllers, analytically);
-- "torch.func": the controller is a torch.nn.Module whose forward(t_s, x) is τ; A by torch.func.jacrev;
-- "finite_differences": central differences, 2·n_state evaluations of τ per linearization (24 for Bolt's
-  6 joints, 48 for Solo-12's 12), which is what the rate budget pays (`evaluation_cost_us`).
+- "torch.func": the controller is a torch.nn.Module whose forward(t_s, x) is τ; A by torch.func.jacrev. The
+  module is converted to float64 (`.double()`, in place), so tensors it makes inside forward must follow
+  the input's dtype;
+- "finite_differences": central differences with an absolute step of 1e-6 in x, so τ itself plus
+  2·n_state probes per linearization (25 evaluations for Bolt's 6 joints, 49 for Solo-12's 12), which is
+  what the rate budget pays (`evaluation_cost_us`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import time
 import numpy as np
 
 from vhfi.dynamics.controllers.base import TorqueController, finite_difference_jacobian
+from vhfi.dynamics.errors import ConfigError
 
 SOURCE_CONTROLLER, SOURCE_TORCH, SOURCE_FINITE_DIFFERENCES = "controller", "torch.func", "finite_differences"
 
@@ -29,17 +33,25 @@ def jacobian_source(controller) -> str:
 
 
 def with_jacobian(controller) -> TorqueController:
-    """The controller as a TorqueController: itself if it has evaluate, else wrapped (torch.func or differences)."""
+    """The controller as a TorqueController, its A's source decided once here.
+
+    evaluate(t_s, x) -> (τ, A): taken as it is. Else a torch.nn.Module that overrides forward(t_s, x): A by
+    torch.func. Else torque(t_s, x) -> τ: A by finite differences. Anything else is a ConfigError.
+    """
     if callable(getattr(controller, "evaluate", None)):
         return controller
-    if _is_torch_module(controller):
+    if _overrides_torch_forward(controller):
         return TorchJacobian(controller)
-    return FiniteDifferenceJacobian(controller)
+    if callable(getattr(controller, "torque", None)):
+        return FiniteDifferenceJacobian(controller)
+    raise ConfigError(f"{type(controller).__name__} gives neither evaluate(t_s, x) -> (tau, A), nor torque(t_s, x) "
+                      "-> tau, nor (a torch.nn.Module) forward(t_s, x) -> tau")  # fmt: skip
 
 
-def _is_torch_module(controller) -> bool:
+def _overrides_torch_forward(controller) -> bool:
     torch = sys.modules.get("torch")  # a controller that is a torch module has imported torch already
-    return torch is not None and isinstance(controller, torch.nn.Module)
+    return (torch is not None and isinstance(controller, torch.nn.Module)
+            and type(controller).forward is not torch.nn.Module.forward)  # fmt: skip
 
 
 class FiniteDifferenceJacobian:
@@ -53,7 +65,8 @@ class FiniteDifferenceJacobian:
         self.rate_hz = law.rate_hz
 
     def torque(self, t_s: float, x: np.ndarray) -> np.ndarray:
-        return np.asarray(self.law.torque(t_s, x), dtype=float)
+        # A copy: a law that returns its own buffer would otherwise overwrite every probe with the next.
+        return np.array(self.law.torque(t_s, x), dtype=float, copy=True)
 
     def evaluate(self, t_s: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.torque(t_s, x), finite_difference_jacobian(self, t_s, x)
@@ -74,14 +87,16 @@ class TorchJacobian:
 
     def torque(self, t_s: float, x: np.ndarray) -> np.ndarray:
         with self._torch.no_grad():
-            return self.module(t_s, self._torch.as_tensor(np.asarray(x, dtype=float))).numpy().copy()
+            tau = self.module(t_s, self._torch.as_tensor(np.asarray(x, dtype=float)))
+        return tau.detach().numpy().astype(float, copy=True)
 
     def evaluate(self, t_s: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        x_t = self._torch.as_tensor(np.asarray(x, dtype=float))
-        with self._torch.no_grad():
-            tau = self.module(t_s, x_t)
-        A = self._torch.func.jacrev(lambda x_probe: self.module(t_s, x_probe))(x_t)
-        return tau.numpy().copy(), A.detach().numpy().copy()
+        def tau_twice(x_probe):
+            tau = self.module(t_s, x_probe)
+            return tau, tau.detach()  # the output, and τ itself as jacrev's aux: one forward pass for both
+
+        A, tau = self._torch.func.jacrev(tau_twice, has_aux=True)(self._torch.as_tensor(np.asarray(x, dtype=float)))
+        return tau.numpy().astype(float, copy=True), A.detach().numpy().astype(float, copy=True)
 
 
 def evaluation_cost_us(controller: TorqueController, x: np.ndarray, samples: int = 20) -> float:

@@ -14,9 +14,12 @@ from __future__ import annotations
 import importlib
 import re
 
-from vhfi.dynamics.errors import ConfigError
-from vhfi.dynamics.controllers.base import TorqueController, TorqueLaw
+import numpy as np
+
+from vhfi.dynamics.controllers.base import TorqueController
 from vhfi.dynamics.controllers.jacobian import with_jacobian
+from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.robot import N_JOINTS, N_STATE, Q_HOME_RAD
 
 # package.module:Class, each part a Python identifier.
 _REFERENCE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*")
@@ -56,13 +59,32 @@ def make_user_controller(cfg) -> TorqueController:
         raise
     except Exception as exc:  # noqa: BLE001 - a constructor's failure, named with the class
         raise ConfigError(f"controller {cfg.controller!r}: {cls.__name__}(cfg) failed: {type(exc).__name__}: {exc}") from exc
-    fits = isinstance(controller, (TorqueController, TorqueLaw)) or (
-        callable(getattr(controller, "forward", None)) and hasattr(controller, "rate_hz"))  # a torch module
-    if not fits or not isinstance(getattr(controller, "name", None), str):
+    if not isinstance(getattr(controller, "name", None), str) or not hasattr(controller, "rate_hz"):
         raise ConfigError(f"controller {cfg.controller!r}: {cls.__name__}(cfg) does not fit the controller API; "
                           f"it needs {API}")  # fmt: skip
     if controller.rate_hz != cfg.controller_rate_hz:
         # The fleet schedules evaluations from the RunConfig, the in-process executor from the controller.
         raise ConfigError(f"controller {cfg.controller!r}: rate_hz is {controller.rate_hz!r} but the run's "
                           f"controller_rate_hz is {cfg.controller_rate_hz!r}; they must be equal")  # fmt: skip
-    return with_jacobian(controller)
+    try:
+        wrapped = with_jacobian(controller)
+    except ConfigError as exc:
+        raise ConfigError(f"controller {cfg.controller!r}: {exc}; it needs {API}") from None
+    _try_once(cfg.controller, wrapped)
+    return wrapped
+
+
+def _try_once(name: str, controller: TorqueController) -> None:
+    """One evaluation at the home posture, at rest, before any tick: a controller that raises, or gives a
+    wrong shape or NaN there, is a ConfigError now rather than a rejected law at run time."""
+    x = np.concatenate([Q_HOME_RAD, np.zeros(N_JOINTS)])
+    try:
+        tau, A = controller.evaluate(0.0, x.copy())
+    except Exception as exc:  # noqa: BLE001 - any failure of the user's code, named with it
+        raise ConfigError(f"controller {name!r}: evaluate(0, home posture) raised {type(exc).__name__}: {exc}") from exc
+    tau, A = np.asarray(tau), np.asarray(A)
+    if tau.shape != (N_JOINTS,) or A.shape != (N_JOINTS, N_STATE):
+        raise ConfigError(f"controller {name!r}: at the home posture it gave tau of shape {tau.shape} and A of shape "
+                          f"{A.shape}; expected ({N_JOINTS},) and ({N_JOINTS}, {N_STATE})")  # fmt: skip
+    if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(A))):
+        raise ConfigError(f"controller {name!r}: at the home posture its tau or A holds NaN or inf")

@@ -20,6 +20,7 @@ from vhfi.boards.state import F_MODE, SAFE
 
 from vhfi.dynamics.controllers.base import TorqueController
 from vhfi.dynamics.controllers.factory import make_controller
+from vhfi.dynamics.controllers.jacobian import with_jacobian
 from vhfi.dynamics.errors import ConfigError, PhysicsError
 from vhfi.dynamics.inprocess.fused import FusedLoop
 from vhfi.dynamics.linearizer import (
@@ -79,7 +80,7 @@ class InProcessExecutor:
         self.plant = Plant(cfg.profile, cfg.urdf_path)
         self.bank = BoardBank(self.fw)
         self.loop = FusedLoop(self.plant, self.bank, use_compiled=compiled)
-        self.controller = controller if controller is not None else make_controller(cfg)
+        self.controller = with_jacobian(controller) if controller is not None else make_controller(cfg)
         period = TICK_HZ / self.controller.rate_hz
         if abs(period - round(period)) > 1e-9:
             raise ConfigError(f"controller rate {self.controller.rate_hz} Hz must divide the {TICK_HZ} Hz tick")

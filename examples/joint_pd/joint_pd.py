@@ -21,11 +21,12 @@ import pinocchio as pin
 from vhfi.dynamics.reference import CircleReference
 from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD, RIGHT_FOOT_FRAME, pinocchio_model
 
-# The run's Kp is a task-space stiffness [N/m] for vhfi's ID controller; this controller maps it to a joint
+# The run's Kp is the task-space gain of vhfi's ID controller [1/s^2]; this controller maps it to a joint
 # stiffness, so that one --kp sweep means "stiffer" for both.
-JOINT_KP_PER_TASK_KP = 4e-3  # [N m/rad per N/m]: Kp 1000 N/m -> 4 N m/rad
-DAMPING_RATIO_S = 0.02  # [s] Kd = DAMPING_RATIO_S * Kp
+JOINT_KP_PER_TASK_KP = 4e-3  # [N m/rad per 1/s^2]: Kp 1000 -> 4 N m/rad
+KD_PER_KP_S = 0.02  # [s] Kd = KD_PER_KP_S * Kp
 IK_SAMPLES = 400  # q* over one period of the circle
+IK_TOLERANCE_M = 1e-10  # [m]
 RIGHT_LEG = slice(3, 6)  # FR_HAA, FR_HFE, FR_KFE in the joint vector
 
 
@@ -38,7 +39,7 @@ class JointPD:
         self.data = self.model.createData()
         # A parameter of this controller's own: [run.controller_params] or --controller-param k=v.
         self.kp = cfg.param("joint_kp_per_task_kp", JOINT_KP_PER_TASK_KP) * cfg.kp
-        self.kd = DAMPING_RATIO_S * self.kp
+        self.kd = KD_PER_KP_S * self.kp
         reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane, model=self.model)
         self.period_s = 1.0 / cfg.frequency_hz
         self.q_star = self._solve_ik(reference)  # (IK_SAMPLES, N_JOINTS), one period
@@ -52,10 +53,13 @@ class JointPD:
             for _ in range(20):  # Newton steps, warm-started from the previous sample
                 pin.framesForwardKinematics(self.model, self.data, q)
                 error = target - self.data.oMf[fid].translation
-                if np.linalg.norm(error) < 1e-10:
+                if np.linalg.norm(error) < IK_TOLERANCE_M:
                     break
                 J = pin.computeFrameJacobian(self.model, self.data, q, fid, pin.LOCAL_WORLD_ALIGNED)[:3, RIGHT_LEG]
                 q[RIGHT_LEG] += np.linalg.solve(J, error)
+            else:
+                raise ValueError(f"joint_pd: no joint angles put the foot on the circle at sample {i} "
+                                 f"(left {np.linalg.norm(error):.2e} m away): is the circle within reach?")
             out[i] = q
         return out
 

@@ -34,3 +34,19 @@ class FailingInit:
 
     def evaluate(self, t_s, x):
         return np.zeros(6), np.zeros((6, 12))
+
+
+class RaisesInEvaluate:
+    def __init__(self, cfg):
+        self.name, self.rate_hz = "raises", cfg.controller_rate_hz
+
+    def evaluate(self, t_s, x):
+        raise ZeroDivisionError("no gains")
+
+
+class WrongShape:
+    def __init__(self, cfg):
+        self.name, self.rate_hz = "wrong-shape", cfg.controller_rate_hz
+
+    def evaluate(self, t_s, x):
+        return np.zeros(5), np.zeros((6, 12))

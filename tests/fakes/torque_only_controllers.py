@@ -36,8 +36,33 @@ class TorchTorque(torch.nn.Module):
     def __init__(self, cfg):
         super().__init__()
         self.rate_hz = cfg.controller_rate_hz
-        self.W = torch.nn.Parameter(torch.as_tensor(W), requires_grad=False)
-        self.b = torch.nn.Parameter(torch.as_tensor(B), requires_grad=False)
+        # float32, as torch makes modules by default: vhfi converts the module to float64
+        self.W = torch.nn.Parameter(torch.as_tensor(W, dtype=torch.float32), requires_grad=False)
+        self.b = torch.nn.Parameter(torch.as_tensor(B, dtype=torch.float32), requires_grad=False)
 
     def forward(self, t_s, x):
         return self.W @ x + self.b + 0.1 * torch.sin(x[:N_JOINTS])
+
+
+class ReusesItsBuffer(LinearTorque):
+    """LinearTorque's τ, written into one array it hands back every time (numpy's out= style)."""
+
+    def __init__(self, cfg):
+        super().__init__(cfg)
+        self._out = np.zeros(N_JOINTS)
+
+    def torque(self, t_s, x):
+        self._out[:] = super().torque(t_s, x)
+        return self._out
+
+
+class ForwardOnly:
+    """A forward method but no torch module: not a controller."""
+
+    name = "forward-only"
+
+    def __init__(self, cfg):
+        self.rate_hz = cfg.controller_rate_hz
+
+    def forward(self, t_s, x):
+        return np.zeros(N_JOINTS)
