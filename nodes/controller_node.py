@@ -10,10 +10,10 @@ import msgspec
 import numpy as np
 
 from vhfi.dynamics.controllers.factory import make_controller
-from vhfi.dynamics.controllers.jacobian import jacobian_source
+from vhfi.dynamics.controllers.jacobian import check_rate_budget, jacobian_source
 from vhfi.dynamics.linearizer import output_problem
 from vhfi.boards.config import TICK_S
-from vhfi.dynamics.robot import N_JOINTS
+from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
 from vhfi.schema import BoardState, Inbox, Linearization, encode, linearization_key, liveliness_key, topic_pattern
 from vhfi.schema.checks import MAX_TEXT_CHARS
 
@@ -137,6 +137,9 @@ def main(ctx: NodeContext) -> int:
     with ctx.open_session() as session:
         pub = session.declare_publisher(linearization_key(ctx.robot), **COMMAND)
         loop = ControllerLoop(cfg, pub, cfg.firmware_config().n_boards, go_path=ctx.go_path)
+        if ctx.clock == "realtime":  # lockstep waits for every law; real time cannot
+            cost_us = check_rate_budget(loop.controller, np.concatenate([Q_HOME_RAD, np.zeros(N_JOINTS)]))
+            log.info("one evaluation takes %.0f µs of the %.0f µs period", cost_us, 1e6 / cfg.controller_rate_hz)
         sub = session.declare_subscriber(topic_pattern(ctx.robot, "board", "state"),
                                          ctx.in_callback(lambda sample: loop.on_payload(sample.payload.to_bytes())))  # fmt: skip
         token = session.liveliness().declare_token(liveliness_key(ctx.robot, "controller", 0))

@@ -120,3 +120,14 @@ def test_rl_with_its_folder_is_one_controller_spec():
         RunConfig(controller=f"rl:{policy}", policy_path="elsewhere", controller_rate_hz=200.0)
     with pytest.raises(ConfigError, match="controller 'id' takes no controller_params"):
         RunConfig(controller_params=(("gain", 1.0),))
+
+
+def test_a_realtime_rate_the_controller_cannot_keep_is_refused_naming_the_jacobians_source():
+    from vhfi.dynamics.controllers.jacobian import check_rate_budget
+
+    home = np.concatenate([Q_HOME_RAD, np.zeros(N_JOINTS)])
+    slow = make_controller(RunConfig(controller="tests.fakes.torque_only_controllers:SlowTorque"))
+    with pytest.raises(ConfigError, match=r"takes \d+ µs per evaluation \(A from finite_differences\), more than its "
+                                          r"2000 µs period at 500 Hz"):  # fmt: skip
+        check_rate_budget(slow, home, samples=3)
+    assert check_rate_budget(make_controller(RunConfig()), home) < 2000.0  # ID with its analytic A keeps 500 Hz

@@ -108,3 +108,17 @@ def evaluation_cost_us(controller: TorqueController, x: np.ndarray, samples: int
         controller.evaluate(i / controller.rate_hz, x)
         times.append(time.perf_counter() - start)
     return statistics.median(times) * 1e6
+
+
+def check_rate_budget(controller: TorqueController, x: np.ndarray, samples: int = 20) -> float:
+    """Refuse a controller whose one evaluation (τ and A) takes longer than its period: a realtime fleet could
+    not keep its rate. Returns the measured cost [µs]. The error says where A comes from, since finite
+    differences are the usual reason (2·n_state + 1 evaluations of τ per linearization)."""
+    cost_us = evaluation_cost_us(controller, x, samples)
+    period_us = 1e6 / controller.rate_hz
+    if cost_us > period_us:
+        raise ConfigError(f"controller {controller.name!r} takes {cost_us:.0f} µs per evaluation (A from "
+                          f"{jacobian_source(controller)}), more than its {period_us:.0f} µs period at "
+                          f"{controller.rate_hz:g} Hz: a realtime fleet cannot keep that rate. Lower "
+                          "controller_rate_hz, or give the controller its own Jacobian (evaluate)")  # fmt: skip
+    return cost_us

@@ -66,3 +66,13 @@ class ForwardOnly:
 
     def forward(self, t_s, x):
         return np.zeros(N_JOINTS)
+
+
+class SlowTorque(LinearTorque):
+    """LinearTorque, 1 ms per τ: its finite-difference A (25 of them) takes far longer than a 2 ms period."""
+
+    def torque(self, t_s, x):
+        import time
+
+        time.sleep(0.001)
+        return super().torque(t_s, x)
