@@ -19,7 +19,8 @@ from numba.core import cgutils, types
 from numba.extending import intrinsic
 
 from vhfi.dynamics.plant_model import PlantProfile, build_model, home_qpos, motor_side_joint_slice
-from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
+from vhfi.dynamics.robot import BOLT
+from vhfi.dynamics.robot_file import RobotFile
 
 # The folder whose code compiled loops that sense the plant inline (boards/jit_cache.py's staleness guard).
 DYNAMICS_FOLDER = pathlib.Path(__file__).resolve().parent
@@ -39,24 +40,28 @@ def sense_encoders(qpos, first, res_rad, quantize, enc_out):
 class Plant:
     """MuJoCo model + data of one profile, with views fixed at construction."""
 
-    def __init__(self, profile: PlantProfile | None = None, urdf_path=None):
+    def __init__(self, profile: PlantProfile | None = None, urdf_path=None, robot: RobotFile | None = None):
+        """robot: a robot file's robot (dynamics/robot_file.py); None is Bolt."""
         self.profile = profile or PlantProfile()
-        self.model = build_model(self.profile, urdf_path)
+        self.robot = BOLT if robot is None else robot
+        n = self.robot.n_joints
+        self.model = build_model(self.profile, urdf_path, robot=self.robot)
         self.data = mujoco.MjData(self.model)
-        motor = motor_side_joint_slice(self.profile)
+        motor = motor_side_joint_slice(self.profile, n)
         self.encoder_first = motor.start
         self.encoder_res_rad = self.profile.actuator.encoder_rad_per_count
         self.quantize = self.profile.quantized_encoders
         # Views into MjData stay valid for its lifetime: no per-tick allocation.
         self.qpos = self.data.qpos
         self.ctrl = self.data.ctrl
-        self.q_link_rad = self.data.qpos[:N_JOINTS]
-        self.v_link_rad_s = self.data.qvel[:N_JOINTS]
+        self.q_link_rad = self.data.qpos[:n]
+        self.v_link_rad_s = self.data.qvel[:n]
         self.reset()
 
-    def reset(self, q_rad: np.ndarray = Q_HOME_RAD) -> None:
+    def reset(self, q_rad: np.ndarray | None = None) -> None:
+        """Links at q_rad (the robot's home posture when None), rotors aligned, at rest."""
         mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[:] = home_qpos(self.profile, q_rad)
+        self.data.qpos[:] = home_qpos(self.profile, np.array(self.robot.home_rad) if q_rad is None else q_rad)
         mujoco.mj_forward(self.model, self.data)
 
     def sense(self, enc_out_rad: np.ndarray) -> None:

@@ -1,17 +1,18 @@
-"""The MuJoCo model of Bolt in its two plant profiles, built with MjSpec.
+"""The MuJoCo model of a robot (Bolt by default) in its two plant profiles, built with MjSpec.
 
 ``hardware``: per joint a rotor dof (reflected inertia as armature) joined to
 the link by a fixed tendon acting as the belt spring-damper, friction on the
 rotor, a torque limit, and a motor-side encoder. ``nominal``: rigid bodies
 only, motors on the link joints. Both share the URDF's link inertias.
 
-Layout of qpos/qvel (fixed, relied on by the plant's views):
-links [0:6] in JOINT_NAMES order, then rotors [6:12] (hardware only).
+Layout of qpos/qvel (fixed, relied on by the plant's views), n the robot's joints:
+links [0:n] in the robot file's joint order, then rotors [n:2n] (hardware only).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import pathlib
 
 import mujoco
 import numpy as np
@@ -19,13 +20,21 @@ import numpy as np
 from vhfi.dynamics.errors import ModelError
 from vhfi.boards.config import TICK_S
 from vhfi.dynamics.plant_profile import PROFILES, PlantProfile
-from vhfi.dynamics.robot import JOINT_NAMES, N_JOINTS, RIGHT_FOOT_FRAME, find_bolt_urdf
+from vhfi.dynamics.robot import BOLT, N_JOINTS, find_bolt_urdf
+from vhfi.dynamics.robot_file import RobotFile
 
 __all__ = ["PROFILES", "PlantProfile", "build_model", "home_qpos", "motor_side_joint_slice"]
 
-def build_model(profile: PlantProfile, urdf_path=None, timestep_s: float = TICK_S) -> mujoco.MjModel:
-    """Compile Bolt for one profile. Contacts are off: the robot hangs on a stand."""
-    urdf = find_bolt_urdf(urdf_path)
+def build_model(profile: PlantProfile, urdf_path=None, timestep_s: float = TICK_S,
+                robot: RobotFile | None = None) -> mujoco.MjModel:  # fmt: skip
+    """Compile a robot (Bolt when None) for one profile. Contacts are off: the robot hangs on a stand.
+
+    urdf_path overrides the robot file's URDF (RunConfig.urdf_path).
+    """
+    robot = BOLT if robot is None else robot
+    urdf = find_bolt_urdf(urdf_path) if robot is BOLT else pathlib.Path(urdf_path or robot.urdf)
+    if not urdf.is_file():
+        raise ModelError(f"URDF not found at {urdf} (robot {robot.name}, {robot.path})")
     try:
         spec = mujoco.MjSpec.from_file(str(urdf))
     except Exception as exc:
@@ -41,14 +50,15 @@ def build_model(profile: PlantProfile, urdf_path=None, timestep_s: float = TICK_
     spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
 
-    foot = spec.body(RIGHT_FOOT_FRAME)
-    if foot is None:
-        raise ModelError(f"URDF {urdf} has no body {RIGHT_FOOT_FRAME!r}")
-    foot.add_site(name="right_foot", pos=[0, 0, 0])
+    for frame in robot.task_frames:  # a site per task frame, for viewers (no dynamics)
+        body = spec.body(frame)
+        if body is None:
+            raise ModelError(f"URDF {urdf} has no body {frame!r} (a task frame of robot {robot.name})")
+        body.add_site(name=f"{frame}_site", pos=[0, 0, 0])
 
-    joints = [spec.joint(name) for name in JOINT_NAMES]
+    joints = [spec.joint(name) for name in robot.joints]
     if any(j is None for j in joints):
-        raise ModelError(f"URDF {urdf} lacks one of the joints {JOINT_NAMES}")
+        raise ModelError(f"URDF {urdf} lacks one of the joints {robot.joints}")
 
     if profile.has_rotors:
         _add_rotors_and_belts(spec, joints, profile)
@@ -60,7 +70,7 @@ def build_model(profile: PlantProfile, urdf_path=None, timestep_s: float = TICK_
                 trntype=mujoco.mjtTrn.mjTRN_JOINT,
             )
     model = spec.compile()
-    _check_layout(model, profile)
+    _check_layout(model, profile, robot.joints)
     return model
 
 
@@ -97,22 +107,23 @@ def _add_rotors_and_belts(spec: mujoco.MjSpec, joints, profile: PlantProfile) ->
         )
 
 
-def _check_layout(model: mujoco.MjModel, profile: PlantProfile) -> None:
-    expected_nq = 2 * N_JOINTS if profile.has_rotors else N_JOINTS
-    if model.nq != expected_nq or model.nv != expected_nq or model.nu != N_JOINTS:
-        raise ModelError(f"compiled model has nq={model.nq}, nu={model.nu}; expected nq={expected_nq}, nu={N_JOINTS}")
-    for i, name in enumerate(JOINT_NAMES):
+def _check_layout(model: mujoco.MjModel, profile: PlantProfile, joint_names: tuple[str, ...]) -> None:
+    n = len(joint_names)
+    expected_nq = 2 * n if profile.has_rotors else n
+    if model.nq != expected_nq or model.nv != expected_nq or model.nu != n:
+        raise ModelError(f"compiled model has nq={model.nq}, nu={model.nu}; expected nq={expected_nq}, nu={n}")
+    for i, name in enumerate(joint_names):
         if model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)] != i:
             raise ModelError(f"joint {name} is not at qpos[{i}]; the plant's views rely on this layout")
         if profile.has_rotors:
             jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{name}_rotor")
-            if model.jnt_qposadr[jid] != N_JOINTS + i:
-                raise ModelError(f"rotor of {name} is not at qpos[{N_JOINTS + i}]")
+            if model.jnt_qposadr[jid] != n + i:
+                raise ModelError(f"rotor of {name} is not at qpos[{n + i}]")
 
 
-def motor_side_joint_slice(profile: PlantProfile) -> slice:
+def motor_side_joint_slice(profile: PlantProfile, n_joints: int = N_JOINTS) -> slice:
     """Where the encoders read in qpos: rotors on hardware, links on nominal."""
-    return slice(N_JOINTS, 2 * N_JOINTS) if profile.has_rotors else slice(0, N_JOINTS)
+    return slice(n_joints, 2 * n_joints) if profile.has_rotors else slice(0, n_joints)
 
 
 def home_qpos(profile: PlantProfile, q_rad: np.ndarray) -> np.ndarray:

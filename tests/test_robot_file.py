@@ -149,3 +149,23 @@ def test_an_unknown_robot_name_lists_the_built_in_ones():
         load_robot("bolt2")
     with pytest.raises(RobotFileError, match="robot file nowhere.toml not found"):
         load_robot("nowhere.toml")
+
+
+@pytest.mark.parametrize("profile", ["hardware", "nominal"])
+def test_solo12s_plant_compiles_from_its_robot_file(profile):
+    """The MuJoCo plant takes any robot file: Solo-12's 12 links (and 12 rotors on the hardware profile), in the
+    file's joint order, at its home posture; gravity moves it when no torque holds it (it hangs on a stand)."""
+    from vhfi.dynamics.plant import Plant
+    from vhfi.dynamics.plant_model import PlantProfile
+
+    solo = load_robot("solo12")
+    plant = Plant(PlantProfile(profile), robot=solo)
+    n_dof = 24 if profile == "hardware" else 12
+    assert (plant.model.nq, plant.model.nu) == (n_dof, 12)
+    np.testing.assert_array_equal(plant.q_link_rad, solo.home_rad)
+    enc = np.zeros(12)
+    plant.sense(enc)
+    assert np.abs(enc - np.array(solo.home_rad)).max() < 1e-3  # the encoders read the home posture
+    for _ in range(400):
+        plant.step(np.zeros(12))
+    assert 1e-4 < np.abs(plant.q_link_rad - np.array(solo.home_rad)).max() < 0.1
