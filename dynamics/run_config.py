@@ -69,6 +69,9 @@ class RunConfig:
                                     cli_type=float, default_text="min(0.5, duration / 4)")  # fmt: skip
     urdf_path: str | None = option(None, "Bolt URDF", flag="--urdf", default_text="example-robot-data's bolt.urdf")
     policy_path: str | None = option(None, "controller rl: a folder written by `vhfi train rl`", flag="--policy")
+    # Wall time, not simulated: it decides how long a lockstep fleet waits for a node that is gone, not the bits.
+    lockstep_law_wait_s: float = option(10.0, "lockstep fleet: how long a board waits for a due law before it "
+                                              "runs on without it (its law watchdog then decides)", unit="s")  # fmt: skip
 
     @classmethod
     def from_table(cls, table: Mapping, duration_s: float) -> "RunConfig":
@@ -110,6 +113,9 @@ class RunConfig:
         ):
             raise self._bad("settle_s", f"a number in [0, duration_s={self.duration_s}) [s]",
                             f"settle_s must be in [0, duration_s={self.duration_s}), got {self.settle_s!r}")  # fmt: skip
+        if not is_finite_positive(self.lockstep_law_wait_s):
+            raise self._bad("lockstep_law_wait_s", "a finite number > 0 [s]",
+                            f"lockstep_law_wait_s must be a finite number > 0 [s], got {self.lockstep_law_wait_s!r}")  # fmt: skip
         if not is_int_at_least(self.latency_ticks, 1):
             raise self._bad("latency_ticks", "an integer >= 1 [ticks]",
                             f"host-link latency L must be an integer >= 1 tick, got {self.latency_ticks!r}")  # fmt: skip

@@ -44,7 +44,7 @@ from vhfi.schema import (
 from vhfi.schema.state_encoder import BoardStateEncoder
 
 from vhfi.nodes.board_record import AppliedLawRecord, LatencyPairing
-from vhfi.nodes.dataplane.atomics import WAIT_OK, WAIT_STOP, atomic_load, publish
+from vhfi.nodes.dataplane.atomics import FUTEX_TIMEOUT_NS, WAIT_OK, WAIT_STOP, atomic_load, publish
 from vhfi.nodes.dataplane.layout import (
     PLANT_PID,
     PlantShm,
@@ -117,7 +117,9 @@ class BoardNode:
         # The status row keeps the latest latch only; the first is what a fault test checks against the watchdog.
         self.first_safe: tuple[int, str] | None = None  # (safe_tick, safe_reason)
         # The firmware thread's resumable loop state (the first law is due L ticks in).
-        self.run_state = new_run_state(self.cfg.latency_ticks)
+        # The wait sleeps in futex waits of about 1 ms (atomics.FUTEX_TIMEOUT_NS).
+        law_wait_sleeps = max(1, round(self.cfg.lockstep_law_wait_s * 1e9 / FUTEX_TIMEOUT_NS))
+        self.run_state = new_run_state(self.cfg.latency_ticks, law_wait_sleeps)
         # What the compiled loop takes beyond the board, the clock and the state; by name, never by position.
         self.memory = dict(plant=PlantShm.of(self.plant), fw=self.bank.mem, inl=ring_link(self.inl),
                            outl=ring_link(self.out), mb=self.mb.memory)  # fmt: skip

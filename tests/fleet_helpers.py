@@ -26,6 +26,7 @@ zenoh_listen = "tcp/127.0.0.1:{port}"
 [run]
 kp = {kp}
 mode = "{mode}"
+{run_extra}
 
 [[node]]
 id = "plant"
@@ -63,11 +64,13 @@ def next_port() -> int:
 
 
 def write_fleet(tmp_path: pathlib.Path, clock="lockstep", duration=0.5, kp=1000.0, mode="interp",
-                controller_restart="never", name="test-fleet") -> pathlib.Path:  # fmt: skip
+                controller_restart="never", name="test-fleet", run_extra: str = "") -> pathlib.Path:  # fmt: skip
+    """run_extra: more [run] lines, e.g. 'lockstep_law_wait_s = 2.0'."""
     path = tmp_path / f"{name}.toml"
     boards = "".join(BOARD_TEMPLATE.format(b=b) for b in range(3))
     path.write_text(FLEET_TEMPLATE.format(name=name, clock=clock, duration=duration, port=next_port(), kp=kp,
-                                          mode=mode, controller_restart=controller_restart, boards=boards))  # fmt: skip
+                                          mode=mode, controller_restart=controller_restart, boards=boards,
+                                          run_extra=run_extra))  # fmt: skip
     return path
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -258,11 +259,14 @@ def test_killed_controller_trips_law_timeout_and_restart_recovers(fleet):
 
 
 def test_lockstep_boards_give_up_on_a_dead_linearizer_once_and_latch_law_timeout(fleet):
-    run = fleet(clock="lockstep", duration=1.0, name="lin-gone")
+    # A 2 s wait for the missing law instead of the default 10 s: the same behaviour, 8 s sooner.
+    run = fleet(clock="lockstep", duration=1.0, name="lin-gone", run_extra="lockstep_law_wait_s = 2.0")
     run.wait_sim_tick(ARMED_BY_TICK)
+    killed_at = time.monotonic()
     run.kill("linearizer")
     summary = run.wait(timeout_s=120)
-    assert summary["completed"], "one 10 s wait for the missing law, then virtual time runs on"
+    assert summary["completed"], "one 2 s wait for the missing law, then virtual time runs on"
+    assert time.monotonic() - killed_at >= 2.0  # the boards did wait the 2 s before giving up
     for b in range(3):
         res = run.result(f"board{b}")
         assert res["health"]["law_waits_given_up"] == 1, res["health"]

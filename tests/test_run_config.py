@@ -45,6 +45,7 @@ SAMPLE_TABLE = {
     "settle_s": 0.2,
     "urdf_path": str(find_bolt_urdf(None)),
     "policy_path": str(REPO / "policies" / "circle"),
+    "lockstep_law_wait_s": 2.0,
 }
 SAMPLE_FLAGS = {**{k: str(v) for k, v in SAMPLE_TABLE.items()}, "safety": "law_timeout_s=0.02,safe_mode=zero",
                 "controller_params": "gain=2.0,label=a"}

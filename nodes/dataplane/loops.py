@@ -82,14 +82,17 @@ RUN_STATE = np.dtype([
     ("waiting", "<i8"),  # 1 while lockstep waits for due laws; 0 once it gave up on a silent sender
     ("ready_at_give_up", "<i8"),  # READY_APPLY when it gave up: waiting resumes once that moves
     ("swaps_seen", "<i8"),  # F_N_SWAPS already logged
+    ("law_wait_sleeps", "<i8"),  # lockstep: futex sleeps (about 1 ms each) for a due law before running on
 ])  # fmt: skip
 RUN_HALTED = 3  # besides WAIT_OK (done), WAIT_STOP (plant stopped), WAIT_TIMEOUT (plant silent)
-LAW_WAIT_SLEEPS = 10_000  # lockstep: about 10 s for a due law before running on without it
+LAW_WAIT_SLEEPS = 10_000  # about 10 s: the sample hand-over's bound, and the default law wait (RunConfig)
 
 
-def new_run_state(first_due_tick: int) -> np.ndarray:
-    """A board's loop state before its first tick: the first law is due at first_due_tick (L)."""
+def new_run_state(first_due_tick: int, law_wait_sleeps: int = LAW_WAIT_SLEEPS) -> np.ndarray:
+    """A board's loop state before its first tick: the first law is due at first_due_tick (L); lockstep
+    waits up to law_wait_sleeps sleeps of about 1 ms for a due law (RunConfig.lockstep_law_wait_s)."""
     state = np.zeros(1, dtype=RUN_STATE)
+    state["law_wait_sleeps"] = law_wait_sleeps
     state["next_due"] = first_due_tick
     state["waiting"] = 1
     state["ready_at_give_up"] = -2  # READY_APPLY starts at -1: never equal before a give-up
@@ -139,7 +142,7 @@ def board_run(b, k_last, realtime, period, state, plant, fw, inl, outl, mb):
                 return status
         if not realtime and k == run.next_due:
             if run.waiting:
-                status = wait_at_least(mbc, mb.sleepers, READY_APPLY, k, mbc, HALT, LAW_WAIT_SLEEPS, timespec)
+                status = wait_at_least(mbc, mb.sleepers, READY_APPLY, k, mbc, HALT, run.law_wait_sleeps, timespec)
                 if status == WAIT_STOP:
                     run.k = k
                     return RUN_HALTED
