@@ -256,7 +256,7 @@ def test_a_withheld_apply_tick_releases_a_lockstep_board_as_a_law_would():
 @pytest.fixture
 def fleet_with_controller(tmp_path, monkeypatch):
     """A lockstep fleet whose [run] names a user controller; the node processes import it from the repo root."""
-    from .fleet_helpers import BOARD_TEMPLATE, FLEET_TEMPLATE, FleetRun, next_port
+    from .fleet_helpers import FleetRun, write_fleet
 
     # The launcher and its nodes inherit this environment (nodes/fleet/launcher.py): the import of
     # "tests.fakes..." must not depend on the folder pytest was started from.
@@ -264,12 +264,8 @@ def fleet_with_controller(tmp_path, monkeypatch):
     runs = []
 
     def start(controller: str, duration_s: float) -> FleetRun:
-        text = FLEET_TEMPLATE.format(name="rejection", clock="lockstep", duration=duration_s, port=next_port(),
-                                     kp=1000.0, mode="interp", controller_restart="never",
-                                     boards="".join(BOARD_TEMPLATE.format(b=b) for b in range(3)))  # fmt: skip
-        text = text.replace("[run]\n", f'[run]\ncontroller = "{controller}"\n', 1)
-        path = tmp_path / f"rejection{len(runs)}.toml"
-        path.write_text(text)
+        path = write_fleet(tmp_path, duration=duration_s, name=f"rejection{len(runs)}",
+                           run_extra=f'controller = "{controller}"')  # fmt: skip
         run = FleetRun(path, tmp_path / f"run{len(runs)}")
         runs.append(run)
         return run
