@@ -12,7 +12,6 @@ links [0:n] in the robot file's joint order, then rotors [n:2n] (hardware only).
 from __future__ import annotations
 
 import dataclasses
-import pathlib
 
 import mujoco
 import numpy as np
@@ -20,8 +19,8 @@ import numpy as np
 from vhfi.dynamics.errors import ModelError
 from vhfi.boards.config import TICK_S
 from vhfi.dynamics.plant_profile import PROFILES, PlantProfile
-from vhfi.dynamics.robot import BOLT, N_JOINTS, find_bolt_urdf
-from vhfi.dynamics.robot_file import RobotFile
+from vhfi.dynamics.robot import BOLT, N_JOINTS
+from vhfi.dynamics.robot_file import RobotFile, find_urdf
 
 __all__ = ["PROFILES", "PlantProfile", "build_model", "home_qpos", "motor_side_joint_slice"]
 
@@ -32,9 +31,7 @@ def build_model(profile: PlantProfile, urdf_path=None, timestep_s: float = TICK_
     urdf_path overrides the robot file's URDF (RunConfig.urdf_path).
     """
     robot = BOLT if robot is None else robot
-    urdf = find_bolt_urdf(urdf_path) if robot is BOLT else pathlib.Path(urdf_path or robot.urdf)
-    if not urdf.is_file():
-        raise ModelError(f"URDF not found at {urdf} (robot {robot.name}, {robot.path})")
+    urdf = find_urdf(robot, urdf_path)
     try:
         spec = mujoco.MjSpec.from_file(str(urdf))
     except Exception as exc:

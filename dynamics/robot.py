@@ -13,7 +13,7 @@ import pathlib
 import numpy as np
 
 from vhfi.dynamics.errors import ConfigError, ModelError
-from vhfi.dynamics.robot_file import cmeel_prefixes, load_robot
+from vhfi.dynamics.robot_file import find_urdf, load_robot
 
 # Bolt's numbers come from its robot file (dynamics/robots/bolt.toml), each with its source there.
 BOLT = load_robot("bolt", check_urdf=False)  # the URDF is checked where a model is built from it
@@ -70,24 +70,8 @@ class BoardMap:
 
 
 def find_bolt_urdf(urdf_path: str | pathlib.Path | None = None) -> pathlib.Path:
-    """Locate Bolt's URDF: an explicit path, or the installed example-robot-data."""
-    if urdf_path is not None:
-        path = pathlib.Path(urdf_path)
-        if not path.is_file():
-            raise ModelError(f"URDF not found at {path}; pass the path of bolt.urdf or install example-robot-data")
-        return path
-    # example-robot-data installs its files under site-packages/cmeel.prefix.
-    candidates = [
-        pathlib.Path(p) / "share/example-robot-data/robots/bolt_description/robots/bolt.urdf"
-        for p in cmeel_prefixes()
-    ]
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate
-    raise ModelError(
-        "Bolt URDF not found: example-robot-data is not installed in this environment "
-        f"(looked in {[str(c) for c in candidates]}); run `make .venv` or pass --urdf"
-    )
+    """Bolt's URDF: an explicit path, or bolt.toml's (inside the installed example-robot-data)."""
+    return find_urdf(BOLT, urdf_path)
 
 
 @functools.lru_cache(maxsize=4)

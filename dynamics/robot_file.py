@@ -19,7 +19,7 @@ import tomllib
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 
-from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.errors import ConfigError, ModelError
 
 BUILT_IN_DIR = pathlib.Path(__file__).resolve().parent / "robots"
 ERD_PREFIX = "example-robot-data/"  # a URDF inside the installed example-robot-data package
@@ -181,6 +181,16 @@ def cmeel_prefixes() -> list[str]:
 
     roots = list(site.getsitepackages()) + [p for p in sys.path if p.endswith("site-packages")]
     return [str(pathlib.Path(r) / "cmeel.prefix") for r in dict.fromkeys(roots)]
+
+
+def find_urdf(robot: RobotFile, urdf_path: str | pathlib.Path | None = None) -> pathlib.Path:
+    """The URDF a model of robot is built from: urdf_path when given (RunConfig.urdf_path), else the file's."""
+    path = robot.urdf if urdf_path is None else pathlib.Path(urdf_path)
+    if not path.is_file():
+        hint = ("; run `make .venv` (example-robot-data) or pass --urdf" if urdf_path is None
+                else f"; pass the path of the {robot.name} URDF or install example-robot-data")  # fmt: skip
+        raise ModelError(f"URDF not found at {path} (robot {robot.name}){hint}")
+    return path
 
 
 def _erd_robots_dir() -> pathlib.Path | None:

@@ -92,10 +92,7 @@ def safety_from(value: Mapping | str) -> SafetyParams:
     fields = {f.name: f for f in dataclasses.fields(SafetyParams)}
     if isinstance(value, str):
         table = {}
-        for item in (p.strip() for p in value.split(",") if p.strip()):
-            key, sep, text = (part.strip() for part in item.partition("="))
-            if not sep:
-                raise ConfigError(field="--safety", value=item, expected="KEY=VALUE items, e.g. law_timeout_s=0.02")
+        for key, text in _key_values(value, "--safety", "law_timeout_s=0.02"):
             if key not in fields:
                 raise UnknownKeysError("--safety", [key], fields)
             table[key] = text if isinstance(fields[key].default, str) else _number(key, text)
@@ -137,13 +134,7 @@ def controller_params_from(value: Mapping | str) -> ControllerParams:
     From the flag, a value reads as a bool (true, false), an int, a float, or else as the text itself.
     """
     if isinstance(value, str):
-        table = {}
-        for item in (p.strip() for p in value.split(",") if p.strip()):
-            key, sep, text = (part.strip() for part in item.partition("="))
-            if not sep or not key:
-                raise ConfigError(field="--controller-param", value=item, expected="KEY=VALUE items, e.g. gain=2.0")
-            table[key] = _scalar(text)
-        value = table
+        value = {key: _scalar(text) for key, text in _key_values(value, "--controller-param", "gain=2.0")}
     if not isinstance(value, Mapping):
         raise ConfigError(f"[run.controller_params] must be a table of name = value, got {type(value).__name__}",
                           field="[run.controller_params]", value=value, expected="a table")  # fmt: skip
@@ -167,6 +158,17 @@ def _scalar(text: str) -> ParamValue:
         except ValueError:
             pass
     return text
+
+
+def _key_values(text: str, flag: str, example: str) -> list[tuple[str, str]]:
+    """A flag's 'k=v,k2=v2' as (key, text) pairs; an item without '=' or a key is a ConfigError naming flag."""
+    pairs = []
+    for item in (p.strip() for p in text.split(",") if p.strip()):
+        key, sep, value = (part.strip() for part in item.partition("="))
+        if not sep or not key:
+            raise ConfigError(field=flag, value=item, expected=f"KEY=VALUE items, e.g. {example}")
+        pairs.append((key, value))
+    return pairs
 
 
 def _number(key: str, text: str) -> float:

@@ -92,13 +92,13 @@ class McapFile:
                                             + _string(name)))  # fmt: skip
         self._write(record)
 
-    def add_message(self, channel_id: int, sequence: int, log_ns: int, publish_ns: int, data: bytes) -> None:
-        """One Message record; sequence wraps at 2**32 as the field does."""
+    def add_message(self, channel_id: int, log_ns: int, publish_ns: int, data: bytes) -> None:
+        """One Message record; its sequence is the channel's message count from 1, wrapping at 2**32."""
+        self._channel_counts[channel_id] += 1
         self._out.write(_MESSAGE_HEAD.pack(OP_MESSAGE, _MESSAGE_FIELDS_BYTES + len(data), channel_id,
-                                           sequence & 0xFFFFFFFF, log_ns, publish_ns))  # fmt: skip
+                                           self._channel_counts[channel_id] & 0xFFFFFFFF, log_ns, publish_ns))  # fmt: skip
         self._out.write(data)
         self._offset += _MESSAGE_HEAD.size + len(data)
-        self._channel_counts[channel_id] += 1
         self.message_count += 1
         if self._first_log_ns is None or log_ns < self._first_log_ns:
             self._first_log_ns = log_ns

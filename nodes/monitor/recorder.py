@@ -58,7 +58,6 @@ class McapRecorder:
         self._flushed_at = self._clock()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._sequence: collections.Counter = collections.Counter()
         self.seq = SeqTracker()
         self.rejected: collections.Counter = collections.Counter()
         self.written = 0
@@ -89,8 +88,7 @@ class McapRecorder:
             self.rejected[f"{key}:{exc.reason}"] += 1
             return None
         cid = self._channel(key, msg["kind"])
-        self._sequence[cid] += 1
-        self._writer.add_message(cid, self._sequence[cid], recv_ns, msg["wall_ns"], data)
+        self._writer.add_message(cid, recv_ns, msg["wall_ns"], data)
         stream = stream_of(key, msg)
         if stream is not None:
             self.seq.see(stream, int(msg["seq"]))
