@@ -9,7 +9,8 @@ import numpy as np
 
 from vhfi.dynamics.errors import ConfigError
 from vhfi.dynamics.reference import CircleReference
-from vhfi.dynamics.robot import RIGHT_FOOT_FRAME, pinocchio_model
+from vhfi.dynamics.robot import BOLT, pinocchio_model
+from vhfi.dynamics.robot_file import RobotFile
 
 # Vibration is what the joints do above 20 Hz: the 1 Hz circle and its first harmonics lie below
 # 10 Hz, the rotor–belt mode (~100 Hz) and a held law's chatter (200–500 Hz controller, aliased
@@ -19,42 +20,65 @@ VIBRATION_CUTOFF_HZ = 20.0
 
 @dataclasses.dataclass(frozen=True)
 class FootTrack:
-    """Right-foot position and velocity, measured and desired, at the log's samples."""
+    """Each task frame's position and velocity, measured and desired, at the log's samples (F frames)."""
 
     t_s: np.ndarray
-    p_m: np.ndarray  # (T, 3) base frame
+    p_m: np.ndarray  # (T, F, 3) base frame
     p_ref_m: np.ndarray
     pdot_m_s: np.ndarray
     pdot_ref_m_s: np.ndarray
 
     @property
     def pos_err_m(self) -> np.ndarray:
-        return np.linalg.norm(self.p_m - self.p_ref_m, axis=1)
+        """(T,) the task frames' mean position error (Bolt: its one foot's)."""
+        return np.linalg.norm(self.p_m - self.p_ref_m, axis=2).mean(axis=1)
 
     @property
     def vel_err_m_s(self) -> np.ndarray:
-        return np.linalg.norm(self.pdot_m_s - self.pdot_ref_m_s, axis=1)
+        """(T,) the task frames' mean velocity error."""
+        return np.linalg.norm(self.pdot_m_s - self.pdot_ref_m_s, axis=2).mean(axis=1)
+
+    @property
+    def speed_m_s(self) -> np.ndarray:
+        """(T,) the task frames' mean speed."""
+        return np.linalg.norm(self.pdot_m_s, axis=2).mean(axis=1)
 
 
-def foot_track(t_s: np.ndarray, q_rad: np.ndarray, v_rad_s: np.ndarray, reference: CircleReference) -> FootTrack:
+def foot_track(t_s: np.ndarray, q_rad: np.ndarray, v_rad_s: np.ndarray,
+               references: CircleReference | tuple[CircleReference, ...], robot: RobotFile | None = None,
+               urdf_path=None) -> FootTrack:  # fmt: skip
+    """The task frames' track (robot: Bolt when None); references: one per task frame (one for Bolt)."""
     import pinocchio as pin
 
-    model = pinocchio_model()
+    robot = BOLT if robot is None else robot
+    references = (references,) if isinstance(references, CircleReference) else tuple(references)
+    if len(references) != len(robot.task_frames):
+        raise ConfigError(f"robot {robot.name} has task frames {robot.task_frames}; got {len(references)} references")
+    model = pinocchio_model(urdf_path, robot=robot)
     data = model.createData()
-    fid = model.getFrameId(RIGHT_FOOT_FRAME)
-    T = len(t_s)
-    p = np.zeros((T, 3))
-    pdot = np.zeros((T, 3))
-    p_ref = np.zeros((T, 3))
-    pdot_ref = np.zeros((T, 3))
+    fids = [model.getFrameId(f) for f in robot.task_frames]
+    T, F = len(t_s), len(fids)
+    p = np.zeros((T, F, 3))
+    pdot = np.zeros((T, F, 3))
+    p_ref = np.zeros((T, F, 3))
+    pdot_ref = np.zeros((T, F, 3))
     for i in range(T):
         pin.forwardKinematics(model, data, q_rad[i], v_rad_s[i])
-        pin.updateFramePlacement(model, data, fid)
-        p[i] = data.oMf[fid].translation
-        pdot[i] = pin.getFrameVelocity(model, data, fid, pin.LOCAL_WORLD_ALIGNED).linear
-        p_ref[i] = reference.position_m(float(t_s[i]))
-        pdot_ref[i] = reference.velocity_m_s(float(t_s[i]))
+        for k, (fid, reference) in enumerate(zip(fids, references)):
+            pin.updateFramePlacement(model, data, fid)
+            p[i, k] = data.oMf[fid].translation
+            pdot[i, k] = pin.getFrameVelocity(model, data, fid, pin.LOCAL_WORLD_ALIGNED).linear
+            p_ref[i, k] = reference.position_m(float(t_s[i]))
+            pdot_ref[i, k] = reference.velocity_m_s(float(t_s[i]))
     return FootTrack(t_s, p, p_ref, pdot, pdot_ref)
+
+
+def run_track(cfg, t_s: np.ndarray, q_rad: np.ndarray, v_rad_s: np.ndarray) -> FootTrack:
+    """foot_track for a RunConfig's robot and circles."""
+    robot = cfg.robot_file
+    model = pinocchio_model(cfg.urdf_path, robot=robot)
+    references = CircleReference.for_task_frames(robot, cfg.radius_m, cfg.frequency_hz, cfg.plane, model=model)
+    return foot_track(t_s, q_rad, v_rad_s, references, robot, cfg.urdf_path)
 
 
 def percentiles(values: np.ndarray) -> dict[str, float]:

@@ -19,7 +19,6 @@ from vhfi.boards.config import (
     LAW_TIMEOUT_S,
     PEER_STALE_S,
     SAFE_DAMPING,
-    SAFE_DAMPING_NMS_PER_RAD,
     SAFE_MODES,
 )
 
@@ -99,14 +98,16 @@ class SafetyParams:
 
     law_timeout_s: float = LAW_TIMEOUT_S
     peer_stale_s: float = PEER_STALE_S
-    safe_damping_nms_per_rad: float = SAFE_DAMPING_NMS_PER_RAD
+    # None: the robot file's [safety] value (Bolt's SAFE_DAMPING_NMS_PER_RAD, Solo-12's 0.2), set by RunConfig.
+    safe_damping_nms_per_rad: float | None = None
     safe_mode: str = SAFE_DAMPING  # one of boards.config.SAFE_MODES
     joint_velocity_limit_rad_s: float = JOINT_VELOCITY_LIMIT_RAD_S
 
     def __post_init__(self) -> None:
         for name in ("law_timeout_s", "peer_stale_s", "joint_velocity_limit_rad_s"):
             _require_positive(self, name)
-        _require_non_negative(self, "safe_damping_nms_per_rad")
+        if self.safe_damping_nms_per_rad is not None:
+            _require_non_negative(self, "safe_damping_nms_per_rad")
         if self.safe_mode not in SAFE_MODES:
             raise ConfigError(f"safe_mode must be one of {', '.join(SAFE_MODES)}, got {self.safe_mode!r}")
 

@@ -4,9 +4,13 @@ every process that only reads one) never imports it."""
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 from vhfi.dynamics.errors import ConfigError
 from vhfi.dynamics.parameters import ActuatorParams, FrictionParams, TransmissionParams
+
+if TYPE_CHECKING:
+    from vhfi.dynamics.robot_file import RobotFile
 
 PROFILES = ("hardware", "nominal")
 
@@ -20,6 +24,15 @@ class PlantProfile:
     transmission: TransmissionParams = TransmissionParams()
     friction: FrictionParams = FrictionParams()
 
+    @classmethod
+    def for_robot(cls, robot: "RobotFile", name: str = "hardware") -> "PlantProfile":
+        """The profile with a robot file's actuator, transmission and friction (one value per robot)."""
+        def group(params_cls, key: str):
+            return params_cls(**{f.name: _typed(f, robot.uniform(key, f.name)) for f in dataclasses.fields(params_cls)})
+
+        return cls(name, group(ActuatorParams, "actuator"), group(TransmissionParams, "transmission"),
+                   group(FrictionParams, "friction"))  # fmt: skip
+
     def __post_init__(self) -> None:
         if self.name not in PROFILES:
             raise ConfigError(f"unknown plant profile {self.name!r}; valid profiles: {', '.join(PROFILES)}")
@@ -31,3 +44,8 @@ class PlantProfile:
     @property
     def quantized_encoders(self) -> bool:
         return self.name == "hardware"
+
+
+def _typed(field: dataclasses.Field, value: float):
+    """A robot file's number as the field's type (encoder counts are integers)."""
+    return int(value) if field.type in (int, "int") else value

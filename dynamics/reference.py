@@ -1,4 +1,4 @@
-"""The right foot's circular reference p*(t) and its first two time derivatives."""
+"""A task frame's circular reference p*(t) and its first two time derivatives (Bolt's right foot by default)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,9 @@ import math
 
 import numpy as np
 
-from vhfi.dynamics.errors import ConfigError
-from vhfi.dynamics.robot import Q_HOME_RAD, RIGHT_FOOT_FRAME, pinocchio_model
+from vhfi.dynamics.errors import ConfigError, ModelError
+from vhfi.dynamics.robot import BOLT, RIGHT_FOOT_FRAME, pinocchio_model
+from vhfi.dynamics.robot_file import RobotFile
 
 # Each plane's in-plane axes (e1, e2) in the base frame; the circle starts at
 # centre + radius * e1 and turns from e1 towards e2.
@@ -56,11 +57,35 @@ class CircleReference:
         plane: str = "xz",
         model=None,
     ) -> CircleReference:
-        """Circle whose start p*(0) is the right foot at Q_HOME_RAD (centre = foot_home − r·e1)."""
+        """Bolt's circle: its start p*(0) is the right foot at Q_HOME_RAD (centre = foot_home − r·e1)."""
+        return cls.through_home_frame(RIGHT_FOOT_FRAME, BOLT, radius_m, frequency_hz, plane, model=model)
+
+    @classmethod
+    def through_home_frame(
+        cls,
+        frame: str,
+        robot: RobotFile,
+        radius_m: float = 0.04,
+        frequency_hz: float = 1.0,
+        plane: str = "xz",
+        model=None,
+    ) -> CircleReference:
+        """Circle whose start p*(0) is robot's task frame at its home posture (centre = frame_home − r·e1)."""
         probe = cls(radius_m=radius_m, frequency_hz=frequency_hz, plane=plane)
-        foot_home_m = _frame_position_m(model if model is not None else pinocchio_model(), RIGHT_FOOT_FRAME, Q_HOME_RAD)
-        center_m = foot_home_m - probe.radius_m * probe.axis_e1
+        model = model if model is not None else pinocchio_model(robot=robot)
+        if not model.existFrame(frame):
+            raise ModelError(f"robot {robot.name}'s model has no frame {frame!r} to put a circle through")
+        frame_home_m = _frame_position_m(model, frame, np.array(robot.home_rad))
+        center_m = frame_home_m - probe.radius_m * probe.axis_e1
         return cls(radius_m=radius_m, frequency_hz=frequency_hz, plane=plane, center_m=tuple(center_m))
+
+    @classmethod
+    def for_task_frames(cls, robot: RobotFile, radius_m: float = 0.04, frequency_hz: float = 1.0,
+                        plane: str = "xz", model=None) -> tuple["CircleReference", ...]:  # fmt: skip
+        """A circle through each of robot's task frames at home, in the robot file's order."""
+        model = model if model is not None else pinocchio_model(robot=robot)
+        return tuple(cls.through_home_frame(f, robot, radius_m, frequency_hz, plane, model=model)
+                     for f in robot.task_frames)  # fmt: skip
 
     @property
     def omega_rad_s(self) -> float:

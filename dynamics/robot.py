@@ -1,6 +1,6 @@
-"""Bolt, fixed base: joint names, the board map, and the Pinocchio model.
+"""The robot a run drives: its robot file (Bolt's numbers as module constants), board map and Pinocchio model.
 
-Pinocchio and MuJoCo are both built from the same example-robot-data URDF, so
+Pinocchio and MuJoCo are both built from the same URDF (the robot file's), so
 the controller's model and the plant's rigid bodies cannot drift apart.
 """
 
@@ -13,7 +13,7 @@ import pathlib
 import numpy as np
 
 from vhfi.dynamics.errors import ConfigError, ModelError
-from vhfi.dynamics.robot_file import find_urdf, load_robot
+from vhfi.dynamics.robot_file import RobotFile, check_against_urdf, find_urdf, load_robot
 
 # Bolt's numbers come from its robot file (dynamics/robots/bolt.toml), each with its source there.
 BOLT = load_robot("bolt", check_urdf=False)  # the URDF is checked where a model is built from it
@@ -33,11 +33,33 @@ Q_HOME_RAD = np.array(BOLT.home_rad)
 Q_HOME_RAD.setflags(write=False)
 
 
+@functools.lru_cache(maxsize=16)
+def robot_of(name_or_path: str) -> RobotFile:
+    """A robot file by built-in name or path, read and checked once per process; not against its URDF, which
+    would load Pinocchio in every process that reads a RunConfig (checked_robot does, where a run starts)."""
+    return load_robot(name_or_path, check_urdf=False)
+
+
+@functools.lru_cache(maxsize=16)
+def checked_robot(name_or_path: str) -> RobotFile:
+    """robot_of, checked against its URDF too (joints, their order, frames): the launcher's and the experiment
+    commands' check before anything starts."""
+    robot = robot_of(name_or_path)
+    check_against_urdf(robot)
+    return robot
+
+
 @dataclasses.dataclass(frozen=True)
 class BoardMap:
-    """Which joints each board drives; validated against the robot's joint names."""
+    """Which joints each board drives; validated against the robot's joint names (Bolt's by default)."""
 
     boards: tuple[tuple[str, ...], ...] = DEFAULT_BOARD_MAP
+    joints: tuple[str, ...] = JOINT_NAMES  # the robot's joints, in state order
+
+    @classmethod
+    def of(cls, robot: RobotFile) -> "BoardMap":
+        """The robot file's own map."""
+        return cls(robot.boards, robot.joints)
 
     def __post_init__(self) -> None:
         seen: list[str] = []
@@ -45,10 +67,10 @@ class BoardMap:
             if len(joints) != 2:
                 raise ConfigError(f"board {board_id} drives {len(joints)} joints; a uOmodri drives exactly 2")
             for name in joints:
-                if name not in JOINT_NAMES:
-                    raise ConfigError(f"board {board_id}: unknown joint {name!r}; valid joints: {', '.join(JOINT_NAMES)}")
+                if name not in self.joints:
+                    raise ConfigError(f"board {board_id}: unknown joint {name!r}; valid joints: {', '.join(self.joints)}")
                 seen.append(name)
-        missing = sorted(set(JOINT_NAMES) - set(seen))
+        missing = sorted(set(self.joints) - set(seen))
         duplicated = sorted({n for n in seen if seen.count(n) > 1})
         if missing or duplicated:
             raise ConfigError(f"board map must cover each joint exactly once; missing {missing}, duplicated {duplicated}")
@@ -58,10 +80,10 @@ class BoardMap:
         return len(self.boards)
 
     def joint_indices(self, board_id: int) -> tuple[int, ...]:
-        """Indices into the joint vector (JOINT_NAMES order) of one board's motors."""
+        """Indices into the joint vector (the robot's joint order) of one board's motors."""
         if not 0 <= board_id < self.n_boards:
             raise ConfigError(f"unknown board {board_id}; valid boards: 0..{self.n_boards - 1}")
-        return tuple(JOINT_NAMES.index(name) for name in self.boards[board_id])
+        return tuple(self.joints.index(name) for name in self.boards[board_id])
 
     def index_array(self) -> np.ndarray:
         """(n_boards, 2) joint indices, for the batched firmware."""
@@ -74,8 +96,8 @@ def find_bolt_urdf(urdf_path: str | pathlib.Path | None = None) -> pathlib.Path:
     return find_urdf(BOLT, urdf_path)
 
 
-@functools.lru_cache(maxsize=4)
-def _load_pinocchio(urdf: str):
+@functools.lru_cache(maxsize=8)
+def _load_pinocchio(urdf: str, robot_name: str, joints: tuple[str, ...]):
     import pinocchio as pin
 
     try:
@@ -83,11 +105,12 @@ def _load_pinocchio(urdf: str):
     except Exception as exc:  # Pinocchio raises bare RuntimeErrors on parse failures
         raise ModelError(f"could not parse URDF {urdf}: {exc}") from exc
     names = tuple(model.names[1:])
-    if names != JOINT_NAMES or model.nq != N_JOINTS or model.nv != N_JOINTS:
-        raise ModelError(f"URDF {urdf} has joints {names}; expected Bolt's {JOINT_NAMES}")
+    if names != joints or model.nq != len(joints) or model.nv != len(joints):
+        raise ModelError(f"URDF {urdf} has joints {names}; expected {robot_name}'s {joints}")
     return model
 
 
-def pinocchio_model(urdf_path: str | pathlib.Path | None = None):
-    """Fixed-base Bolt as a Pinocchio model (6 revolute joints, rigid bodies only)."""
-    return _load_pinocchio(str(find_bolt_urdf(urdf_path)))
+def pinocchio_model(urdf_path: str | pathlib.Path | None = None, robot: RobotFile | None = None):
+    """The fixed-base robot (Bolt when None) as a Pinocchio model: revolute joints, rigid bodies only."""
+    robot = BOLT if robot is None else robot
+    return _load_pinocchio(str(find_urdf(robot, urdf_path)), robot.name, robot.joints)

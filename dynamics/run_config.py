@@ -13,7 +13,8 @@ from vhfi.dynamics.linearizer import MODES
 from vhfi.boards.config import RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ
 from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS, SafetyParams
 from vhfi.dynamics.plant_profile import PlantProfile
-from vhfi.dynamics.robot import BoardMap, find_bolt_urdf
+from vhfi.dynamics.robot import BOLT, BoardMap, robot_of
+from vhfi.dynamics.robot_file import RobotFile, find_urdf
 from vhfi.schema.rules import is_finite_non_negative, is_finite_positive, is_int_at_least
 from vhfi.dynamics.run_options import (ControllerParams, board_map_from, controller_params_from, kwargs_from_table,
                                        option, safety_from, show_board_map, show_controller_params, show_safety)
@@ -36,6 +37,8 @@ class RunConfig:
     flags and a fleet file's [run] keys are generated from them.
     """
 
+    robot: str = option("bolt", "the robot: a built-in robot's name (bolt, solo12) or the path of a robot file "
+                              "(docs/architecture.md, \"Robot files\")")  # fmt: skip
     controller: str = option("id", "id, rl, rl:<policy folder>, or a user controller 'package.module:Class' "
                                    "(controllers/plugin.py)")  # fmt: skip
     controller_params: ControllerParams = option((), "a user controller's parameters, KEY=VALUE items "
@@ -47,12 +50,14 @@ class RunConfig:
     mode: str = option("interp", f"linearizer mode: {', '.join(MODES)}", flag="--modes")
     duration_s: float = option(5.0, "simulated seconds per run", unit="s", flag="--duration",
                                run_key=False)  # a fleet file sets it in [fleet] duration_s  # fmt: skip
-    profile: PlantProfile = option(PlantProfile(), "plant profile: hardware or nominal", parse=PlantProfile,
-                                   show=lambda p: p.name)  # fmt: skip
-    safety: SafetyParams = option(SafetyParams(), "board watchdog and SAFE law, KEY=VALUE items ([run.safety])",
-                                  parse=safety_from, show=show_safety)  # fmt: skip
-    board_map: BoardMap = option(BoardMap(), "joints per board, board 0 first", parse=board_map_from,
-                                 show=show_board_map)  # fmt: skip
+    # A profile's name takes the robot file's parameters; a PlantProfile is taken as given.
+    profile: PlantProfile | str = option("hardware", "plant profile: hardware or nominal, with the robot file's "
+                                         "parameters", show=lambda p: getattr(p, "name", p))  # fmt: skip
+    safety: SafetyParams = option(SafetyParams(), "board watchdog and SAFE law, KEY=VALUE items ([run.safety]); "
+                                  "safe damping defaults to the robot file's", parse=safety_from, show=show_safety)  # fmt: skip
+    # None: the robot file's map; joint names are checked against the robot's.
+    board_map: BoardMap | None = option(None, "joints per board, board 0 first", parse=board_map_from,
+                                        show=show_board_map, default_text="the robot file's map")  # fmt: skip
     controller_rate_hz: float = option(500.0, "controller rate (the paper's: ID 500, RL 200)", unit="Hz",
                                        flag="--rate")  # fmt: skip
     latency_ticks: int = option(HOST_LINK_LATENCY_TICKS, "host-link latency L", unit="ticks of 25 us")
@@ -67,7 +72,8 @@ class RunConfig:
     # so that replace(duration_s=...) keeps the rule rather than a value resolved for the old duration.
     settle_s: float | None = option(None, "seconds ignored by the metrics", unit="s", flag="--settle",
                                     cli_type=float, default_text="min(0.5, duration / 4)")  # fmt: skip
-    urdf_path: str | None = option(None, "Bolt URDF", flag="--urdf", default_text="example-robot-data's bolt.urdf")
+    urdf_path: str | None = option(None, "the robot's URDF, instead of its robot file's", flag="--urdf",
+                                   default_text="the robot file's")  # fmt: skip
     policy_path: str | None = option(None, "controller rl: a folder written by `vhfi train rl`", flag="--policy")
     # Wall time, not simulated: it decides how long a lockstep fleet waits for a node that is gone, not the bits.
     lockstep_law_wait_s: float = option(10.0, "lockstep fleet: how long a board waits for a due law before it "
@@ -79,6 +85,7 @@ class RunConfig:
         return cls(duration_s=duration_s, **kwargs_from_table(cls, table))
 
     def __post_init__(self) -> None:
+        self._resolve_robot()
         if isinstance(self.controller, str) and self.controller.startswith(RL_PREFIX):
             if self.policy_path not in (None, self.controller[len(RL_PREFIX):]):
                 raise self._bad("controller", "rl:<folder> or policy_path, not two different policies",
@@ -125,7 +132,12 @@ class RunConfig:
             raise self._bad("controller_rate_hz", f"a rate whose period is a whole multiple of {publish} ticks [Hz]",
                             f"controller_rate_hz={self.controller_rate_hz} must give a period that is a whole "
                             f"multiple of the {publish}-tick state publication (e.g. 1000, 500, 250, 200 Hz)")  # fmt: skip
-        find_bolt_urdf(self.urdf_path)  # a missing URDF fails here, not mid-run
+        find_urdf(self.robot_file, self.urdf_path)  # a missing URDF fails here, not mid-run
+        robot = self.robot_file
+        if self.controller == "rl" and (robot.joints, robot.task_frames) != (BOLT.joints, BOLT.task_frames):
+            raise self._bad("controller", "id or a user controller on this robot",
+                            f"controller 'rl' drives Bolt only (its policy observes Bolt's 6 joints and right foot); "
+                            f"robot {robot.name!r} takes id or a user controller")  # fmt: skip
         if self.controller == "rl":
             from vhfi.dynamics.controllers.policy import load_policy
 
@@ -133,6 +145,29 @@ class RunConfig:
                 raise self._bad("policy_path", "a folder written by `vhfi train rl`",
                                 "controller 'rl' needs policy_path: a folder written by `vhfi train rl`")  # fmt: skip
             load_policy(self.policy_path)  # a missing, corrupt or misfit policy fails here, not at the first tick
+
+    def _resolve_robot(self) -> None:
+        """The robot's parts of the config: its profile parameters, safe damping and board map, when not given."""
+        if not isinstance(self.robot, str):
+            raise self._bad("robot", "a robot's name or a robot file's path",
+                            f"robot must be a name or a path, got {self.robot!r}")  # fmt: skip
+        robot = self.robot_file  # a bad robot file fails here, naming its field
+        if isinstance(self.profile, str):
+            object.__setattr__(self, "profile", PlantProfile.for_robot(robot, self.profile))
+        if self.safety.safe_damping_nms_per_rad is None:
+            damping = robot.uniform("safety", "safe_damping_nms_per_rad")
+            object.__setattr__(self, "safety", dataclasses.replace(self.safety, safe_damping_nms_per_rad=damping))
+        boards = BoardMap.of(robot) if self.board_map is None else self.board_map
+        object.__setattr__(self, "board_map", BoardMap(tuple(boards.boards), robot.joints))
+
+    @property
+    def robot_file(self) -> RobotFile:
+        """The robot this run drives (read once per process)."""
+        return robot_of(self.robot)
+
+    @property
+    def n_joints(self) -> int:
+        return self.robot_file.n_joints
 
     def _bad(self, field: str, expected: str, message: str) -> ConfigError:
         return ConfigError(message, field=field, value=getattr(self, field), expected=expected)
@@ -159,6 +194,7 @@ class RunConfig:
         s = self.safety
         return FirmwareConfig(
             joint_index=tuple(tuple(int(j) for j in row) for row in self.board_map.index_array()),
+            n_joints=self.n_joints,
             decimation=self.decimation,
             hop_ticks=self.hop_ticks,
             velocity_filter=self.velocity_filter,

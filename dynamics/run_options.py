@@ -107,15 +107,21 @@ def safety_from(value: Mapping | str) -> SafetyParams:
 
 
 def show_safety(safety: SafetyParams) -> str:
-    return ",".join(f"{k}={v}" for k, v in dataclasses.asdict(safety).items())
+    return ",".join(f"{k}={v}" for k, v in dataclasses.asdict(safety).items() if v is not None)
 
 
 def board_map_from(value: str | list) -> BoardMap:
-    """'FL_HAA,FR_HAA;FL_HFE,FL_KFE;FR_HFE,FR_KFE' (board 0 first), or in a fleet file a list of joint lists."""
+    """'FL_HAA,FR_HAA;FL_HFE,FL_KFE;FR_HFE,FR_KFE' (board 0 first), or in a fleet file a list of joint lists.
+
+    Its names are checked against the run's robot by RunConfig (a map alone does not know the robot)."""
     if isinstance(value, str):
-        return BoardMap(tuple(tuple(n.strip() for n in part.split(",") if n.strip()) for part in value.split(";")))
-    if isinstance(value, (list, tuple)) and all(isinstance(b, (list, tuple)) for b in value):
-        return BoardMap(tuple(tuple(str(n) for n in b) for b in value))
+        boards = tuple(tuple(n.strip() for n in part.split(",") if n.strip()) for part in value.split(";"))
+    elif isinstance(value, (list, tuple)) and all(isinstance(b, (list, tuple)) for b in value):
+        boards = tuple(tuple(str(n) for n in b) for b in value)
+    else:
+        boards = None
+    if boards is not None:
+        return BoardMap(boards, joints=tuple(dict.fromkeys(n for b in boards for n in b)))
     raise ConfigError(field="board_map", value=value,
                       expected="'J,J;J,J;J,J' (joints per board, board 0 first) or a list of joint lists")  # fmt: skip
 

@@ -25,7 +25,6 @@ import numpy as np
 from vhfi.boards.bank import BoardBank
 from vhfi.boards.ring import ring_stale_ticks
 from vhfi.boards.state import ARM_ARM, ARM_DISARM, MODE_NAMES, REASON_NAMES
-from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema.modes import MODE_SAFE, STATUS_OK, STATUS_SAFE
 from vhfi.schema import (
     LAW_WITHHELD,
@@ -88,13 +87,13 @@ class BoardNode:
         self.realtime = ctx.clock == "realtime"
         B = self.fw.n_boards
         self.bank = BoardBank(self.fw, local_ids=[self.b])
-        self.out = ShmRegion(link_path(ctx.run_id, self.b), link_fields(N_JOINTS, B, self.fw.hop_ticks), owner=True)
+        self.out = ShmRegion(link_path(ctx.run_id, self.b), link_fields(self.fw.n_joints, B, self.fw.hop_ticks), owner=True)
         self.out["sent"][:] = -1
         self.out["tick"][:] = -1
         stop = self.ctx.stop_event.is_set
-        self.plant = ShmRegion.attach(plant_path(ctx.run_id), plant_fields(N_JOINTS, B), stop=stop)
+        self.plant = ShmRegion.attach(plant_path(ctx.run_id), plant_fields(self.fw.n_joints, B), stop=stop)
         pred = self.fw.predecessor(self.b)
-        self.inl = ShmRegion.attach(link_path(ctx.run_id, pred), link_fields(N_JOINTS, B, self.fw.hop_ticks), stop=stop)
+        self.inl = ShmRegion.attach(link_path(ctx.run_id, pred), link_fields(self.fw.n_joints, B, self.fw.hop_ticks), stop=stop)
         self.ctr = self.plant["ctr"]
         self.ctr[pid_index(B, self.b)] = os.getpid()
         self.mb = Mailbox(self.fw.n_state)
@@ -102,7 +101,7 @@ class BoardNode:
         self.state_encoder = BoardStateEncoder(f"board{self.b}", self.b, tuple(int(j) for j in self.fw.joint_index[self.b]))
         # Commands from the linearizer only: order is then one sender's seq, and a law posing under another
         # name is counted (unexpected_sender), never staged.
-        self.inbox_law = Inbox(FeedbackLaw, board_id=self.b, n_joints=N_JOINTS, name=f"board{self.b}/law",
+        self.inbox_law = Inbox(FeedbackLaw, board_id=self.b, n_joints=self.fw.n_joints, name=f"board{self.b}/law",
                                senders={LINEARIZER_SENDER})  # fmt: skip
         self.inbox_arm = Inbox(ArmCommand, board_id=self.b, name=f"board{self.b}/arm", senders={LINEARIZER_SENDER})
         self._law_lock = threading.Lock()

@@ -13,7 +13,6 @@ from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.controllers.jacobian import check_rate_budget, jacobian_source
 from vhfi.dynamics.linearizer import output_problem
 from vhfi.boards.config import TICK_S
-from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
 from vhfi.schema import BoardState, Inbox, Linearization, encode, linearization_key, liveliness_key, topic_pattern
 from vhfi.schema.checks import MAX_TEXT_CHARS
 
@@ -56,9 +55,10 @@ class ControllerLoop:
         self.n_boards = n_boards
         self.controller = make_controller(cfg)
         self.period = cfg.controller_period_ticks
-        self.inbox = Inbox(BoardState, n_joints=N_JOINTS, name="controller/state")
+        self.n_joints = n = cfg.n_joints
+        self.inbox = Inbox(BoardState, n_joints=n, name="controller/state")
         self.by_tick: dict[int, dict[int, BoardState]] = {}
-        self.x = np.zeros(2 * N_JOINTS)
+        self.x = np.zeros(2 * n)
         self.seq, self.evaluated, self.compute_us, self.transit_us = first_seq(), 0, [], []
         self.cpu = {"decode": 0.0, "evaluate": 0.0}
         self.last_tick = -1
@@ -100,7 +100,7 @@ class ControllerLoop:
         x = self.x
         for s in states.values():
             x[list(s.joint_index)] = s.q_rad
-            x[[N_JOINTS + j for j in s.joint_index]] = s.v_rad_s
+            x[[self.n_joints + j for j in s.joint_index]] = s.v_rad_s
         t0 = time.perf_counter()
         c2 = time.thread_time()
         tau, A = self.controller.evaluate(k * TICK_S, x)
@@ -109,13 +109,13 @@ class ControllerLoop:
         self.compute_us.append(dt_us)
         self.evaluated += 1
         self.last_tick = k
-        problem = output_problem(x, tau, A, N_JOINTS)
+        problem = output_problem(x, tau, A, self.n_joints)
         if problem is not None:
             # The linearizer rejects it in-process. Here the reason goes instead, so that the linearizer counts it
             # (once, for the fleet) and tells the boards no law comes for this state: lockstep boards stop waiting.
             self.withheld += 1
             log.warning("linearization at tick %d withheld: %s", k, problem)
-            tau, A = np.zeros(N_JOINTS), np.zeros((N_JOINTS, 2 * N_JOINTS))
+            tau, A = np.zeros(self.n_joints), np.zeros((self.n_joints, 2 * self.n_joints))
         self.pub.put(encode(Linearization(sender="controller", seq=self.seq, tick=k, state_tick=k, x=x, tau_nm=tau,
                                           A=A, controller=self.cfg.controller, compute_us=dt_us,
                                           withheld=(problem or "")[:MAX_TEXT_CHARS])))  # fmt: skip
@@ -138,7 +138,7 @@ def main(ctx: NodeContext) -> int:
         pub = session.declare_publisher(linearization_key(ctx.robot), **COMMAND)
         loop = ControllerLoop(cfg, pub, cfg.firmware_config().n_boards, go_path=ctx.go_path)
         if ctx.clock == "realtime":  # lockstep waits for every law; real time cannot
-            cost_us = check_rate_budget(loop.controller, np.concatenate([Q_HOME_RAD, np.zeros(N_JOINTS)]))
+            cost_us = check_rate_budget(loop.controller, np.concatenate([cfg.robot_file.home_rad, np.zeros(cfg.n_joints)]))
             log.info("one evaluation takes %.0f µs of the %.0f µs period", cost_us, 1e6 / cfg.controller_rate_hz)
         sub = session.declare_subscriber(topic_pattern(ctx.robot, "board", "state"),
                                          ctx.in_callback(lambda sample: loop.on_payload(sample.payload.to_bytes())))  # fmt: skip

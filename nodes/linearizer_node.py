@@ -10,7 +10,6 @@ import time
 import numpy as np
 
 from vhfi.dynamics.linearizer import ArmOrder, ArmPolicy, BoardLaw, LinearizationRejected, Linearizer, feedback_law
-from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import (
     MODE_SAFE,
     ArmCommand,
@@ -46,7 +45,7 @@ class LinearizerLoop:
         fw = cfg.firmware_config()
         self.lin = Linearizer(fw.joint_index, cfg.mode, cfg.latency_ticks)
         self.arm_policy = ArmPolicy(fw.n_boards)
-        self.inbox = Inbox(Linearization, n_joints=N_JOINTS, name="linearizer/linearization")
+        self.inbox = Inbox(Linearization, n_joints=fw.n_joints, name="linearizer/linearization")
         self.health_inbox = Inbox(Health, name="linearizer/health")
         self.health: queue.SimpleQueue = queue.SimpleQueue()
         self.law_pubs, self.arm_pubs = law_pubs, arm_pubs

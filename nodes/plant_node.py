@@ -11,7 +11,6 @@ import numpy as np
 
 from vhfi.boards.config import TICK_S
 from vhfi.dynamics.plant import Plant
-from vhfi.dynamics.robot import N_JOINTS
 from vhfi.schema import Telemetry, encode, liveliness_key, telemetry_key
 
 from vhfi.nodes.dataplane.atomics import WAIT_STOP, WAIT_TIMEOUT
@@ -50,8 +49,8 @@ def main(ctx: NodeContext) -> int:
     cfg = ctx.run
     fw = cfg.firmware_config()
     n_boards = fw.n_boards
-    plant = Plant(cfg.profile, cfg.urdf_path)
-    region = ShmRegion(plant_path(ctx.run_id), plant_fields(N_JOINTS, n_boards), owner=True)
+    plant = Plant(cfg.profile, cfg.urdf_path, robot=cfg.robot_file)
+    region = ShmRegion(plant_path(ctx.run_id), plant_fields(cfg.n_joints, n_boards), owner=True)
     ctr, tau = region["ctr"], region["tau"]
     ctr[:] = 0
     ctr[PLANT_TICK] = -1
@@ -66,8 +65,8 @@ def main(ctx: NodeContext) -> int:
     publish = fw.publish_every_ticks
     n_total = cfg.n_ticks
     n_chunks = n_total // publish + 1
-    q_log = np.zeros((n_chunks, N_JOINTS))
-    v_log = np.zeros((n_chunks, N_JOINTS))
+    q_log = np.zeros((n_chunks, cfg.n_joints))
+    v_log = np.zeros((n_chunks, cfg.n_joints))
     died = []
     pacer = Pacer(TICK_S, overrun_after_s=publish * TICK_S)  # late by more than one 1 ms chunk: an overrun
 

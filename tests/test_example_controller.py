@@ -131,3 +131,19 @@ def test_a_realtime_rate_the_controller_cannot_keep_is_refused_naming_the_jacobi
                                           r"2000 µs period at 500 Hz"):  # fmt: skip
         check_rate_budget(slow, home, samples=3)
     assert check_rate_budget(make_controller(RunConfig()), home) < 2000.0  # ID with its analytic A keeps 500 Hz
+
+
+def test_the_example_on_solo12_gives_its_own_exact_jacobian_and_tracks_four_feet(example_on_path):
+    from vhfi.dynamics.controllers.timing import random_states_near_home
+
+    cfg = RunConfig(robot="solo12", controller="joint_pd:JointPD", kp=1000.0, duration_s=0.5)
+    controller = make_controller(cfg)
+    assert controller.q_star.shape[1] == 12
+    for i, x in enumerate(random_states_near_home(3, seed=5, q_home_rad=np.array(cfg.robot_file.home_rad))):
+        tau, A = controller.evaluate(0.01 * i, x)
+        assert tau.shape == (12,) and A.shape == (12, 24)
+        np.testing.assert_allclose(A, finite_difference_jacobian(controller, 0.01 * i, x), atol=1e-6)
+    record = run_one(cfg).record
+    assert record["robot"] == "solo12" and record["jacobian_source"] == "controller"
+    assert not record["aborted"], record["abort_reason"]
+    assert record["pos_err_mm"]["p50"] < 15.0, record["pos_err_mm"]  # the four feet near their circles

@@ -25,6 +25,7 @@ NOT_RUN_KEYS = {"duration_s"}
 
 # A value other than the default for every field, as a fleet file writes it and as a flag spells it.
 SAMPLE_TABLE = {
+    "robot": str(REPO / "tests" / "robots" / "bolt_twin.toml"),  # Bolt's joints under another name
     "controller": "tests.fakes.torque_only_controllers:LinearTorque",  # a user controller: it takes parameters
     "controller_params": {"gain": 2.0, "label": "a"},
     "kp": 1000.0,

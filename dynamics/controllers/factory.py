@@ -14,10 +14,11 @@ def make_controller(cfg: RunConfig) -> TorqueController:
     if cfg.controller == "id":
         from vhfi.dynamics.controllers.inverse_dynamics import InverseDynamicsController
 
-        model = pinocchio_model(cfg.urdf_path)
-        reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane, model=model)
-        return InverseDynamicsController(kp=cfg.kp, kd_rule=cfg.kd_rule, reference=reference, model=model,
-                                         rate_hz=cfg.controller_rate_hz)
+        robot = cfg.robot_file
+        model = pinocchio_model(cfg.urdf_path, robot=robot)
+        references = CircleReference.for_task_frames(robot, cfg.radius_m, cfg.frequency_hz, cfg.plane, model=model)
+        return InverseDynamicsController(kp=cfg.kp, kd_rule=cfg.kd_rule, references=references, model=model,
+                                         rate_hz=cfg.controller_rate_hz, robot=robot)  # fmt: skip
     if cfg.controller == "rl":
         from vhfi.dynamics.controllers.policy import PolicyController, load_policy
 

@@ -1,7 +1,10 @@
-"""The paper's ID controller: right-foot circle tracking, left-leg posture, exact A = ∂τ/∂x."""
+"""The paper's ID controller, on any fixed-base robot file: each task frame tracks a circle, the other joints
+hold the home posture, exact A = ∂τ/∂x. Bolt's case is the paper's: the right foot's circle, the left leg's
+posture."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,7 +12,8 @@ import pinocchio as pin
 
 from vhfi.dynamics.errors import ConfigError, ModelError
 from vhfi.dynamics.reference import CircleReference
-from vhfi.dynamics.robot import JOINT_NAMES, N_JOINTS, N_STATE, Q_HOME_RAD, RIGHT_FOOT_FRAME, pinocchio_model
+from vhfi.dynamics.robot import BOLT, RIGHT_FOOT_FRAME, pinocchio_model
+from vhfi.dynamics.robot_file import RobotFile
 
 KD_RULES: dict[str, str] = {
     "paper": "Kd = sqrt(2 Kp), as in the paper (damping ratio 0.707, not critical)",
@@ -17,25 +21,34 @@ KD_RULES: dict[str, str] = {
 }
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-# Each leg's joints are contiguous in JOINT_NAMES; slices keep numpy on views, not copies.
-_LEFT = slice(JOINT_NAMES.index("FL_HAA"), JOINT_NAMES.index("FL_KFE") + 1)
-_RIGHT = slice(JOINT_NAMES.index("FR_HAA"), JOINT_NAMES.index("FR_KFE") + 1)
-if JOINT_NAMES[_LEFT] != ("FL_HAA", "FL_HFE", "FL_KFE") or JOINT_NAMES[_RIGHT] != ("FR_HAA", "FR_HFE", "FR_KFE"):
-    raise ModelError(f"inverse dynamics expects each leg's joints contiguous in JOINT_NAMES, got {JOINT_NAMES}")
+TASK_JOINTS = 3  # a task frame's position (3 coordinates) is solved by the 3 joints that move it
 
 
 class SingularFootJacobianError(ConfigError):
-    """The right foot's 3x3 Jacobian is (near) singular, so a* is undefined; carries q and the condition."""
+    """A task frame's 3x3 Jacobian is (near) singular, so a* is undefined; carries q and the condition."""
 
-    def __init__(self, q_rad: np.ndarray, condition: float, max_condition: float) -> None:
+    def __init__(self, q_rad: np.ndarray, condition: float, max_condition: float, frame: str = RIGHT_FOOT_FRAME) -> None:
         self.q_rad = np.array(q_rad)
         self.condition = condition
         self.max_condition = max_condition
+        self.frame = frame
         super().__init__(
-            f"right-foot Jacobian is singular at q = {np.array2string(self.q_rad, precision=4)} rad: "
+            f"{frame} Jacobian is singular at q = {np.array2string(self.q_rad, precision=4)} rad: "
             f"condition number ~{condition:.3g} exceeds max_jacobian_condition = {max_condition:.3g}; "
-            "keep the right knee bent (Q_HOME_RAD bends it by 0.8 rad) or shrink the reference circle"
+            "keep the knee bent (the home posture bends it) or shrink the reference circle"
         )
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskLeg:
+    """One task frame, the joints that move it (contiguous in x's joint order) and its reference."""
+
+    frame: str
+    frame_id: int
+    joint_id: int  # the frame's parent joint
+    placement: pin.SE3  # the frame in its parent joint
+    joints: slice  # into q (and into v, shifted by n)
+    reference: CircleReference
 
 
 def kd_from_rule(kp: float, kd_rule: str) -> float:
@@ -48,7 +61,7 @@ def kd_from_rule(kp: float, kd_rule: str) -> float:
 
 
 class InverseDynamicsController:
-    """τ = RNEA(q, v, a*): the right foot tracks p*(t) in task space, the left leg holds q_posture.
+    """τ = RNEA(q, v, a*): each task frame tracks its p*(t) in task space, the other joints hold q_posture.
 
     One instance owns one pinocchio Data and work buffers: call it from one thread.
     """
@@ -60,11 +73,13 @@ class InverseDynamicsController:
         kp: float,  # [1/s^2]
         kd_rule: str = "paper",
         reference: CircleReference | None = None,
-        q_posture: np.ndarray = Q_HOME_RAD,  # [rad], JOINT_NAMES order; only the left leg's entries are used
+        q_posture: np.ndarray | None = None,  # [rad], joint order; only the posture joints' entries are used
         rate_hz: float = 500.0,
         *,
         max_jacobian_condition: float = 1e4,
         model=None,
+        robot: RobotFile | None = None,  # Bolt when None
+        references: tuple[CircleReference, ...] | None = None,  # one per task frame; reference= for one frame
     ) -> None:
         if not _is_finite_positive(kp):
             raise ConfigError(f"kp must be a finite number > 0 [1/s^2], got {kp!r}")
@@ -72,48 +87,82 @@ class InverseDynamicsController:
             raise ConfigError(f"rate_hz must be a finite number > 0 [Hz], got {rate_hz!r}")
         if not _is_finite_positive(max_jacobian_condition):
             raise ConfigError(f"max_jacobian_condition must be a finite number > 0, got {max_jacobian_condition!r}")
+        self._robot = robot = BOLT if robot is None else robot
+        n = self._n = robot.n_joints
         self._kp = float(kp)
         self._kd = kd_from_rule(self._kp, kd_rule)
         self._kd_rule = kd_rule
         self._rate_hz = float(rate_hz)
         self._max_condition = float(max_jacobian_condition)
-        q_posture = np.array(q_posture, dtype=float)
-        if q_posture.shape != (N_JOINTS,) or not np.all(np.isfinite(q_posture)):
+        q_posture = np.array(robot.home_rad if q_posture is None else q_posture, dtype=float)
+        if q_posture.shape != (n,) or not np.all(np.isfinite(q_posture)):
             raise ConfigError(
-                f"q_posture must be {N_JOINTS} finite angles [rad] in order {JOINT_NAMES}, got {q_posture!r}"
+                f"q_posture must be {n} finite angles [rad] in order {robot.joints}, got {q_posture!r}"
             )
         q_posture.setflags(write=False)
         self._q_posture = q_posture
 
-        self._model = model if model is not None else pinocchio_model()
+        self._model = model if model is not None else pinocchio_model(robot=robot)
         self._data = self._model.createData()  # the only Data; every pass below reuses it
-        if self._model.nv != N_JOINTS:
-            raise ConfigError(f"model must have nv = {N_JOINTS} (fixed-base Bolt), got nv = {self._model.nv}")
-        if not self._model.existFrame(RIGHT_FOOT_FRAME):
-            raise ModelError(f"model has no frame {RIGHT_FOOT_FRAME!r}; the ID controller tracks that foot")
-        if reference is None:
-            reference = CircleReference.through_home_foot(model=self._model)
-        if not isinstance(reference, CircleReference):
-            raise ConfigError(f"reference must be a CircleReference or None, got {type(reference).__name__}")
-        self._reference = reference
-        frame_id = self._model.getFrameId(RIGHT_FOOT_FRAME)
-        self._frame_id = frame_id
-        self._joint_id = self._model.frames[frame_id].parentJoint
-        self._placement = self._model.frames[frame_id].placement
-
-        self._check_legs_decoupled()
+        if self._model.nv != n:
+            raise ConfigError(f"model must have nv = {n} (fixed-base {robot.name}), got nv = {self._model.nv}")
+        self._legs = self._task_legs(self._references(reference, references))
+        self._J_invs: list[np.ndarray] = [np.eye(TASK_JOINTS)] * len(self._legs)
+        in_legs = {j for leg in self._legs for j in range(leg.joints.start, leg.joints.stop)}
+        self._posture = np.array([j for j in range(n) if j not in in_legs], dtype=np.int64)
 
         # Work buffers and constants, allocated once: evaluate() runs at rate_hz.
-        self._a_probe = np.zeros(N_JOINTS)
-        self._a_star = np.zeros(N_JOINTS)
+        self._a_probe = np.zeros(n)
+        self._a_star = np.zeros(n)
         self._ref_gains = np.array([self._kp, self._kd, 1.0])  # rows of sample(): p*, ṗ*, p̈*
-        K = np.hstack((self._kp * np.eye(N_JOINTS), self._kd * np.eye(N_JOINTS)))  # a* = −K x + ...
-        self._K_left = K[_LEFT].copy()
-        self._K_right = K[_RIGHT].copy()
-        self._a_bias_left = self._kp * q_posture[_LEFT]
-        self._minus_da_star_dx = K.copy()  # right rows are rewritten every evaluate()
-        self._tril = np.tril_indices(N_JOINTS, -1)
+        K = np.hstack((self._kp * np.eye(n), self._kd * np.eye(n)))  # a* = −K x + ...
+        self._K_posture = K[self._posture].copy()
+        self._K_legs = [K[leg.joints].copy() for leg in self._legs]
+        self._a_bias_posture = self._kp * q_posture[self._posture]
+        self._minus_da_star_dx = K.copy()  # task rows are rewritten every evaluate()
+        self._tril = np.tril_indices(n, -1)
         self._mirror_mass_matrix = self._rnea_derivatives_leave_lower_triangle_empty()
+
+    def _references(self, reference, references) -> tuple[CircleReference, ...]:
+        frames = self._robot.task_frames
+        if reference is not None and references is not None:
+            raise ConfigError("give reference (one task frame) or references (one per task frame), not both")
+        if references is None:
+            if reference is None:
+                references = tuple(CircleReference.through_home_frame(f, self._robot, model=self._model) for f in frames)
+            else:
+                references = (reference,)
+        references = tuple(references)
+        if len(references) != len(frames):
+            raise ConfigError(f"robot {self._robot.name} has {len(frames)} task frames {frames}; got "
+                              f"{len(references)} references")  # fmt: skip
+        for r in references:
+            if not isinstance(r, CircleReference):
+                raise ConfigError(f"reference must be a CircleReference or None, got {type(r).__name__}")
+        return references
+
+    def _task_legs(self, references: tuple[CircleReference, ...]) -> tuple[TaskLeg, ...]:
+        """Each task frame with the joints that move it; evaluate() relies on them being 3, contiguous, and
+        moving no other task frame (a fixed base)."""
+        model, legs, taken = self._model, [], set()
+        for frame, reference in zip(self._robot.task_frames, references):
+            if not model.existFrame(frame):
+                raise ModelError(f"model has no frame {frame!r}; the ID controller tracks that frame")
+            frame_id = model.getFrameId(frame)
+            joint_id = model.frames[frame_id].parentJoint
+            columns = sorted(model.joints[j].idx_v for j in model.supports[joint_id] if j > 0)
+            if len(columns) != TASK_JOINTS or columns != list(range(columns[0], columns[0] + TASK_JOINTS)):
+                names = [model.names[j] for j in model.supports[joint_id] if j > 0]
+                raise ModelError(f"{frame} is moved by joints {names}; the ID controller needs {TASK_JOINTS} "
+                                 "joints, contiguous in the robot file's joint order")  # fmt: skip
+            shared = sorted(taken & set(columns))
+            if shared:
+                raise ModelError(f"{frame} moves with joints {[model.names[j + 1] for j in shared]} of another task "
+                                 "frame; expected a fixed base with one leg per task frame")  # fmt: skip
+            taken |= set(columns)
+            legs.append(TaskLeg(frame, frame_id, joint_id, model.frames[frame_id].placement,
+                                slice(columns[0], columns[0] + TASK_JOINTS), reference))  # fmt: skip
+        return tuple(legs)
 
     # -- read-only configuration -------------------------------------------------
     @property
@@ -136,11 +185,21 @@ class InverseDynamicsController:
 
     @property
     def reference(self) -> CircleReference:
-        return self._reference
+        """The first task frame's reference (Bolt's right foot)."""
+        return self._legs[0].reference
+
+    @property
+    def references(self) -> tuple[CircleReference, ...]:
+        """One per task frame, in the robot file's order."""
+        return tuple(leg.reference for leg in self._legs)
+
+    @property
+    def robot(self) -> RobotFile:
+        return self._robot
 
     @property
     def q_posture(self) -> np.ndarray:
-        """Posture held by the left leg [rad] (read-only)."""
+        """Posture held by the joints outside the task legs [rad] (read-only)."""
         return self._q_posture
 
     @property
@@ -151,29 +210,31 @@ class InverseDynamicsController:
     def __repr__(self) -> str:
         return (
             f"InverseDynamicsController(kp={self._kp:g} [1/s^2], kd={self._kd:g} [1/s] ({self._kd_rule!r} rule), "
-            f"rate_hz={self._rate_hz:g}, reference={self._reference!r})"
+            f"rate_hz={self._rate_hz:g}, references={self.references!r})"
         )
 
     # -- controller --------------------------------------------------------------
     def evaluate(self, t_s: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(τ (6,) [Nm], A = ∂τ/∂x (6, 12)) at time t_s and state x = (q [rad], v [rad/s])."""
+        """(τ (n,) [Nm], A = ∂τ/∂x (n, 2n)) at time t_s and state x = (q [rad], v [rad/s])."""
         x = self._checked_state(x)
-        q, v = x[:N_JOINTS], x[N_JOINTS:]
-        J_inv = self._solve_a_star(t_s, x)
+        n = self._n
+        q, v = x[:n], x[n:]
+        self._solve_a_star(t_s, x)
         model, data, a_star = self._model, self._data, self._a_star
 
-        # Implicit function: F(q, v, a) = a_foot(q, v, a) + Kp p(q) + Kd ṗ(q, v) − (p̈* + Kp p* + Kd ṗ*)
-        # vanishes at a = a*, and ∂F/∂a_R = J, so ∂a*_R/∂x = −J⁻¹ ∂F/∂x. The Kp J and Kd J parts of
-        # ∂F/∂x give −J⁻¹ (Kp J, Kd J) = −(Kp I, Kd I): the same PD block K as the left leg's, so
-        # ∂a*/∂x = −(K + [0; J⁻¹ D]) with D = (∂a_foot/∂q + Kd ∂ṗ/∂q, ∂a_foot/∂v).
+        # Implicit function, per task frame: F(q, v, a) = a_foot(q, v, a) + Kp p(q) + Kd ṗ(q, v) − (p̈* + Kp p* +
+        # Kd ṗ*) vanishes at a = a*, and ∂F/∂a_leg = J, so ∂a*_leg/∂x = −J⁻¹ ∂F/∂x. The Kp J and Kd J parts of
+        # ∂F/∂x give −J⁻¹ (Kp J, Kd J) = −(Kp I, Kd I): the same PD block K as the posture joints', so
+        # ∂a*/∂x = −(K + [J⁻¹ D; 0]) with D = (∂a_foot/∂q + Kd ∂ṗ/∂q, ∂a_foot/∂v).
         pin.computeForwardKinematicsDerivatives(model, data, q, v, a_star)
-        dp_dot_dq, da_foot_dq, da_foot_dv, _ = pin.getPointClassicAccelerationDerivatives(
-            model, data, self._joint_id, self._placement, _LWA
-        )
-        da_foot_dq += self._kd * dp_dot_dq  # fresh arrays from the binding: safe to modify
-        minus_da_star_dx = self._minus_da_star_dx  # left rows hold K_L from __init__
-        np.matmul(J_inv, np.concatenate((da_foot_dq, da_foot_dv), axis=1), out=minus_da_star_dx[_RIGHT])
-        minus_da_star_dx[_RIGHT] += self._K_right
+        minus_da_star_dx = self._minus_da_star_dx  # posture rows hold K from __init__
+        for leg, J_inv, K_leg in zip(self._legs, self._J_invs, self._K_legs):
+            dp_dot_dq, da_foot_dq, da_foot_dv, _ = pin.getPointClassicAccelerationDerivatives(
+                model, data, leg.joint_id, leg.placement, _LWA
+            )
+            da_foot_dq += self._kd * dp_dot_dq  # fresh arrays from the binding: safe to modify
+            np.matmul(J_inv, np.concatenate((da_foot_dq, da_foot_dv), axis=1), out=minus_da_star_dx[leg.joints])
+            minus_da_star_dx[leg.joints] += K_leg
 
         dtau_dq, dtau_dv, M = pin.computeRNEADerivatives(model, data, q, v, a_star)
         tau = data.tau.copy()
@@ -188,7 +249,8 @@ class InverseDynamicsController:
         """τ alone [Nm]: one kinematics pass and one RNEA, for finite differences and plotting."""
         x = self._checked_state(x)
         self._solve_a_star(t_s, x)
-        return pin.rnea(self._model, self._data, x[:N_JOINTS], x[N_JOINTS:], self._a_star).copy()
+        n = self._n
+        return pin.rnea(self._model, self._data, x[:n], x[n:], self._a_star).copy()
 
     def a_star(self, t_s: float, x: np.ndarray) -> np.ndarray:
         """Commanded joint acceleration a* [rad/s^2] (a new array)."""
@@ -198,58 +260,54 @@ class InverseDynamicsController:
     # -- internals ---------------------------------------------------------------
     def _checked_state(self, x: np.ndarray) -> np.ndarray:
         x = np.ascontiguousarray(x, dtype=float)  # pinocchio wants contiguous q and v views
-        if x.shape != (N_STATE,):
+        if x.shape != (2 * self._n,):
             raise ConfigError(
-                f"x must have shape ({N_STATE},) = (q [rad], v [rad/s]) in order {JOINT_NAMES}, got {x.shape}"
+                f"x must have shape ({2 * self._n},) = (q [rad], v [rad/s]) in order {self._robot.joints}, got {x.shape}"
             )
         # One dot product instead of isfinite().all(): NaN/inf (or absurd > 1e150) make it non-finite.
         if not math.isfinite(x @ x):
             raise ConfigError(f"x must be finite, got {x!r}")
         return x
 
-    def _solve_a_star(self, t_s: float, x: np.ndarray) -> np.ndarray:
-        """Fill self._a_star and return J⁻¹, the inverse of the right leg's 3x3 foot Jacobian."""
-        model, data, frame_id = self._model, self._data, self._frame_id
-        q, v = x[:N_JOINTS], x[N_JOINTS:]
-        # With joint acceleration Kd v the foot's classical acceleration is Kd J v + J̇v: the
+    def _solve_a_star(self, t_s: float, x: np.ndarray) -> None:
+        """Fill self._a_star, and self._J_invs with the inverse of each task frame's 3x3 Jacobian."""
+        model, data = self._model, self._data
+        q, v = x[: self._n], x[self._n :]
+        # With joint acceleration Kd v a frame's classical acceleration is Kd J v + J̇v: the
         # damping and drift terms of the task law from one kinematics pass.
         np.multiply(v, self._kd, out=self._a_probe)
         pin.forwardKinematics(model, data, q, v, self._a_probe)
         pin.computeJointJacobians(model, data)
-        J = pin.getFrameJacobian(model, data, frame_id, _LWA)[:3, _RIGHT]
-        J_inv = self._checked_inverse(J, q)
-        p_m = pin.updateFramePlacement(model, data, frame_id).translation
-        kd_Jv_plus_drift = pin.getFrameClassicalAcceleration(model, data, frame_id, _LWA).linear
-        # J a*_R = p̈* + Kp (p* − p) + Kd (ṗ* − J v) − J̇v   (the paper's task-space law)
-        rhs = self._ref_gains @ self._reference.sample(t_s)
-        rhs -= self._kp * p_m
-        rhs -= kd_Jv_plus_drift
         a_star = self._a_star
-        a_star[_RIGHT] = J_inv @ rhs
-        # a*_L = Kp (q_posture_L − q_L) − Kd v_L
-        np.subtract(self._a_bias_left, self._K_left @ x, out=a_star[_LEFT])
-        return J_inv
+        for i, leg in enumerate(self._legs):
+            J = pin.getFrameJacobian(model, data, leg.frame_id, _LWA)[:3, leg.joints]
+            J_inv = self._checked_inverse(J, q, leg.frame)
+            p_m = pin.updateFramePlacement(model, data, leg.frame_id).translation
+            kd_Jv_plus_drift = pin.getFrameClassicalAcceleration(model, data, leg.frame_id, _LWA).linear
+            # J a*_leg = p̈* + Kp (p* − p) + Kd (ṗ* − J v) − J̇v   (the paper's task-space law)
+            rhs = self._ref_gains @ leg.reference.sample(t_s)
+            rhs -= self._kp * p_m
+            rhs -= kd_Jv_plus_drift
+            a_star[leg.joints] = J_inv @ rhs
+            self._J_invs[i] = J_inv
+        # a*_posture = Kp (q_posture − q) − Kd v
+        if self._posture.size:
+            a_star[self._posture] = self._a_bias_posture - self._K_posture @ x
 
     def _rnea_derivatives_leave_lower_triangle_empty(self) -> bool:
         """Pinocchio's C++ fills only M's upper triangle; some bindings mirror it. Probe once."""
+        n = self._n
         data = self._model.createData()
         data.M[:] = 0.0
         q = np.array(self._q_posture) + 0.1
-        _, _, M = pin.computeRNEADerivatives(self._model, data, q, np.ones(N_JOINTS), np.ones(N_JOINTS))
-        upper = np.triu_indices(N_JOINTS, 1)
+        _, _, M = pin.computeRNEADerivatives(self._model, data, q, np.ones(n), np.ones(n))
+        upper = np.triu_indices(n, 1)
         return not np.array_equal(M[upper], M.T[upper])
 
-    def _check_legs_decoupled(self) -> None:
-        """evaluate() relies on the right foot not moving with the left leg's joints (fixed base)."""
-        supports = {self._model.names[j] for j in self._model.supports[self._joint_id]}
-        shared = sorted(supports & set(JOINT_NAMES[_LEFT]))
-        if shared:
-            raise ModelError(f"{RIGHT_FOOT_FRAME} moves with left-leg joints {shared}; expected a fixed-base Bolt")
-
-    def _checked_inverse(self, J: np.ndarray, q: np.ndarray) -> np.ndarray:
+    def _checked_inverse(self, J: np.ndarray, q: np.ndarray, frame: str) -> np.ndarray:
         J_inv, condition = _inverse_3x3(J)
         if not condition <= self._max_condition:
-            raise SingularFootJacobianError(q, condition, self._max_condition)
+            raise SingularFootJacobianError(q, condition, self._max_condition, frame)
         return J_inv
 
 

@@ -19,7 +19,6 @@ import numpy as np
 from vhfi.dynamics.controllers.base import TorqueController
 from vhfi.dynamics.controllers.jacobian import with_jacobian
 from vhfi.dynamics.errors import ConfigError
-from vhfi.dynamics.robot import N_JOINTS, N_STATE, Q_HOME_RAD
 
 # package.module:Class, each part a Python identifier.
 _REFERENCE = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*")
@@ -70,21 +69,22 @@ def make_user_controller(cfg) -> TorqueController:
         wrapped = with_jacobian(controller)
     except ConfigError as exc:
         raise ConfigError(f"controller {cfg.controller!r}: {exc}; it needs {API}") from None
-    _try_once(cfg.controller, wrapped)
+    _try_once(cfg.controller, wrapped, np.array(cfg.robot_file.home_rad))
     return wrapped
 
 
-def _try_once(name: str, controller: TorqueController) -> None:
-    """One evaluation at the home posture, at rest, before any tick: a controller that raises, or gives a
-    wrong shape or NaN there, is a ConfigError now rather than a rejected law at run time."""
-    x = np.concatenate([Q_HOME_RAD, np.zeros(N_JOINTS)])
+def _try_once(name: str, controller: TorqueController, q_home_rad: np.ndarray) -> None:
+    """One evaluation at the robot's home posture, at rest, before any tick: a controller that raises, or gives
+    a wrong shape or NaN there, is a ConfigError now rather than a rejected law at run time."""
+    n = len(q_home_rad)
+    x = np.concatenate([q_home_rad, np.zeros(n)])
     try:
         tau, A = controller.evaluate(0.0, x.copy())
     except Exception as exc:  # noqa: BLE001 - any failure of the user's code, named with it
         raise ConfigError(f"controller {name!r}: evaluate(0, home posture) raised {type(exc).__name__}: {exc}") from exc
     tau, A = np.asarray(tau), np.asarray(A)
-    if tau.shape != (N_JOINTS,) or A.shape != (N_JOINTS, N_STATE):
+    if tau.shape != (n,) or A.shape != (n, 2 * n):
         raise ConfigError(f"controller {name!r}: at the home posture it gave tau of shape {tau.shape} and A of shape "
-                          f"{A.shape}; expected ({N_JOINTS},) and ({N_JOINTS}, {N_STATE})")  # fmt: skip
+                          f"{A.shape}; expected ({n},) and ({n}, {2 * n})")  # fmt: skip
     if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(A))):
         raise ConfigError(f"controller {name!r}: at the home posture its tau or A holds NaN or inf")

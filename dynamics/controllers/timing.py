@@ -8,15 +8,17 @@ from typing import Callable
 import numpy as np
 
 from vhfi.dynamics.errors import ConfigError
-from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
+from vhfi.dynamics.robot import Q_HOME_RAD
 from vhfi.dynamics.controllers.base import TorqueController, finite_difference_jacobian
 
 
-def random_states_near_home(n: int, seed: int | np.random.Generator | None = 0) -> np.ndarray:
-    """(n, 12) states x = (q, v): q = Q_HOME_RAD ± 0.3 rad, v uniform in ±2 rad/s."""
+def random_states_near_home(n: int, seed: int | np.random.Generator | None = 0,
+                            q_home_rad: np.ndarray = Q_HOME_RAD) -> np.ndarray:  # fmt: skip
+    """(n, 2 n_joints) states x = (q, v): q = q_home_rad (Bolt's by default) ± 0.3 rad, v uniform in ±2 rad/s."""
     rng = np.random.default_rng(seed)
-    q = Q_HOME_RAD + rng.uniform(-0.3, 0.3, size=(n, N_JOINTS))
-    v = rng.uniform(-2.0, 2.0, size=(n, N_JOINTS))
+    n_joints = len(q_home_rad)
+    q = q_home_rad + rng.uniform(-0.3, 0.3, size=(n, n_joints))
+    v = rng.uniform(-2.0, 2.0, size=(n, n_joints))
     return np.hstack((q, v))
 
 
@@ -33,7 +35,8 @@ def measure_fd_jacobian_us(controller: TorqueController, n: int = 2000, seed: in
 def _measure_us(fn: Callable, controller: TorqueController, n: int, seed: int) -> dict[str, float]:
     if not (isinstance(n, int) and n > 0):
         raise ConfigError(f"n must be a positive integer number of samples, got {n!r}")
-    states = random_states_near_home(n, seed)
+    robot = getattr(controller, "robot", None)  # a controller built for a robot file says which (ID does)
+    states = random_states_near_home(n, seed, Q_HOME_RAD if robot is None else np.array(robot.home_rad))
     times_s = np.random.default_rng(seed).uniform(0.0, 1.0, size=n)
     for i in range(min(n, 50)):  # warm caches and the allocator before timing
         fn(float(times_s[i]), states[i])

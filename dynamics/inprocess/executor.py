@@ -33,7 +33,6 @@ from vhfi.dynamics.linearizer import (
 )
 from vhfi.boards.config import TICK_HZ, TICK_S
 from vhfi.dynamics.plant import Plant
-from vhfi.dynamics.robot import N_JOINTS
 from vhfi.dynamics.run_config import RunConfig
 
 log = logging.getLogger("vhfi.executor")
@@ -77,7 +76,7 @@ class InProcessExecutor:
     def __init__(self, cfg: RunConfig, controller: TorqueController | None = None, compiled: bool = True):
         self.cfg = cfg
         self.fw = cfg.firmware_config()
-        self.plant = Plant(cfg.profile, cfg.urdf_path)
+        self.plant = Plant(cfg.profile, cfg.urdf_path, robot=cfg.robot_file)
         self.bank = BoardBank(self.fw)
         self.loop = FusedLoop(self.plant, self.bank, use_compiled=compiled)
         self.controller = with_jacobian(controller) if controller is not None else make_controller(cfg)
@@ -90,7 +89,7 @@ class InProcessExecutor:
         self._seq = 0
         self._rejection_logged_tick: int | None = None
         self._rejections_not_logged = 0
-        self.x_published = np.zeros(2 * N_JOINTS)
+        self.x_published = np.zeros(self.fw.n_state)
         # Laws on the host link: they reach the boards' pending buffer when
         # due, so a law in flight never overwrites one about to swap in.
         self.in_flight: collections.deque[LawsInFlight] = collections.deque()
@@ -102,7 +101,7 @@ class InProcessExecutor:
             tick, q, v = self.bank.published(b)
             rows = self.fw.joint_index[b]
             self.x_published[list(rows)] = q
-            self.x_published[[N_JOINTS + r for r in rows]] = v
+            self.x_published[[self.fw.n_joints + r for r in rows]] = v
             ticks.add(tick)
         if len(ticks) != 1:
             raise PhysicsError(f"boards published at different ticks {sorted(ticks)}")
@@ -155,9 +154,10 @@ class InProcessExecutor:
         publish = fw.publish_every_ticks
         n_log = n_total // publish + 1
         t_s = np.zeros(n_log)
-        q = np.zeros((n_log, N_JOINTS))
-        v = np.zeros((n_log, N_JOINTS))
-        tau = np.zeros((n_log, N_JOINTS))
+        n = fw.n_joints
+        q = np.zeros((n_log, n))
+        v = np.zeros((n_log, n))
+        tau = np.zeros((n_log, n))
         modes = np.zeros((n_log, fw.n_boards), dtype=np.int8)
         status = self.bank.mem.status
         aborted, reason, abort_time = False, "", None

@@ -12,8 +12,7 @@ import numpy as np
 from vhfi.boards.config import PUBLISH_HZ
 from vhfi.dynamics.controllers.jacobian import SOURCE_CONTROLLER, jacobian_source
 from vhfi.dynamics.inprocess.executor import InProcessExecutor, Trajectory
-from vhfi.dynamics.metrics import foot_track, percentiles, vibration_rms
-from vhfi.dynamics.reference import CircleReference
+from vhfi.dynamics.metrics import percentiles, run_track, vibration_rms
 from vhfi.dynamics.run_config import RunConfig
 
 LOG_HZ = PUBLISH_HZ  # the trajectory is logged at each state publication
@@ -33,14 +32,14 @@ class RunResult:
 
 def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str = SOURCE_CONTROLLER) -> RunResult:
     """The run's record and curves; jacobian: where the controller's A came from (controllers/jacobian.py)."""
-    reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane)
-    track = foot_track(traj.t_s, traj.q_rad, traj.v_rad_s, reference)
+    track = run_track(cfg, traj.t_s, traj.q_rad, traj.v_rad_s)
     window = traj.t_s >= cfg.settle_window_s
     if traj.aborted and not window.any():
         # Aborted before settling: judge what ran rather than report nothing.
         window = np.ones_like(window)
     simulated_s = float(traj.t_s[-1]) if len(traj.t_s) else 0.0
     record = {
+        "robot": cfg.robot_file.name,
         "controller": cfg.controller,
         "jacobian_source": jacobian,
         "controller_params": dict(cfg.controller_params),
@@ -72,7 +71,7 @@ def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str 
         t_s=traj.t_s,
         pos_err_m=track.pos_err_m,
         vel_err_m_s=track.vel_err_m_s,
-        foot_speed_m_s=np.linalg.norm(track.pdot_m_s, axis=1),
+        foot_speed_m_s=track.speed_m_s,
         trajectory=traj,
     )
 

@@ -1,9 +1,11 @@
-"""A user's controller, written outside vhfi: joint-space PD with gravity compensation.
+"""A user's controller, written outside vhfi: joint-space PD with gravity compensation, for any fixed-base
+robot file (Solo-12's four legs, Bolt's one).
 
     τ = g(q) + Kp (q*(t) − q) + Kd (q̇*(t) − v)
 
-q*(t) is the right leg's joint trajectory that puts its foot on vhfi's foot circle, solved once by inverse
-kinematics at start-up; the left leg holds its home posture. The controller gives its own Jacobian, exactly:
+q*(t) puts each of the robot's task frames (Solo-12: its four feet; Bolt: the right foot) on vhfi's circle
+through that frame, solved once by inverse kinematics at start-up on the three joints that move the frame;
+the other joints hold the home posture. The controller gives its own Jacobian, exactly:
 
     ∂τ/∂q = ∂g/∂q − Kp·I,   ∂τ/∂v = −Kd·I
 
@@ -19,7 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from vhfi.dynamics.reference import CircleReference
-from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD, RIGHT_FOOT_FRAME, pinocchio_model
+from vhfi.dynamics.robot import pinocchio_model
 
 # The run's Kp is the task-space gain of vhfi's ID controller [1/s^2]; this controller maps it to a joint
 # stiffness, so that one --kp sweep means "stiffer" for both.
@@ -27,7 +29,6 @@ JOINT_KP_PER_TASK_KP = 4e-3  # [N m/rad per 1/s^2]: Kp 1000 -> 4 N m/rad
 KD_PER_KP_S = 0.02  # [s] Kd = KD_PER_KP_S * Kp
 IK_SAMPLES = 400  # q* over one period of the circle
 IK_TOLERANCE_M = 1e-10  # [m]
-RIGHT_LEG = slice(3, 6)  # FR_HAA, FR_HFE, FR_KFE in the joint vector
 
 
 class JointPD:
@@ -35,31 +36,43 @@ class JointPD:
 
     def __init__(self, cfg):
         self.rate_hz = cfg.controller_rate_hz
-        self.model = pinocchio_model(cfg.urdf_path)
+        self.robot = cfg.robot_file  # the run's robot file: its joints, home posture and task frames
+        self.n = self.robot.n_joints
+        self.model = pinocchio_model(cfg.urdf_path, robot=self.robot)
         self.data = self.model.createData()
         # A parameter of this controller's own: [run.controller_params] or --controller-param k=v.
         self.kp = cfg.param("joint_kp_per_task_kp", JOINT_KP_PER_TASK_KP) * cfg.kp
         self.kd = KD_PER_KP_S * self.kp
-        reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane, model=self.model)
+        references = CircleReference.for_task_frames(self.robot, cfg.radius_m, cfg.frequency_hz, cfg.plane,
+                                                     model=self.model)  # fmt: skip
         self.period_s = 1.0 / cfg.frequency_hz
-        self.q_star = self._solve_ik(reference)  # (IK_SAMPLES, N_JOINTS), one period
+        self.q_star = self._solve_ik(references)  # (IK_SAMPLES, n), one period
 
-    def _solve_ik(self, reference: CircleReference) -> np.ndarray:
-        fid = self.model.getFrameId(RIGHT_FOOT_FRAME)
-        q = Q_HOME_RAD.copy()
-        out = np.empty((IK_SAMPLES, N_JOINTS))
-        for i in range(IK_SAMPLES):
-            target = reference.position_m(i * self.period_s / IK_SAMPLES)
-            for _ in range(20):  # Newton steps, warm-started from the previous sample
-                pin.framesForwardKinematics(self.model, self.data, q)
-                error = target - self.data.oMf[fid].translation
-                if np.linalg.norm(error) < IK_TOLERANCE_M:
-                    break
-                J = pin.computeFrameJacobian(self.model, self.data, q, fid, pin.LOCAL_WORLD_ALIGNED)[:3, RIGHT_LEG]
-                q[RIGHT_LEG] += np.linalg.solve(J, error)
-            else:
-                raise ValueError(f"joint_pd: no joint angles put the foot on the circle at sample {i} "
-                                 f"(left {np.linalg.norm(error):.2e} m away): is the circle within reach?")
+    def _leg(self, frame_id: int) -> list[int]:
+        """The joint-vector indices of the joints that move a frame (a leg, on a fixed base)."""
+        joint = self.model.frames[frame_id].parentJoint
+        return [self.model.joints[j].idx_v for j in self.model.supports[joint] if j > 0]
+
+    def _solve_ik(self, references) -> np.ndarray:
+        legs = []
+        for frame, reference in zip(self.robot.task_frames, references):
+            fid = self.model.getFrameId(frame)
+            legs.append((frame, fid, self._leg(fid), reference))
+        q = np.array(self.robot.home_rad)
+        out = np.empty((IK_SAMPLES, self.n))
+        for i in range(IK_SAMPLES):  # each sample warm-started from the previous one
+            for frame, fid, leg, reference in legs:
+                target = reference.position_m(i * self.period_s / IK_SAMPLES)
+                for _ in range(20):  # Newton steps on this leg's joints
+                    pin.framesForwardKinematics(self.model, self.data, q)
+                    error = target - self.data.oMf[fid].translation
+                    if np.linalg.norm(error) < IK_TOLERANCE_M:
+                        break
+                    J = pin.computeFrameJacobian(self.model, self.data, q, fid, pin.LOCAL_WORLD_ALIGNED)[:3, leg]
+                    q[leg] += np.linalg.solve(J, error)
+                else:
+                    raise ValueError(f"joint_pd: no joint angles put {frame} on its circle at sample {i} "
+                                     f"(left {np.linalg.norm(error):.2e} m away): is the circle within reach?")
             out[i] = q
         return out
 
@@ -74,15 +87,16 @@ class JointPD:
         return q, qd
 
     def torque(self, t_s: float, x: np.ndarray) -> np.ndarray:
-        q, v = x[:N_JOINTS], x[N_JOINTS:]
+        q, v = x[: self.n], x[self.n :]
         q_ref, qd_ref = self._reference(t_s)
         g = pin.computeGeneralizedGravity(self.model, self.data, q)
         return g + self.kp * (q_ref - q) + self.kd * (qd_ref - v)
 
     def evaluate(self, t_s: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = self.n
         tau = self.torque(t_s, x)
-        A = np.zeros((N_JOINTS, 2 * N_JOINTS))
-        A[:, :N_JOINTS] = pin.computeGeneralizedGravityDerivatives(self.model, self.data, x[:N_JOINTS])
-        A[:, :N_JOINTS] -= self.kp * np.eye(N_JOINTS)
-        A[:, N_JOINTS:] = -self.kd * np.eye(N_JOINTS)
+        A = np.zeros((n, 2 * n))
+        A[:, :n] = pin.computeGeneralizedGravityDerivatives(self.model, self.data, x[:n])
+        A[:, :n] -= self.kp * np.eye(n)
+        A[:, n:] = -self.kd * np.eye(n)
         return tau, A

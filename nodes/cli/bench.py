@@ -42,8 +42,8 @@ def _percentiles_us(samples_s: list[float]) -> dict[str, float]:
     return {"p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99))}
 
 
-def bench_fused(duration_s: float, kp: float) -> dict:
-    cfg = RunConfig(kp=kp, mode="interp", duration_s=duration_s)
+def bench_fused(duration_s: float, kp: float, robot: str = "bolt") -> dict:
+    cfg = RunConfig(robot=robot, kp=kp, mode="interp", duration_s=duration_s)
     InProcessExecutor(cfg.replace(duration_s=0.01, settle_s=0.0)).run()  # compile outside the timing
     executor = InProcessExecutor(cfg)
     start = time.perf_counter()
@@ -91,10 +91,12 @@ def bench_tick_parts(n_ticks: int) -> dict:
     }
 
 
-def bench_linearize(n: int, seed: int = 0) -> dict:
-    ctrl = make_controller(RunConfig())
+def bench_linearize(n: int, seed: int = 0, robot: str = "bolt") -> dict:
+    cfg = RunConfig(robot=robot)
+    ctrl = make_controller(cfg)
     rng = np.random.default_rng(seed)
-    states = [np.concatenate([Q_HOME_RAD + rng.uniform(-0.2, 0.2, N_JOINTS), rng.uniform(-1, 1, N_JOINTS)])
+    home, n_joints = np.array(cfg.robot_file.home_rad), cfg.n_joints
+    states = [np.concatenate([home + rng.uniform(-0.2, 0.2, n_joints), rng.uniform(-1, 1, n_joints)])
               for _ in range(n)]  # fmt: skip
     analytic, fd = [], []
     for i, x in enumerate(states):
@@ -206,6 +208,28 @@ def bench_fleet(duration_s: float) -> dict:
     return out
 
 
+SOLO12_FLEET = pathlib.Path(__file__).resolve().parents[2] / "deploy" / "solo12-id.toml"
+
+
+def bench_solo12(args) -> dict:
+    """Solo-12 beside Bolt (issue 14): 12 joints on 6 boards, the ID controller's 12 x 24 A."""
+    out = bench_fused(args.duration, kp=500.0, robot="solo12")
+    lin = bench_linearize(args.samples, robot="solo12")
+    out.update(lin)
+    if not args.skip_fleet:
+        import tempfile
+
+        from vhfi.nodes.fleet.launcher import fleet_up
+
+        with tempfile.TemporaryDirectory() as tmp:
+            lock = fleet_up(str(SOLO12_FLEET), clock="lockstep", duration_s=args.fleet_duration, run_dir=tmp,
+                            quiet=True)  # fmt: skip
+        out["fleet_rtf_lockstep"] = lock["rtf"]
+        out["fleet_startup_s"] = lock["startup_s"]
+        out["fleet_lockstep_completed"] = lock["completed"]
+    return out
+
+
 def machine() -> dict:
     return {"host": platform.node(), "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
             "python": platform.python_version(), "mujoco": mujoco.__version__, "numba": numba.__version__}  # fmt: skip
@@ -222,6 +246,7 @@ def cmd_bench(args) -> int:
     result = {**fused, "tick_us": parts, **lin, "machine": machine()}
     if (SHIPPED_POLICY / "policy.json").is_file():
         result.update(bench_rl(args.samples))
+    result["solo12"] = solo = bench_solo12(args)
     if not args.skip_fleet:
         from vhfi.nodes.monitor.cost import monitor_cost_us
         from vhfi.nodes.transport.ping import round_trip_us
@@ -249,6 +274,13 @@ def cmd_bench(args) -> int:
         table.add_row("rl_jacobian_us_p50 (closed form, τ and A)", f"{result['rl_jacobian_us_p50']:.1f}")
         table.add_row("rl_jacrev_us_p50 (torch.func, same policy)", f"{result['rl_jacrev_us_p50']:.1f}")
         table.add_row("mlp_256_128_jacrev_us_p50", f"{result['mlp_256_128_jacrev_us_p50']:.1f}")
+    table.add_row("solo12: fused_rtf (6 boards + ID controller)", f"{solo['fused_rtf']:.2f}")
+    table.add_row("solo12: fused tick [µs]", f"{solo['fused_tick_us']:.2f}")
+    table.add_row("solo12: id_linearize_us_p50 (12 x 24 A)", f"{solo['id_linearize_us_p50']:.1f}")
+    table.add_row("solo12: fd_linearize_us_p50 (fd / analytic)",
+                  f"{solo['fd_linearize_us_p50']:.1f} ({solo['fd_over_analytic']:.1f}x)")
+    if "fleet_rtf_lockstep" in solo:
+        table.add_row("solo12: fleet_rtf_lockstep (6 board processes)", f"{solo['fleet_rtf_lockstep']:.3f}")
     if "fleet_rtf_lockstep" in result:
         if result.get("fleet_startup_s") is not None:
             table.add_row("fleet_startup_s (spawn to go, warm cache)", f"{result['fleet_startup_s']:.2f}")

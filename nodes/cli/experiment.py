@@ -159,9 +159,9 @@ def run_figures(results, kp: float, base, out: pathlib.Path) -> list[pathlib.Pat
     if not chosen:
         return []
     r = chosen[0]
-    reference = CircleReference.through_home_foot(base.radius_m, base.frequency_hz, base.plane)
-    title = f"in-process, Kp {r.record['kp']:g}, {r.record['mode']}"
-    log = RunLog.from_trajectory(r.trajectory, reference, title)
+    references = CircleReference.for_task_frames(base.robot_file, base.radius_m, base.frequency_hz, base.plane)
+    title = f"{base.robot_file.name} in-process, Kp {r.record['kp']:g}, {r.record['mode']}"
+    log = RunLog.from_trajectory(r.trajectory, references, title, base.robot_file)
     return write_run_figures(log, out / f"run_kp{r.record['kp']:g}_{r.record['mode']}")
 
 

@@ -10,7 +10,7 @@ import numpy as np
 from mcap.exceptions import McapError
 
 from vhfi.boards.config import TICK_S
-from vhfi.dynamics.robot import N_JOINTS
+from vhfi.dynamics.robot import BOLT, robot_of
 from vhfi.nodes.cli.run_plots import MODE_CODES, RunLog, write_run_figures
 from vhfi.schema.errors import VhfiError
 
@@ -62,14 +62,15 @@ def _maybe_json(value: str):
         return value
 
 
-def run_log_from_states(states: dict[int, dict[int, dict]], reference, title: str) -> RunLog:
+def run_log_from_states(states: dict[int, dict[int, dict]], references, title: str, robot=BOLT) -> RunLog:
     n_boards = max((len(s) for s in states.values()), default=0)
     ticks = sorted(t for t, s in states.items() if len(s) == n_boards)
     if not ticks:
         raise PlotError("the recording holds no complete robot state (BoardState from every board at one tick); "
                         "expected at least one")  # fmt: skip
     T = len(ticks)
-    q, v, tau = np.zeros((T, N_JOINTS)), np.zeros((T, N_JOINTS)), np.zeros((T, N_JOINTS))
+    n = robot.n_joints
+    q, v, tau = np.zeros((T, n)), np.zeros((T, n)), np.zeros((T, n))
     modes = np.zeros((T, n_boards), dtype=np.int8)
     for i, t in enumerate(ticks):
         for b, msg in states[t].items():
@@ -77,7 +78,7 @@ def run_log_from_states(states: dict[int, dict[int, dict]], reference, title: st
             q[i, j], v[i, j], tau[i, j] = msg["q_rad"], msg["v_rad_s"], msg["tau_nm"]
             modes[i, b] = MODE_CODES.get(msg["mode"], 0)
     t_s = np.asarray(ticks, dtype=float) * TICK_S
-    return RunLog(t_s, q, v, tau, modes, reference, title, "board estimates")
+    return RunLog(t_s, q, v, tau, modes, references, title, "board estimates", robot)
 
 
 def cmd_plot(args) -> int:
@@ -87,18 +88,19 @@ def cmd_plot(args) -> int:
 
     path = pathlib.Path(args.mcap_file)
     states, config, complete, messages = read_recording(path)
-    reference = None
+    references, robot = None, BOLT
     title = path.stem
     if config is not None:
         run = config.get("run", {}) if isinstance(config.get("run"), dict) else {}
+        robot = robot_of(str(run.get("robot", "bolt")))
         kw = {k: run[k] for k in ("radius_m", "frequency_hz", "plane") if k in run}
-        reference = CircleReference.through_home_foot(**kw)
+        references = CircleReference.for_task_frames(robot, **kw)
         title = f"{config.get('fleet', path.stem)}, {config.get('clock', '')}, Kp {run.get('kp', '?')}, {run.get('mode', '?')}"
-    paths = write_run_figures(run_log_from_states(states, reference, title), pathlib.Path(args.out))
+    paths = write_run_figures(run_log_from_states(states, references, title, robot), pathlib.Path(args.out))
     console = Console(stderr=True)
     if not complete:
         console.print(f"[yellow]the recording was cut short (no summary): read its {messages} messages up to the cut")
-    if reference is None:
+    if references is None:
         console.print("[yellow]no fleet configuration in the recording: foot figures skipped")
     for p in paths:
         console.print(str(p))

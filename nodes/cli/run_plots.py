@@ -18,7 +18,8 @@ from matplotlib.patches import Patch  # noqa: E402
 from vhfi.boards.state import MODE_NAMES  # noqa: E402
 from vhfi.dynamics.metrics import foot_track  # noqa: E402
 from vhfi.dynamics.reference import CircleReference  # noqa: E402
-from vhfi.dynamics.robot import JOINT_NAMES  # noqa: E402
+from vhfi.dynamics.robot import BOLT  # noqa: E402
+from vhfi.dynamics.robot_file import RobotFile  # noqa: E402
 
 MODE_CODES = {name: code for code, name in enumerate(MODE_NAMES)}  # the firmware's codes (boards.state)
 
@@ -32,14 +33,16 @@ class RunLog:
     v_rad_s: np.ndarray  # (T, 6)
     tau_nm: np.ndarray  # (T, 6)
     board_mode: np.ndarray  # (T, n_boards) MODE_CODES
-    reference: CircleReference | None
+    references: tuple[CircleReference, ...] | None  # one per task frame of robot
     title: str
     source: str  # what q and v are: "true state (plant)" or "board estimates"
+    robot: RobotFile = BOLT
 
     @classmethod
-    def from_trajectory(cls, traj, reference: CircleReference | None, title: str) -> RunLog:
-        return cls(traj.t_s, traj.q_rad, traj.v_rad_s, traj.tau_nm, np.asarray(traj.board_mode), reference, title,
-                   "true state (plant)")  # fmt: skip
+    def from_trajectory(cls, traj, references: tuple[CircleReference, ...] | None, title: str,
+                        robot: RobotFile = BOLT) -> RunLog:  # fmt: skip
+        return cls(traj.t_s, traj.q_rad, traj.v_rad_s, traj.tau_nm, np.asarray(traj.board_mode), references, title,
+                   "true state (plant)", robot)  # fmt: skip
 
 
 def write_run_figures(log: RunLog, out_dir: pathlib.Path) -> list[pathlib.Path]:
@@ -47,8 +50,8 @@ def write_run_figures(log: RunLog, out_dir: pathlib.Path) -> list[pathlib.Path]:
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    if log.reference is not None and len(log.t_s):
-        track = foot_track(log.t_s, log.q_rad, log.v_rad_s, log.reference)
+    if log.references is not None and len(log.t_s):
+        track = foot_track(log.t_s, log.q_rad, log.v_rad_s, log.references, log.robot)
         paths.append(_foot_trajectory(log, track, out_dir / "foot_trajectory.png"))
         paths.append(_tracking_error(log, track, out_dir / "tracking_error.png"))
     paths.append(_per_joint(log, log.v_rad_s, "joint velocity [rad/s]", "Joint velocities", out_dir / "joint_velocities.png"))
@@ -65,15 +68,16 @@ def _save(fig, path: pathlib.Path) -> pathlib.Path:
 
 
 def _foot_trajectory(log: RunLog, track, path: pathlib.Path) -> pathlib.Path:
-    ref = log.reference
+    """Each task frame's path about its own circle's centre, over the reference circle."""
+    ref = log.references[0]
     e1, e2 = ref.axis_e1, ref.axis_e2
-    center = np.asarray(ref.center_m)
     fig, ax = plt.subplots(figsize=(5.5, 5.2))
-    ref_pts = track.p_ref_m - center
-    pts = track.p_m - center
+    ref_pts = track.p_ref_m[:, 0] - np.asarray(ref.center_m)
     ax.plot(1e3 * ref_pts @ e1, 1e3 * ref_pts @ e2, color="0.6", linestyle="--", linewidth=1.5, label="reference")
-    ax.plot(1e3 * pts @ e1, 1e3 * pts @ e2, color="tab:blue", linewidth=0.8, label="right foot")
-    ax.plot(1e3 * pts[:1] @ e1, 1e3 * pts[:1] @ e2, "o", color="tab:blue", markersize=4)
+    for k, (frame, reference) in enumerate(zip(log.robot.task_frames, log.references)):
+        pts = track.p_m[:, k] - np.asarray(reference.center_m)
+        line, = ax.plot(1e3 * pts @ e1, 1e3 * pts @ e2, linewidth=0.8, label=frame)
+        ax.plot(1e3 * pts[:1] @ e1, 1e3 * pts[:1] @ e2, "o", color=line.get_color(), markersize=4)
     ax.set_aspect("equal")
     ax.set_xlabel(f"along e1 [mm] ({ref.plane} plane, base frame, from the circle's centre)")
     ax.set_ylabel("along e2 [mm]")
@@ -87,7 +91,8 @@ def _tracking_error(log: RunLog, track, path: pathlib.Path) -> pathlib.Path:
     fig, (ax_p, ax_v) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     ax_p.plot(log.t_s, 1e3 * track.pos_err_m, color="tab:blue", linewidth=0.8)
     ax_p.set_ylabel("position error [mm]")
-    ax_p.set_title(f"Right-foot tracking error — {log.title}")
+    frames = ", ".join(log.robot.task_frames)
+    ax_p.set_title(f"Tracking error ({frames}{', mean' if len(log.robot.task_frames) > 1 else ''}) — {log.title}")
     ax_v.plot(log.t_s, track.vel_err_m_s, color="tab:orange", linewidth=0.8)
     ax_v.set_ylabel("velocity error [m/s]")
     ax_v.set_xlabel(f"time [s] ({log.source})")
@@ -97,10 +102,13 @@ def _tracking_error(log: RunLog, track, path: pathlib.Path) -> pathlib.Path:
 
 
 def _per_joint(log: RunLog, values: np.ndarray, ylabel: str, title: str, path: pathlib.Path) -> pathlib.Path:
-    fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
-    for leg, ax in zip(("FL", "FR"), axes):
-        for j, name in enumerate(JOINT_NAMES):
-            if name.startswith(leg):
+    """A panel per leg (the joints' name prefix before '_': FL, FR, ...)."""
+    legs = list(dict.fromkeys(name.split("_")[0] for name in log.robot.joints))
+    fig, axes = plt.subplots(len(legs), 1, figsize=(9, 2.75 * len(legs)), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for leg, ax in zip(legs, axes):
+        for j, name in enumerate(log.robot.joints):
+            if name.split("_")[0] == leg:
                 ax.plot(log.t_s, values[:, j], linewidth=0.7, label=name)
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)

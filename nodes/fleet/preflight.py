@@ -34,9 +34,14 @@ def preflight(spec: FleetSpec, host: str | None, certs: str | None, quiet: bool)
                    "`vhfi deploy certs` runs"], quiet)  # fmt: skip
     try:
         requested_latency_us()  # every node reads it; a bad value fails here, before anything starts
-        run_config_from_table(thaw(spec.run), spec.duration_s)  # and so does a bad [run] table
+        cfg = run_config_from_table(thaw(spec.run), spec.duration_s)  # and so does a bad [run] table
     except (ValueError, VhfiError) as exc:
         raise FleetRunError(str(exc), where=where) from None
+    boards = sorted(n.args["board_id"] for n in spec.nodes if n.kind == "board")
+    if len(boards) != cfg.board_map.n_boards:
+        raise FleetRunError(f"the fleet has {len(boards)} board nodes, but robot {cfg.robot_file.name}'s board map has "
+                            f"{cfg.board_map.n_boards} boards ({cfg.board_map.boards}); give one board node per "
+                            "uOmodri, board_id 0 up", where=where)  # fmt: skip
 
 
 def protection_warnings(spec: FleetSpec, host: str) -> list[str]:

@@ -218,10 +218,32 @@ def parse_fleet(data: Mapping[str, Any], source: str = "<fleet>") -> FleetSpec:
     nodes = tuple(_parse_node(raw, i, source) for i, raw in enumerate(raw_nodes))
     _check_fleet_shape(nodes, source)
     base = Path(source).resolve().parent if source not in ("<fleet>", "<string>") else Path.cwd()
+    fields["robot"], run = _robot(fields["robot"], run, base, f"{source}: [fleet]")
     hosts = _parse_hosts(data.get("hosts", {}), nodes, source, base)
     if "certs" in fields:
         fields["certs"] = (base / fields["certs"]).resolve()
     return FleetSpec(nodes=nodes, run=freeze(run), source=source, hosts=MappingProxyType(hosts), **fields)
+
+
+def _robot(given: str, run: dict, base: Path, where: str) -> tuple[str, dict]:
+    """[fleet] robot (a built-in robot's name, or a robot file's path relative to the fleet file), checked
+    now (a user's file against its URDF too): the fleet's key namespace is the file's name, and [run] robot is the file for
+    every node (absolute, since nodes may run from another folder)."""
+    from vhfi.dynamics.errors import ConfigError
+    from vhfi.dynamics.robot import checked_robot, robot_of
+    from vhfi.dynamics.robot_file import BUILT_IN_DIR
+
+    if "robot" in run:
+        raise FleetSpecError(where, "the robot is set once, by [fleet] robot; remove robot from [run]")
+    is_built_in = (BUILT_IN_DIR / f"{given}.toml").is_file() and not given.endswith(".toml")
+    spec = given if is_built_in else str((base / given).resolve())
+    try:
+        # A built-in file is checked against the installed URDFs by the test suite; a user's file here.
+        robot = robot_of(spec) if is_built_in else checked_robot(spec)
+        name = check_name(robot.name, "robot")
+    except (ConfigError, KeyExprError) as exc:
+        raise FleetSpecError(where, f"field 'robot': {exc}") from exc
+    return name, {**run, "robot": spec}
 
 
 def _endpoint(value: Any, where: str, name: str) -> str:
@@ -276,11 +298,7 @@ def _parse_fleet_table(t: dict[str, Any], where: str) -> dict[str, Any]:
     check_required(t, FLEET_REQUIRED, where)
     out: dict[str, Any] = {}
     out["name"] = pattern(t, "name", _FLEET_NAME, "[a-z0-9-]+", where)
-    robot = string(t, "robot", where)
-    try:
-        out["robot"] = check_name(robot, "robot")
-    except KeyExprError as exc:
-        raise FleetSpecError(where, f"field 'robot': {exc}") from exc
+    out["robot"] = string(t, "robot", where)  # a robot's name or a robot file's path: parse_fleet resolves it
     if "clock" in t:
         out["clock"] = choice(t, "clock", CLOCKS, where)
     for name in ("duration_s", "health_timeout_s", "stop_grace_s"):

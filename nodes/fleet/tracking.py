@@ -1,4 +1,4 @@
-"""The right foot's tracking error of a fleet run, from the plant's 1 kHz log: the same figures as
+"""The task frames' tracking error of a fleet run, from the plant's 1 kHz log: the same figures as
 `vhfi experiment id`, so a fleet on one host, on three, and the in-process executor compare directly."""
 
 from __future__ import annotations
@@ -8,8 +8,7 @@ import pathlib
 import numpy as np
 
 from vhfi.boards.config import PUBLISH_HZ
-from vhfi.dynamics.metrics import foot_track, percentiles, vibration_rms
-from vhfi.dynamics.reference import CircleReference
+from vhfi.dynamics.metrics import percentiles, run_track, vibration_rms
 from vhfi.dynamics.robot import pinocchio_model
 
 from vhfi.nodes.context import run_config_from_table
@@ -40,8 +39,7 @@ def tracking_summary(run_dir: pathlib.Path, run_table: dict, duration_s: float,
         return None
     cfg = run_config_from_table(thaw(run_table), duration_s)
     t_s = np.arange(1, len(q_rad) + 1) / LOG_HZ
-    track = foot_track(t_s, q_rad, v_rad_s, CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz,
-                                                                               cfg.plane))  # fmt: skip
+    track = run_track(cfg, t_s, q_rad, v_rad_s)
     window = t_s >= cfg.settle_window_s
     if until_s is not None:
         window &= t_s < until_s

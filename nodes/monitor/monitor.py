@@ -15,6 +15,7 @@ import time
 
 import zenoh
 
+from vhfi.dynamics.robot import BOLT
 from vhfi.schema import fleet_config_key
 from vhfi.schema.errors import VhfiError
 
@@ -23,7 +24,7 @@ from vhfi.nodes.monitor.dashboard import render
 from vhfi.nodes.monitor.jsonwire import WireRejected, wire_to_json_dict
 from vhfi.nodes.monitor.readonly import ReadOnlySession
 from vhfi.nodes.monitor.recorder import McapRecorder
-from vhfi.nodes.monitor.view import FleetView, FootTracker, Tally
+from vhfi.nodes.monitor.view import FleetView, FootTracker, Tally, run_robot
 
 log = logging.getLogger("vhfi.monitor")
 
@@ -75,7 +76,13 @@ class Monitor:
                 tracker = FootTracker(self.config.get("run", {}))
             except Exception as exc:  # noqa: BLE001 - the view works without a foot error
                 log.warning("no foot tracking error: %s", exc)
-        self.view = FleetView(foot_tracker=tracker) if dashboard else Tally()
+        robot_file = BOLT
+        if self.config is not None and isinstance(self.config.get("run"), dict):
+            try:
+                robot_file = run_robot(self.config["run"])
+            except Exception as exc:  # noqa: BLE001 - a robot file this host cannot read: Bolt's layout, said
+                log.warning("the fleet's robot is unreadable here (%s); sizing the view as Bolt", exc)
+        self.view = FleetView(foot_tracker=tracker, robot=robot_file) if dashboard else Tally()
         self.recorder = McapRecorder(record, metadata=self.config) if record else None
         self.busy_first: tuple[float, float] | None = None  # (process CPU s, wall s) at the first arrival
         self.busy_last: tuple[float, float] | None = None

@@ -14,7 +14,8 @@ import functools
 import numpy as np
 
 from vhfi.boards.config import TICK_S
-from vhfi.dynamics.robot import N_JOINTS, RIGHT_FOOT_FRAME
+from vhfi.dynamics.robot import BOLT, robot_of
+from vhfi.dynamics.robot_file import RobotFile
 from vhfi.schema.errors import KeyExprError
 from vhfi.schema.keys import COMMAND_TOPICS, parse_key
 
@@ -56,7 +57,9 @@ class NodeStats:
 
 
 class FleetView:
-    def __init__(self, foot_tracker=None):
+    def __init__(self, foot_tracker=None, robot: RobotFile = BOLT):
+        """robot: the fleet's (its joints size the state and name the dashboard's rows)."""
+        self.robot = robot
         self.nodes: dict[str, NodeStats] = {}
         self.boards: dict[int, dict] = {}
         self.board_health: dict[int, dict] = {}  # board id -> its newest Health counters
@@ -65,7 +68,8 @@ class FleetView:
         self.compute_us: collections.deque = collections.deque(maxlen=LATENCY_WINDOW)
         self.linearization_wall_ns: dict[int, int] = {}
         self.linearizer_latency_us: collections.deque = collections.deque(maxlen=LATENCY_WINDOW)
-        self.torque_history: dict[int, collections.deque] = {j: collections.deque(maxlen=SPARK_SAMPLES) for j in range(N_JOINTS)}
+        self.torque_history: dict[int, collections.deque] = {j: collections.deque(maxlen=SPARK_SAMPLES)
+                                                             for j in range(robot.n_joints)}  # fmt: skip
         self.foot_tracker = foot_tracker
         self.foot_error_mm: float | None = None
         self.undecodable = 0
@@ -119,12 +123,12 @@ class FleetView:
                           "law_seq": msg["law_seq"], "tau_nm": msg["tau_nm"], "joints": joints}  # fmt: skip
         states = self.states_by_tick.setdefault(tick, {})
         states[b] = msg
-        n_boards = N_JOINTS // len(joints)
-        if len(states) == n_boards:
-            x = np.zeros(2 * N_JOINTS)
+        n = self.robot.n_joints
+        if len(states) == self.robot.n_boards:
+            x = np.zeros(2 * n)
             for s in states.values():
                 x[s["joint_index"]] = s["q_rad"]
-                x[[N_JOINTS + j for j in s["joint_index"]]] = s["v_rad_s"]
+                x[[n + j for j in s["joint_index"]]] = s["v_rad_s"]
             self.newest_full = (tick, x)
             for old in [t for t in self.states_by_tick if t <= tick]:
                 del self.states_by_tick[old]
@@ -138,11 +142,11 @@ class FleetView:
                 self.torque_history[j].append(float(tau))
         if self.newest_full is not None and self.foot_tracker is not None:
             tick, x = self.newest_full
-            self.foot_error_mm = 1e3 * self.foot_tracker(tick * TICK_S, x[:N_JOINTS])
+            self.foot_error_mm = 1e3 * self.foot_tracker(tick * TICK_S, x[: self.robot.n_joints])
 
 
 class FootTracker:
-    """Right-foot position error against the fleet's circle reference, from a joint state."""
+    """The task frames' mean position error against the fleet's circles (Bolt: the right foot's), from q."""
 
     def __init__(self, run_table: dict):
         import pinocchio as pin
@@ -151,16 +155,26 @@ class FootTracker:
         from vhfi.dynamics.robot import pinocchio_model
 
         self._pin = pin
-        self.model = pinocchio_model()
+        self.robot = run_robot(run_table)
+        self.model = pinocchio_model(robot=self.robot)
         self.data = self.model.createData()
-        self.fid = self.model.getFrameId(RIGHT_FOOT_FRAME)
+        self.fids = [self.model.getFrameId(f) for f in self.robot.task_frames]
         kw = {k: run_table[k] for k in ("radius_m", "frequency_hz", "plane") if k in run_table}
-        self.reference = CircleReference.through_home_foot(model=self.model, **kw)
+        self.references = CircleReference.for_task_frames(self.robot, model=self.model, **kw)
 
     def __call__(self, t_s: float, q_rad: np.ndarray) -> float:
         self._pin.forwardKinematics(self.model, self.data, q_rad)
-        self._pin.updateFramePlacement(self.model, self.data, self.fid)
-        return float(np.linalg.norm(self.data.oMf[self.fid].translation - self.reference.position_m(t_s)))
+        errors = []
+        for fid, reference in zip(self.fids, self.references):
+            self._pin.updateFramePlacement(self.model, self.data, fid)
+            errors.append(np.linalg.norm(self.data.oMf[fid].translation - reference.position_m(t_s)))
+        return float(np.mean(errors))
+
+
+def run_robot(run_table: dict | None) -> RobotFile:
+    """The robot a fleet's run table names (run.json's "run"; Bolt when it names none)."""
+    name = (run_table or {}).get("robot", "bolt")
+    return robot_of(name) if isinstance(name, str) else BOLT
 
 
 class Tally:

@@ -15,7 +15,6 @@ import tempfile
 import numpy as np
 
 from vhfi.boards.jit_cache import FLUSHED
-from vhfi.dynamics.robot import N_JOINTS
 from vhfi.dynamics.run_config import RunConfig
 
 from vhfi.nodes.context import NodeContext
@@ -56,8 +55,8 @@ def _warm_board(board_node, cfg: RunConfig) -> None:
     ctx = _private_context("board", cfg, {"board_id": 0})
     fw = cfg.firmware_config()
     B = fw.n_boards
-    regions = [ShmRegion(plant_path(ctx.run_id), plant_fields(N_JOINTS, B), owner=True),
-               ShmRegion(link_path(ctx.run_id, fw.predecessor(0)), link_fields(N_JOINTS, B, fw.hop_ticks), owner=True)]
+    regions = [ShmRegion(plant_path(ctx.run_id), plant_fields(fw.n_joints, B), owner=True),
+               ShmRegion(link_path(ctx.run_id, fw.predecessor(0)), link_fields(fw.n_joints, B, fw.hop_ticks), owner=True)]
     node = None
     try:
         node = board_node.BoardNode(ctx)
@@ -83,9 +82,9 @@ def _warm_plant(cfg: RunConfig) -> None:
 
     ctx = _private_context("plant", cfg, {})
     B = cfg.firmware_config().n_boards
-    region = ShmRegion(plant_path(ctx.run_id), plant_fields(N_JOINTS, B), owner=True)
+    region = ShmRegion(plant_path(ctx.run_id), plant_fields(cfg.n_joints, B), owner=True)
     try:
-        plant = Plant(cfg.profile, cfg.urdf_path)
+        plant = Plant(cfg.profile, cfg.urdf_path, robot=cfg.robot_file)
         plant_loop()(0, 0, PlantHandles.of(plant), PlantShm.of(region), np.ones(B, dtype=np.int64))  # no tick
     finally:
         region.close()
