@@ -20,6 +20,13 @@ def ring_delay_ticks(hop_ticks: int, n_boards: int) -> int:
     return hop_ticks * (n_boards - 1)
 
 
+def default_peer_stale_ticks(hop_ticks: int, n_boards: int, silence_ticks: int) -> int:
+    """The stale-peer threshold when none is set: silence_ticks (PEER_STALE_TICKS), or twice the ring's own
+    delay where a long ring (many boards, slow hops) would reach that: it grows with the ring, and a healthy
+    ring never trips it."""
+    return max(silence_ticks, 2 * ring_delay_ticks(hop_ticks, n_boards))
+
+
 def ring_stale_ticks(known_tick: np.ndarray, board_id: int, last_tick: int) -> int:
     """Age in ticks of the oldest peer state board ``board_id`` holds at ``last_tick``.
 

@@ -17,7 +17,6 @@ from vhfi.boards.config import (
     JOINT_VELOCITY_LIMIT_RAD_S,
     KT_NM_PER_A,
     LAW_TIMEOUT_S,
-    PEER_STALE_S,
     SAFE_DAMPING,
     SAFE_MODES,
 )
@@ -97,15 +96,18 @@ class SafetyParams:
     the firmware's (boards/config.py). RunConfig.firmware_config() turns them into ticks."""
 
     law_timeout_s: float = LAW_TIMEOUT_S
-    peer_stale_s: float = PEER_STALE_S
+    # None: PEER_STALE_S, or twice the ring's own delay on a ring long enough to reach it (boards/ring.py).
+    peer_stale_s: float | None = None
     # None: the robot file's [safety] value (Bolt's SAFE_DAMPING_NMS_PER_RAD, Solo-12's 0.2), set by RunConfig.
     safe_damping_nms_per_rad: float | None = None
     safe_mode: str = SAFE_DAMPING  # one of boards.config.SAFE_MODES
     joint_velocity_limit_rad_s: float = JOINT_VELOCITY_LIMIT_RAD_S
 
     def __post_init__(self) -> None:
-        for name in ("law_timeout_s", "peer_stale_s", "joint_velocity_limit_rad_s"):
+        for name in ("law_timeout_s", "joint_velocity_limit_rad_s"):
             _require_positive(self, name)
+        if self.peer_stale_s is not None:
+            _require_positive(self, "peer_stale_s")
         if self.safe_damping_nms_per_rad is not None:
             _require_non_negative(self, "safe_damping_nms_per_rad")
         if self.safe_mode not in SAFE_MODES:

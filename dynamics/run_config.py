@@ -10,7 +10,8 @@ from vhfi.boards.config import FirmwareConfig
 from vhfi.dynamics.controllers.plugin import is_user_controller, load_controller_class
 from vhfi.dynamics.errors import ConfigError
 from vhfi.dynamics.linearizer import MODES
-from vhfi.boards.config import RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ
+from vhfi.boards.config import PEER_STALE_TICKS, RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ
+from vhfi.boards.ring import default_peer_stale_ticks
 from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS, SafetyParams
 from vhfi.dynamics.plant_profile import PlantProfile
 from vhfi.dynamics.robot import BOLT, BoardMap, robot_of
@@ -201,7 +202,8 @@ class RunConfig:
             velocity_cutoff_hz=self.velocity_cutoff_hz,
             torque_limit_nm=self.profile.actuator.torque_limit_nm,
             law_timeout_ticks=max(1, int(round(s.law_timeout_s * TICK_HZ))),
-            peer_stale_ticks=max(1, int(round(s.peer_stale_s * TICK_HZ))),
+            peer_stale_ticks=(default_peer_stale_ticks(self.hop_ticks, self.board_map.n_boards, PEER_STALE_TICKS)
+                              if s.peer_stale_s is None else max(1, int(round(s.peer_stale_s * TICK_HZ)))),
             safe_mode=s.safe_mode,
             safe_damping_nms_per_rad=s.safe_damping_nms_per_rad,
             joint_velocity_limit_rad_s=s.joint_velocity_limit_rad_s,

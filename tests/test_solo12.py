@@ -147,3 +147,14 @@ def test_the_monitor_view_assembles_a_six_board_state():
                            "v_rad_s": [10.0 + j for j in joints]})  # fmt: skip
     tick, x = view.newest_full
     assert tick == 40 and np.array_equal(x, np.concatenate([np.arange(12.0), 10.0 + np.arange(12.0)]))
+
+
+def test_the_stale_peer_threshold_grows_with_a_long_ring_unless_set():
+    # Bolt's and Solo-12's rings at one tick per hop: 40 ticks of silence (1 ms), far above their 2 and 5.
+    assert RunConfig(duration_s=0.1).firmware_config().peer_stale_ticks == 40
+    assert RunConfig(robot="solo12", duration_s=0.1).firmware_config().peer_stale_ticks == 40
+    # Six boards at 10 ticks per hop: the ring's own delay is 50 ticks, so the default doubles it.
+    assert RunConfig(robot="solo12", hop_ticks=10, duration_s=0.1).firmware_config().peer_stale_ticks == 100
+    # Set explicitly, it is checked against that delay as before.
+    with pytest.raises(ConfigError, match=r"peer_stale_ticks=40 must exceed .* = 50"):
+        RunConfig.from_table({"robot": "solo12", "hop_ticks": 10, "safety": {"peer_stale_s": 0.001}}, 0.1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import pathlib
@@ -13,8 +14,6 @@ from rich.table import Table
 from vhfi.nodes.cli import figures
 from vhfi.dynamics.errors import ConfigError
 from vhfi.dynamics.inprocess.experiment import run_many, sweep_configs
-from vhfi.dynamics.parameters import FrictionParams, TransmissionParams
-from vhfi.dynamics.plant_model import PlantProfile
 from vhfi.dynamics.run_config import RunConfig
 
 from vhfi.nodes.cli.run_flags import run_config_from_args
@@ -98,8 +97,8 @@ def cmd_experiment_id(args) -> int:
     if onset is not None and onset != args.fig3_kp:
         fig3_onset = figures.velocity_error_over_time(results, onset, out / f"fig3_velocity_error_kp{onset:g}.png")
     run_figs = run_figures(results, args.fig3_kp, base, out)
-    print_table(records, f"ID experiment, {base.profile.name} profile, {base.duration_s:g} s per run")
-    payload = {"experiment": "id", "profile": base.profile.name, "runs": records,
+    print_table(records, f"ID experiment, {base.robot_file.name}, {base.profile.name} profile, {base.duration_s:g} s per run")
+    payload = {"experiment": "id", "robot": base.robot_file.name, "profile": base.profile.name, "runs": records,
                "zoh_unstable_from_kp": onset,
                "figures": [str(p) for p in (fig2, fig3, fig3_onset, *run_figs) if p is not None]}  # fmt: skip
     if args.json:
@@ -119,7 +118,8 @@ def cmd_experiment_run(args) -> int:
     title = f"controller {base.controller}, {base.profile.name} profile, {base.duration_s:g} s per run"
     print_table(records, title, extra_cols=("jacobian_source",))
     if args.json:
-        _write_json(args.json, {"experiment": "run", "controller": base.controller, "profile": base.profile.name,
+        _write_json(args.json, {"experiment": "run", "robot": base.robot_file.name, "controller": base.controller,
+                                "profile": base.profile.name,
                                 "runs": records})  # fmt: skip
     return 0
 
@@ -192,11 +192,14 @@ def sensitivity_configs(base: RunConfig, kps, modes) -> list[tuple[str, float, R
     for name, values in SENSITIVITY.items():
         for value in values:
             if name == "belt_stiffness_nm_per_rad":
-                profile = PlantProfile(base.profile.name, transmission=TransmissionParams(belt_stiffness_nm_per_rad=value))
-                cfg = base.replace(profile=profile)
+                # One parameter changed, the robot's others kept (its actuator, its belt damping).
+                p = base.profile
+                cfg = base.replace(profile=dataclasses.replace(
+                    p, transmission=dataclasses.replace(p.transmission, belt_stiffness_nm_per_rad=value)))
             elif name == "coulomb_nm":
-                profile = PlantProfile(base.profile.name, friction=FrictionParams(coulomb_nm=value))
-                cfg = base.replace(profile=profile)
+                p = base.profile
+                cfg = base.replace(profile=dataclasses.replace(
+                    p, friction=dataclasses.replace(p.friction, coulomb_nm=value)))
             elif name == "velocity_cutoff_hz":
                 cfg = base.replace(velocity_cutoff_hz=value)
             else:

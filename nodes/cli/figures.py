@@ -39,7 +39,7 @@ def position_error_vs_kp(results, path: pathlib.Path) -> pathlib.Path:
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("Kp [1/s²]")
-    ax.set_ylabel("right-foot position error [mm] (p5–p50–p95)")
+    ax.set_ylabel(f"{_tracked(results)} position error [mm] (p5–p50–p95)")
     ax.set_title("Tracking error vs gain (hardware profile)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
@@ -66,7 +66,7 @@ def velocity_error_over_time(results, kp: float, path: pathlib.Path) -> pathlib.
         ve = rec["vel_err"]
         return f"{rec['mode']} (p5–p95 {ve['p5']:.3f}–{ve['p95']:.3f} m/s)"
 
-    return _per_mode_over_time(chosen, lambda r: r.vel_err_m_s, label, "right-foot velocity error [m/s]",
+    return _per_mode_over_time(chosen, lambda r: r.vel_err_m_s, label, f"{_tracked(results)} velocity error [m/s]",
                                f"Velocity error at Kp = {kp:g} 1/s²", path)  # fmt: skip
 
 
@@ -74,7 +74,7 @@ def foot_speed_over_time(results, path: pathlib.Path, title: str) -> pathlib.Pat
     """Paper Fig. 4: the right foot's velocity norm over time, one line per mode."""
     return _per_mode_over_time(results, lambda r: r.foot_speed_m_s,
                                lambda rec: f"{rec['mode']} (vibration {rec['vibration']:.2g} rad/s)",
-                               "right-foot velocity norm [m/s]", title, path)  # fmt: skip
+                               f"{_tracked(results)} velocity norm [m/s]", title, path)  # fmt: skip
 
 
 def _per_mode_over_time(results, series, label, ylabel: str, title: str, path: pathlib.Path) -> pathlib.Path:
@@ -94,6 +94,12 @@ def _per_mode_over_time(results, series, label, ylabel: str, title: str, path: p
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def _tracked(results) -> str:
+    """What the error is of: Bolt's right foot, or the mean over another robot's task frames."""
+    robot = results[0].record.get("robot", "bolt") if results else "bolt"
+    return "right-foot" if robot == "bolt" else f"{robot} task-frame mean"
 
 
 def _offsets(n: int):
