@@ -93,13 +93,19 @@ class RobotFile:
         """A parameter every joint shares; an error if the joints differ (per_joint overrides)."""
         values = {p.value for p in self.parameters[group][name]}
         if len(values) != 1:
-            raise RobotFileError(f"{self.path}: [{group}] {name} differs between joints; this part of vhfi "
-                                 "takes one value for the whole robot", field=f"{group}.{name}")  # fmt: skip
+            raise RobotFileError(f"{self.path}: [{group}] {name} differs between joints ([per_joint] overrides); "
+                                 "the plant and firmware take one value for the whole robot so far: give it once, "
+                                 "in [" + group + "]", field=f"{group}.{name}")  # fmt: skip
         return values.pop()
 
 
 def built_in_robots() -> list[str]:
     return sorted(p.stem for p in BUILT_IN_DIR.glob("*.toml"))
+
+
+def is_built_in_robot(name: str) -> bool:
+    """name is a built-in robot's (not a path to a file)."""
+    return not name.endswith(".toml") and "/" not in name and (BUILT_IN_DIR / f"{name}.toml").is_file()
 
 
 def robot_path(name_or_path: str | pathlib.Path) -> pathlib.Path:
@@ -312,6 +318,10 @@ class _Reader:
         if not _finite(height):
             raise self.fail("stand.height_m", f"expected a finite number, got {height!r}")
         rpy = self._numbers("stand.attitude_rpy_rad", self._require("attitude_rpy_rad", stand, "stand."), 3)
+        if any(rpy):
+            # Neither model reads the stand's attitude yet: a tilted stand would silently hang level.
+            raise self.fail("stand.attitude_rpy_rad", f"a tilted stand is not modelled yet; expected [0, 0, 0], "
+                                                      f"got {list(rpy)}")  # fmt: skip
         return Stand(fixed_base=fixed, height_m=float(height), attitude_rpy_rad=(rpy[0], rpy[1], rpy[2]))
 
     def _frames(self, key: str) -> tuple[str, ...]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Mapping
 
 from vhfi.boards.config import FirmwareConfig
@@ -15,7 +16,7 @@ from vhfi.boards.ring import default_peer_stale_ticks
 from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS, SafetyParams
 from vhfi.dynamics.plant_profile import PlantProfile
 from vhfi.dynamics.robot import BOLT, BoardMap, robot_of
-from vhfi.dynamics.robot_file import RobotFile, find_urdf
+from vhfi.dynamics.robot_file import RobotFile, find_urdf, is_built_in_robot, robot_path
 from vhfi.schema.rules import is_finite_non_negative, is_finite_positive, is_int_at_least
 from vhfi.dynamics.run_options import (ControllerParams, board_map_from, controller_params_from, kwargs_from_table,
                                        option, safety_from, show_board_map, show_controller_params, show_safety)
@@ -135,7 +136,8 @@ class RunConfig:
                             f"multiple of the {publish}-tick state publication (e.g. 1000, 500, 250, 200 Hz)")  # fmt: skip
         find_urdf(self.robot_file, self.urdf_path)  # a missing URDF fails here, not mid-run
         robot = self.robot_file
-        if self.controller == "rl" and (robot.joints, robot.task_frames) != (BOLT.joints, BOLT.task_frames):
+        bolt_like = (robot.joints, robot.task_frames, robot.home_rad) == (BOLT.joints, BOLT.task_frames, BOLT.home_rad)
+        if self.controller == "rl" and not bolt_like:
             raise self._bad("controller", "id or a user controller on this robot",
                             f"controller 'rl' drives Bolt only (its policy observes Bolt's 6 joints and right foot); "
                             f"robot {robot.name!r} takes id or a user controller")  # fmt: skip
@@ -149,9 +151,18 @@ class RunConfig:
 
     def _resolve_robot(self) -> None:
         """The robot's parts of the config: its profile parameters, safe damping and board map, when not given."""
+        if isinstance(self.robot, os.PathLike):
+            object.__setattr__(self, "robot", os.fspath(self.robot))
         if not isinstance(self.robot, str):
             raise self._bad("robot", "a robot's name or a robot file's path",
-                            f"robot must be a name or a path, got {self.robot!r}")  # fmt: skip
+                            f"robot must be a built-in robot's name or a robot file's path, got {self.robot!r}")  # fmt: skip
+        if not is_built_in_robot(self.robot):
+            # One spelling per file, whatever the working directory: configs compare, and travel, by it.
+            object.__setattr__(self, "robot", str(robot_path(self.robot)))
+        if not isinstance(self.safety, SafetyParams):
+            raise self._bad("safety", "KEY=VALUE items or a SafetyParams",
+                            f"safety must be a SafetyParams (a [run.safety] table or --safety items are parsed into "
+                            f"one), got {type(self.safety).__name__}")  # fmt: skip
         robot = self.robot_file  # a bad robot file fails here, naming its field
         if isinstance(self.profile, str):
             object.__setattr__(self, "profile", PlantProfile.for_robot(robot, self.profile))
@@ -215,4 +226,15 @@ class RunConfig:
         return default_settle_s(self.duration_s) if self.settle_s is None else float(self.settle_s)
 
     def replace(self, **changes) -> "RunConfig":
+        """A copy with changes. A new robot takes its own defaults for what this config took from the old one
+        (profile parameters, SAFE damping, board map), and keeps what was set explicitly."""
+        if "robot" in changes and changes["robot"] != self.robot:
+            old = self.robot_file
+            if "profile" not in changes and self.profile == PlantProfile.for_robot(old, self.profile.name):
+                changes["profile"] = self.profile.name
+            if ("safety" not in changes
+                    and self.safety.safe_damping_nms_per_rad == old.uniform("safety", "safe_damping_nms_per_rad")):
+                changes["safety"] = dataclasses.replace(self.safety, safe_damping_nms_per_rad=None)
+            if "board_map" not in changes and self.board_map.boards == old.boards:
+                changes["board_map"] = None
         return dataclasses.replace(self, **changes)

@@ -72,10 +72,17 @@ def test_a_per_joint_table_overrides_one_joints_value(tmp_path):
     assert coulomb == [0.02] * 5 + [0.05]
     with pytest.raises(RobotFileError, match=r"friction\] coulomb_nm differs between joints"):
         robot.uniform("friction", "coulomb_nm")
+    # A run takes one value per robot so far: refused before it starts, saying how to give it.
+    from vhfi.dynamics.run_config import RunConfig
+
+    with pytest.raises(RobotFileError, match=r"coulomb_nm differs between joints.*give it once, in \[friction\]"):
+        RunConfig(robot=str(path))
 
 
 BOLT_MAP = 'map = [["FL_HAA", "FR_HAA"], ["FL_HFE", "FL_KFE"], ["FR_HFE", "FR_KFE"]]'
 BAD_EDITS = {  # case: (old text, replaced everywhere by new text, the field named, what the message says)
+    "tilted stand": ("attitude_rpy_rad = [0.0, 0.0, 0.0]", "attitude_rpy_rad = [0.1, 0.0, 0.0]",
+                     r"stand\.attitude_rpy_rad", "tilted stand is not modelled yet"),
     "unknown joint on a board": (BOLT_MAP, BOLT_MAP.replace('"FL_HAA", "FR_HAA"', '"FL_HAA", "XX_HAA"'),
                                  r"boards\.map\[0\]", "unknown joint 'XX_HAA'"),
     "a board with one joint": (BOLT_MAP, BOLT_MAP.replace('["FL_HAA", "FR_HAA"]', '["FL_HAA"]'),

@@ -59,9 +59,11 @@ def test_the_id_controller_on_solo12_tracks_four_feet_with_an_exact_jacobian():
         assert tau.shape == (12,) and A.shape == (12, 24)
         A_fd = finite_difference_jacobian(controller, 0.1 * i, x)
         assert np.allclose(A, A_fd, rtol=1e-5, atol=1e-4), np.abs(A - A_fd).max()
-        # Four decoupled legs: a leg's torque does not depend on another leg's state through a*.
-        # (It does through the mass matrix only within the leg's own chain; the base is fixed.)
-        assert np.allclose(A[0:3, 3:6], 0.0, atol=1e-9) and np.allclose(A[0:3, 15:18], 0.0, atol=1e-9)
+        # Four decoupled legs on a fixed base: a leg's torque depends on its own three joints' q and v only.
+        for leg in range(4):
+            rows, own = slice(3 * leg, 3 * leg + 3), [3 * leg + k for k in range(3)]
+            others = [c for c in range(24) if c % 12 not in own]
+            assert np.allclose(A[rows][:, others], 0.0, atol=1e-9), leg
 
 
 def test_solo12_shows_the_papers_effect_at_high_gain():
@@ -158,3 +160,48 @@ def test_the_stale_peer_threshold_grows_with_a_long_ring_unless_set():
     # Set explicitly, it is checked against that delay as before.
     with pytest.raises(ConfigError, match=r"peer_stale_ticks=40 must exceed .* = 50"):
         RunConfig.from_table({"robot": "solo12", "hop_ticks": 10, "safety": {"peer_stale_s": 0.001}}, 0.1)
+
+
+def test_a_users_robot_file_with_other_numbers_reaches_the_run(tmp_path):
+    """A twin with stiffer belts and a lower current limit: its profile, its torque limit, other bits."""
+    text = TWIN.read_text()
+    for old, new in (("value = 150.0", "value = 300.0"), ("value = 12.0", "value = 10.0")):
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "stiff.toml"
+    path.write_text(text)
+    cfg = RunConfig(robot=str(path), kp=1000.0, duration_s=0.3)
+    assert cfg.profile.transmission.belt_stiffness_nm_per_rad == 300.0
+    assert cfg.firmware_config().torque_limit_nm == pytest.approx(10.0 * 0.025 * 9.0)
+    bolt = RunConfig(kp=1000.0, duration_s=0.3)
+    assert InProcessExecutor(cfg).run().sha256() != InProcessExecutor(bolt).run().sha256()
+
+
+def test_a_robot_path_is_one_spelling_and_replace_takes_the_new_robots_defaults(tmp_path, monkeypatch):
+    monkeypatch.chdir(TWIN.parent)
+    relative = RunConfig(robot="bolt_twin.toml", duration_s=0.1)
+    assert relative.robot == str(TWIN) == RunConfig(robot=TWIN, duration_s=0.1).robot  # absolute; PathLike too
+    assert relative == RunConfig(robot=str(TWIN), duration_s=0.1)
+    solo = RunConfig(duration_s=0.1).replace(robot="solo12")
+    assert solo == RunConfig(robot="solo12", duration_s=0.1)  # Solo-12's profile, damping and map, not Bolt's
+    assert solo.firmware_config().torque_limit_nm == pytest.approx(1.8)
+    # What was set explicitly stays: here the SAFE damping.
+    kept = RunConfig.from_table({"safety": {"safe_damping_nms_per_rad": 0.5}}, 0.1).replace(robot="solo12")
+    assert kept.safety.safe_damping_nms_per_rad == 0.5
+    with pytest.raises(ConfigError, match="safety must be a SafetyParams"):
+        RunConfig(safety={"law_timeout_s": 0.01})
+
+
+def test_a_monitor_that_cannot_read_the_robot_sizes_its_view_from_the_boards():
+    from vhfi.nodes.monitor.view import FleetView
+
+    view = FleetView(robot=None)
+    joint_index = RunConfig(robot="solo12", duration_s=0.1).firmware_config().joint_index
+    for b, joints in enumerate(joint_index):
+        view._board_state({"board_id": b, "tick": 40, "joint_index": list(joints), "mode": "ARMED", "safe_reason": "",
+                           "law_seq": 1, "tau_nm": [0.5, -0.5], "q_rad": [0.0, 0.0], "v_rad_s": [0.0, 0.0]})  # fmt: skip
+    view._board_state({"board_id": 0, "tick": 80, "joint_index": [0, 3], "mode": "ARMED", "safe_reason": "",
+                       "law_seq": 2, "tau_nm": [0.5, -0.5], "q_rad": [0.0, 0.0], "v_rad_s": [0.0, 0.0]})  # fmt: skip
+    view.sample_for_display()
+    assert (view.n_joints, view.n_boards) == (12, 6)
+    assert sorted(view.torque_history) == list(range(12)) and view.joint_name(11) == "joint 11"

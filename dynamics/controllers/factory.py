@@ -24,7 +24,7 @@ def make_controller(cfg: RunConfig) -> TorqueController:
 
         weights, _meta = load_policy(cfg.policy_path)
         reference = CircleReference.through_home_foot(cfg.radius_m, cfg.frequency_hz, cfg.plane,
-                                                      model=pinocchio_model(cfg.urdf_path))  # fmt: skip
+                                                      model=pinocchio_model(cfg.urdf_path, robot=cfg.robot_file))  # fmt: skip
         return PolicyController(weights, reference, rate_hz=cfg.controller_rate_hz)
     if is_user_controller(cfg.controller):
         return make_user_controller(cfg)

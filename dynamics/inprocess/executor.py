@@ -33,6 +33,7 @@ from vhfi.dynamics.linearizer import (
 )
 from vhfi.boards.config import TICK_HZ, TICK_S
 from vhfi.dynamics.plant import Plant
+from vhfi.dynamics.robot import checked_robot
 from vhfi.dynamics.run_config import RunConfig
 
 log = logging.getLogger("vhfi.executor")
@@ -76,6 +77,7 @@ class InProcessExecutor:
     def __init__(self, cfg: RunConfig, controller: TorqueController | None = None, compiled: bool = True):
         self.cfg = cfg
         self.fw = cfg.firmware_config()
+        checked_robot(cfg.robot)  # a user's robot file against its URDF, once per process, before any tick
         self.plant = Plant(cfg.profile, cfg.urdf_path, robot=cfg.robot_file)
         self.bank = BoardBank(self.fw)
         self.loop = FusedLoop(self.plant, self.bank, use_compiled=compiled)

@@ -70,6 +70,10 @@ def run_log_from_states(states: dict[int, dict[int, dict]], references, title: s
                         "expected at least one")  # fmt: skip
     T = len(ticks)
     n = robot.n_joints
+    seen = 1 + max(j for s in states.values() for msg in s.values() for j in msg["joint_index"])
+    if seen != n:
+        raise PlotError(f"the recording's boards drive {seen} joints, but robot {robot.name} has {n}; a recording "
+                        "without its fleet configuration is read as Bolt's")  # fmt: skip
     q, v, tau = np.zeros((T, n)), np.zeros((T, n)), np.zeros((T, n))
     modes = np.zeros((T, n_boards), dtype=np.int8)
     for i, t in enumerate(ticks):
@@ -92,7 +96,11 @@ def cmd_plot(args) -> int:
     title = path.stem
     if config is not None:
         run = config.get("run", {}) if isinstance(config.get("run"), dict) else {}
-        robot = robot_of(str(run.get("robot", "bolt")))
+        try:
+            robot = robot_of(str(run.get("robot", "bolt")))
+        except VhfiError as exc:
+            raise PlotError(f"the recording's robot file is not readable here ({exc}); put a copy at that path",
+                            path=path) from None
         kw = {k: run[k] for k in ("radius_m", "frequency_hz", "plane") if k in run}
         references = CircleReference.for_task_frames(robot, **kw)
         title = f"{config.get('fleet', path.stem)}, {config.get('clock', '')}, Kp {run.get('kp', '?')}, {run.get('mode', '?')}"

@@ -231,11 +231,11 @@ def _robot(given: str, run: dict, base: Path, where: str) -> tuple[str, dict]:
     every node (absolute, since nodes may run from another folder)."""
     from vhfi.dynamics.errors import ConfigError
     from vhfi.dynamics.robot import checked_robot, robot_of
-    from vhfi.dynamics.robot_file import BUILT_IN_DIR
+    from vhfi.dynamics.robot_file import is_built_in_robot
 
     if "robot" in run:
         raise FleetSpecError(where, "the robot is set once, by [fleet] robot; remove robot from [run]")
-    is_built_in = (BUILT_IN_DIR / f"{given}.toml").is_file() and not given.endswith(".toml")
+    is_built_in = is_built_in_robot(given)
     spec = given if is_built_in else str((base / given).resolve())
     try:
         # A built-in file is checked against the installed URDFs by the test suite; a user's file here.

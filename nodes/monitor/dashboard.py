@@ -58,7 +58,7 @@ def render(view: FleetView, now_ns: int, title: str = "vhfi monitor") -> Group:
         counters = view.board_health.get(b, {})
         rejected = sum(v for k, v in counters.items() if k.startswith(REJECT_PREFIXES) and k not in REJECT_SKIP)
         lat = (f"{counters['latency_p50_us']} / {counters['latency_p99_us']}" if "latency_p50_us" in counters else "–")
-        sparks = "\n".join(f"{view.robot.joints[j]:>6} {sparkline(view.torque_history[j])} {st['tau_nm'][i]:+.3f}"
+        sparks = "\n".join(f"{view.joint_name(j):>6} {sparkline(view.torque_history[j])} {st['tau_nm'][i]:+.3f}"
                            for i, j in enumerate(st["joints"]))  # fmt: skip
         boards.add_row(str(b), Text(st["mode"], MODE_STYLE.get(st["mode"], "")), st["safe_reason"] or "–",
                        str(st["tick"]), Text(str(rejected), "bold red" if rejected else ""),

@@ -15,7 +15,8 @@ import time
 
 import zenoh
 
-from vhfi.dynamics.robot import BOLT
+from vhfi.dynamics.robot import robot_of
+from vhfi.dynamics.robot_file import is_built_in_robot
 from vhfi.schema import fleet_config_key
 from vhfi.schema.errors import VhfiError
 
@@ -76,12 +77,13 @@ class Monitor:
                 tracker = FootTracker(self.config.get("run", {}))
             except Exception as exc:  # noqa: BLE001 - the view works without a foot error
                 log.warning("no foot tracking error: %s", exc)
-        robot_file = BOLT
+        robot_file = robot_of(robot) if is_built_in_robot(robot) else None  # None: sized by what arrives
         if self.config is not None and isinstance(self.config.get("run"), dict):
             try:
                 robot_file = run_robot(self.config["run"])
-            except Exception as exc:  # noqa: BLE001 - a robot file this host cannot read: Bolt's layout, said
-                log.warning("the fleet's robot is unreadable here (%s); sizing the view as Bolt", exc)
+            except Exception as exc:  # noqa: BLE001 - a robot file this host cannot read: the view sizes itself
+                log.warning("the fleet's robot file is unreadable here (%s); the view takes its size from the "
+                            "boards' states", exc)  # fmt: skip
         self.view = FleetView(foot_tracker=tracker, robot=robot_file) if dashboard else Tally()
         self.recorder = McapRecorder(record, metadata=self.config) if record else None
         self.busy_first: tuple[float, float] | None = None  # (process CPU s, wall s) at the first arrival

@@ -57,8 +57,9 @@ class NodeStats:
 
 
 class FleetView:
-    def __init__(self, foot_tracker=None, robot: RobotFile = BOLT):
-        """robot: the fleet's (its joints size the state and name the dashboard's rows)."""
+    def __init__(self, foot_tracker=None, robot: RobotFile | None = BOLT):
+        """robot: the fleet's (its joints size the state and name the dashboard's rows); None when this host
+        cannot read it: the boards' states then give the sizes (the joints and boards seen so far)."""
         self.robot = robot
         self.nodes: dict[str, NodeStats] = {}
         self.boards: dict[int, dict] = {}
@@ -68,12 +69,24 @@ class FleetView:
         self.compute_us: collections.deque = collections.deque(maxlen=LATENCY_WINDOW)
         self.linearization_wall_ns: dict[int, int] = {}
         self.linearizer_latency_us: collections.deque = collections.deque(maxlen=LATENCY_WINDOW)
-        self.torque_history: dict[int, collections.deque] = {j: collections.deque(maxlen=SPARK_SAMPLES)
-                                                             for j in range(robot.n_joints)}  # fmt: skip
+        self.torque_history: dict[int, collections.deque] = collections.defaultdict(
+            lambda: collections.deque(maxlen=SPARK_SAMPLES))
+        self.joints_seen = 0  # one more than the highest joint index a board reported
         self.foot_tracker = foot_tracker
         self.foot_error_mm: float | None = None
         self.undecodable = 0
         self.messages = 0
+
+    @property
+    def n_joints(self) -> int:
+        return self.robot.n_joints if self.robot is not None else self.joints_seen
+
+    @property
+    def n_boards(self) -> int:
+        return self.robot.n_boards if self.robot is not None else len(self.boards)
+
+    def joint_name(self, j: int) -> str:
+        return self.robot.joints[j] if self.robot is not None and j < self.robot.n_joints else f"joint {j}"
 
     def node(self, name: str) -> NodeStats:
         stats = self.nodes.get(name)
@@ -123,8 +136,9 @@ class FleetView:
                           "law_seq": msg["law_seq"], "tau_nm": msg["tau_nm"], "joints": joints}  # fmt: skip
         states = self.states_by_tick.setdefault(tick, {})
         states[b] = msg
-        n = self.robot.n_joints
-        if len(states) == self.robot.n_boards:
+        self.joints_seen = max(self.joints_seen, 1 + max(joints, default=-1))
+        n = self.n_joints
+        if len(states) == self.n_boards and all(j < n for s in states.values() for j in s["joint_index"]):
             x = np.zeros(2 * n)
             for s in states.values():
                 x[s["joint_index"]] = s["q_rad"]
@@ -142,7 +156,7 @@ class FleetView:
                 self.torque_history[j].append(float(tau))
         if self.newest_full is not None and self.foot_tracker is not None:
             tick, x = self.newest_full
-            self.foot_error_mm = 1e3 * self.foot_tracker(tick * TICK_S, x[: self.robot.n_joints])
+            self.foot_error_mm = 1e3 * self.foot_tracker(tick * TICK_S, x[: self.n_joints])
 
 
 class FootTracker:
