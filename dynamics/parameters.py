@@ -14,7 +14,6 @@ import math
 from vhfi.boards.config import (
     CURRENT_LIMIT_A,
     GEAR_RATIO,
-    JOINT_VELOCITY_LIMIT_RAD_S,
     KT_NM_PER_A,
     LAW_TIMEOUT_S,
     SAFE_DAMPING,
@@ -101,11 +100,13 @@ class SafetyParams:
     # None: the robot file's [safety] value (Bolt's SAFE_DAMPING_NMS_PER_RAD, Solo-12's 0.2), set by RunConfig.
     safe_damping_nms_per_rad: float | None = None
     safe_mode: str = SAFE_DAMPING  # one of boards.config.SAFE_MODES
-    joint_velocity_limit_rad_s: float = JOINT_VELOCITY_LIMIT_RAD_S
+    # None: the robot file's [safety] value (Bolt's JOINT_VELOCITY_LIMIT_RAD_S), set by RunConfig.
+    joint_velocity_limit_rad_s: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("law_timeout_s", "joint_velocity_limit_rad_s"):
-            _require_positive(self, name)
+        _require_positive(self, "law_timeout_s")
+        if self.joint_velocity_limit_rad_s is not None:
+            _require_positive(self, "joint_velocity_limit_rad_s")
         if self.peer_stale_s is not None:
             _require_positive(self, "peer_stale_s")
         if self.safe_damping_nms_per_rad is not None:

@@ -31,7 +31,7 @@ PARAMETERS: dict[str, dict[str, bool]] = {
                  "encoder_counts_per_motor_turn": True},
     "transmission": {"belt_stiffness_nm_per_rad": True, "belt_damping_nms_per_rad": False},
     "friction": {"coulomb_nm": False, "viscous_nms_per_rad": False},
-    "safety": {"safe_damping_nms_per_rad": False},
+    "safety": {"safe_damping_nms_per_rad": False, "joint_velocity_limit_rad_s": True},
 }  # fmt: skip
 INTEGER_PARAMETERS = frozenset({"encoder_counts_per_motor_turn"})
 TOP_KEYS = frozenset({"name", "urdf", "joints", "home_rad", "boards", "stand", "frames", "per_joint", *PARAMETERS})

@@ -24,6 +24,8 @@ from vhfi.dynamics.run_options import (ControllerParams, board_map_from, control
 CONTROLLERS = ("id", "rl")
 RL_PREFIX = "rl:"  # controller = "rl:<policy folder>": the rl controller with that policy
 KD_RULES = ("paper", "critical")
+# SafetyParams fields a robot file gives when the run does not: [safety] in dynamics/robots/<name>.toml.
+ROBOT_SAFETY = ("safe_damping_nms_per_rad", "joint_velocity_limit_rad_s")
 
 
 def default_settle_s(duration_s: float) -> float:
@@ -166,9 +168,10 @@ class RunConfig:
         robot = self.robot_file  # a bad robot file fails here, naming its field
         if isinstance(self.profile, str):
             object.__setattr__(self, "profile", PlantProfile.for_robot(robot, self.profile))
-        if self.safety.safe_damping_nms_per_rad is None:
-            damping = robot.uniform("safety", "safe_damping_nms_per_rad")
-            object.__setattr__(self, "safety", dataclasses.replace(self.safety, safe_damping_nms_per_rad=damping))
+        robots_own = {name: robot.uniform("safety", name) for name in ROBOT_SAFETY
+                      if getattr(self.safety, name) is None}  # fmt: skip
+        if robots_own:
+            object.__setattr__(self, "safety", dataclasses.replace(self.safety, **robots_own))
         boards = BoardMap.of(robot) if self.board_map is None else self.board_map
         object.__setattr__(self, "board_map", BoardMap(tuple(boards.boards), robot.joints))
 
@@ -227,14 +230,14 @@ class RunConfig:
 
     def replace(self, **changes) -> "RunConfig":
         """A copy with changes. A new robot takes its own defaults for what this config took from the old one
-        (profile parameters, SAFE damping, board map), and keeps what was set explicitly."""
+        (profile parameters, SAFE damping and velocity limit, board map), and keeps what was set explicitly."""
         if "robot" in changes and changes["robot"] != self.robot:
             old = self.robot_file
             if "profile" not in changes and self.profile == PlantProfile.for_robot(old, self.profile.name):
                 changes["profile"] = self.profile.name
-            if ("safety" not in changes
-                    and self.safety.safe_damping_nms_per_rad == old.uniform("safety", "safe_damping_nms_per_rad")):
-                changes["safety"] = dataclasses.replace(self.safety, safe_damping_nms_per_rad=None)
+            if "safety" not in changes:
+                changes["safety"] = dataclasses.replace(self.safety, **{
+                    name: None for name in ROBOT_SAFETY if getattr(self.safety, name) == old.uniform("safety", name)})
             if "board_map" not in changes and self.board_map.boards == old.boards:
                 changes["board_map"] = None
         return dataclasses.replace(self, **changes)

@@ -9,7 +9,7 @@ import shutil
 import numpy as np
 import pytest
 
-from vhfi.boards.config import SAFE_DAMPING_NMS_PER_RAD
+from vhfi.boards.config import JOINT_VELOCITY_LIMIT_RAD_S, SAFE_DAMPING_NMS_PER_RAD
 from vhfi.dynamics.parameters import ActuatorParams, FrictionParams, TransmissionParams
 from vhfi.dynamics.robot import DEFAULT_BOARD_MAP, JOINT_NAMES, LEFT_FOOT_FRAME, Q_HOME_RAD, RIGHT_FOOT_FRAME
 from vhfi.dynamics.robot_file import BUILT_IN_DIR, PARAMETERS, RobotFileError, built_in_robots, load_robot
@@ -26,6 +26,7 @@ def test_bolts_file_holds_exactly_the_parameters_the_plant_and_firmware_use_toda
         for name in PARAMETERS[group]:
             assert bolt.uniform(group, name) == getattr(params, name), (group, name)
     assert bolt.uniform("safety", "safe_damping_nms_per_rad") == SAFE_DAMPING_NMS_PER_RAD
+    assert bolt.uniform("safety", "joint_velocity_limit_rad_s") == JOINT_VELOCITY_LIMIT_RAD_S
 
 
 def test_solo12_is_twelve_joints_on_six_boards_with_odris_published_figures():

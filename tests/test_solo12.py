@@ -165,7 +165,7 @@ def test_the_stale_peer_threshold_grows_with_a_long_ring_unless_set():
 def test_a_users_robot_file_with_other_numbers_reaches_the_run(tmp_path):
     """A twin with stiffer belts and a lower current limit: its profile, its torque limit, other bits."""
     text = TWIN.read_text()
-    for old, new in (("value = 150.0", "value = 300.0"), ("value = 12.0", "value = 10.0")):
+    for old, new in (("value = 150.0", "value = 300.0"), ("value = 12.0", "value = 10.0"), ("value = 30.0", "value = 20.0")):
         assert old in text
         text = text.replace(old, new)
     path = tmp_path / "stiff.toml"
@@ -173,6 +173,8 @@ def test_a_users_robot_file_with_other_numbers_reaches_the_run(tmp_path):
     cfg = RunConfig(robot=str(path), kp=1000.0, duration_s=0.3)
     assert cfg.profile.transmission.belt_stiffness_nm_per_rad == 300.0
     assert cfg.firmware_config().torque_limit_nm == pytest.approx(10.0 * 0.025 * 9.0)
+    assert cfg.firmware_config().joint_velocity_limit_rad_s == 20.0
+    assert cfg.replace(robot="bolt").firmware_config().joint_velocity_limit_rad_s == 30.0
     bolt = RunConfig(kp=1000.0, duration_s=0.3)
     assert InProcessExecutor(cfg).run().sha256() != InProcessExecutor(bolt).run().sha256()
 
