@@ -2,7 +2,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo sweep test bench clean
+.PHONY: demo sweep test bench clean bytecode
 
 # The venv is rebuilt when pyproject.toml changes.
 $(VENV): pyproject.toml
@@ -13,19 +13,25 @@ $(VENV): pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $(VENV)
 
+# The package's bytecode, ahead of time: an editable install gets none from pip, and where
+# PYTHONDONTWRITEBYTECODE is set (this machine) every process would compile our sources again,
+# about 0.3 s per process (docs/benchmarks.md). Only what changed is compiled again.
+bytecode: $(VENV)
+	$(BIN)/python -m compileall -q boards dynamics nodes schema > /dev/null
+
 # The fleet: plant, three board processes on a shared-memory ring, controller and
 # linearizer over Zenoh, in lockstep; prints its summary and writes JSON.
-demo: $(VENV)
+demo: $(VENV) bytecode
 	$(BIN)/vhfi fleet up deploy/bolt-id.toml --json out/demo/fleet.json
 
 # A short version of the paper's sweep, in-process: a table, figures and JSON.
-sweep: $(VENV)
+sweep: $(VENV) bytecode
 	$(BIN)/vhfi experiment id --kp 100,500,1000,2000,5000 --modes zoh,interp --duration 2 --out out/sweep --json out/sweep/results.json
 
-test: $(VENV)
+test: $(VENV) bytecode
 	$(BIN)/python -m pytest -q
 
-bench: $(VENV)
+bench: $(VENV) bytecode
 	$(BIN)/vhfi bench --json out/bench.json
 
 clean:
