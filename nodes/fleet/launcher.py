@@ -117,7 +117,7 @@ class FleetLaunch:
         """Start the nodes, wait until every host is ready, say go, run until the plant is done, stop in order."""
         env = {**os.environ, **NODE_ENV}
         if self.plant_here:
-            prepare_tracking()  # while the zygote warms up: the first spawn below waits for it
+            prepare_tracking(self.spec.run)  # while the zygote warms up: the first spawn below waits for it
         spawner = self.zygote.spawn if self.zygote is not None else None
         with Supervisor(self.spec, node_command(self.run_dir), self.run_dir, env=env, host=self.host,
                         spawner=spawner) as sup:  # fmt: skip

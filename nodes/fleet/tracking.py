@@ -9,7 +9,7 @@ import numpy as np
 
 from vhfi.boards.config import PUBLISH_HZ
 from vhfi.dynamics.metrics import percentiles, run_track, vibration_rms
-from vhfi.dynamics.robot import pinocchio_model
+from vhfi.dynamics.robot import pinocchio_model, robot_of
 
 from vhfi.nodes.context import run_config_from_table
 from vhfi.nodes.fleet.spec import thaw
@@ -17,13 +17,14 @@ from vhfi.nodes.fleet.spec import thaw
 LOG_HZ = PUBLISH_HZ  # the trajectory is logged at each state publication
 
 
-def prepare_tracking() -> None:
-    """Load what the first tracking_summary would (Pinocchio and the robot's model, about 0.15 s here).
+def prepare_tracking(run_table=None) -> None:
+    """Load what the first tracking_summary would (Pinocchio and the run's robot's model, about 0.15 s here).
 
     The launcher calls it while its zygote warms up on the other core, so that the summary after the run
     does not wait for it.
     """
-    pinocchio_model()
+    robot = (run_table or {}).get("robot", "bolt")
+    pinocchio_model(robot=robot_of(robot) if isinstance(robot, str) else None)
 
 
 def tracking_summary(run_dir: pathlib.Path, run_table: dict, duration_s: float,
