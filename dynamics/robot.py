@@ -42,8 +42,8 @@ def robot_of(name_or_path: str) -> RobotFile:
 
 @functools.lru_cache(maxsize=16)
 def checked_robot(name_or_path: str) -> RobotFile:
-    """robot_of, checked against its URDF too (joints, their order, frames): the launcher's and the experiment
-    commands' check before anything starts."""
+    """robot_of, checked against its URDF too (joints, their order, frames), before anything starts: by the
+    fleet file's parser (a user's file) and by the in-process executor."""
     robot = robot_of(name_or_path)
     check_against_urdf(robot)
     return robot

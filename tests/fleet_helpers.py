@@ -63,6 +63,29 @@ def next_port() -> int:
     return _PORT[0]
 
 
+SHIPPED_ENDPOINT = "tcp/127.0.0.1:7447"  # every fleet file in deploy/ listens here
+
+
+def run_shipped_fleet(tmp_path: pathlib.Path, name: str, replacements=()) -> tuple[dict, str]:
+    """deploy/<name>.toml as shipped, on a port of its own (tests may run beside a user's fleet) and with
+    replacements (old, new) of its text, run to its end; no process may be left behind. (summary, shipped)."""
+    shipped = (pathlib.Path(__file__).resolve().parents[1] / "deploy" / f"{name}.toml").read_text()
+    text = shipped.replace(SHIPPED_ENDPOINT, f"tcp/127.0.0.1:{next_port()}")
+    assert text != shipped, f"deploy/{name}.toml no longer listens on {SHIPPED_ENDPOINT}: update this helper"
+    for old, new in replacements:
+        assert old in text, f"deploy/{name}.toml has no {old!r}"
+        text = text.replace(old, new)
+    fleet_file = tmp_path / f"{name}.toml"
+    fleet_file.write_text(text)
+    run = FleetRun(fleet_file, tmp_path / "run")
+    try:
+        summary = run.wait(timeout_s=600)
+        assert run.leftovers == [], run.leftovers
+    finally:
+        run.close()
+    return summary, shipped
+
+
 def write_fleet(tmp_path: pathlib.Path, clock="lockstep", duration=0.5, kp=1000.0, mode="interp",
                 controller_restart="never", name="test-fleet", run_extra: str = "") -> pathlib.Path:  # fmt: skip
     """run_extra: more [run] lines, e.g. 'lockstep_law_wait_s = 2.0'."""

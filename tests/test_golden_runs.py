@@ -12,7 +12,7 @@ import subprocess
 import sys
 import tomllib
 
-from .fleet_helpers import FleetRun
+from .fleet_helpers import run_shipped_fleet
 from .test_executor import DEFAULT_RUN_SHA256
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -30,18 +30,8 @@ def test_the_cli_experiment_gives_the_golden_trajectory(tmp_path):
 
 
 def test_the_lockstep_fleet_of_deploy_bolt_id_gives_the_golden_trajectory(tmp_path):
-    # deploy/bolt-id.toml as shipped, but on a port of its own: tests may run beside a user's fleet.
-    shipped = (REPO / "deploy" / "bolt-id.toml").read_text()
+    summary, shipped = run_shipped_fleet(tmp_path, "bolt-id")
     assert tomllib.loads(shipped)["fleet"]["clock"] == "lockstep"
-    fleet_file = tmp_path / "bolt-id.toml"
-    fleet_file.write_text(shipped.replace("tcp/127.0.0.1:7447", "tcp/127.0.0.1:7689"))
-    assert fleet_file.read_text() != shipped, "the shipped fleet file's endpoint changed: update this test"
-    run = FleetRun(fleet_file, tmp_path / "run")
-    try:
-        summary = run.wait(timeout_s=600)
-        assert run.leftovers == [], run.leftovers
-    finally:
-        run.close()
     assert summary["completed"], summary["events"]
     assert summary["trajectory_sha256"] == DEFAULT_RUN_SHA256
     # Start-up, as the summary reports it: every node's spawn-to-ready, within the spawn-to-go of the fleet.

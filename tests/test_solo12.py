@@ -17,7 +17,7 @@ from vhfi.dynamics.inprocess.executor import InProcessExecutor
 from vhfi.dynamics.inprocess.experiment import run_one
 from vhfi.dynamics.run_config import RunConfig
 
-from .fleet_helpers import FleetRun, next_port
+from .fleet_helpers import run_shipped_fleet
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 TWIN = REPO / "tests" / "robots" / "bolt_twin.toml"
@@ -84,19 +84,10 @@ def test_a_users_robot_file_runs_as_the_built_in_one():
 
 
 def test_the_lockstep_solo12_fleet_equals_its_in_process_run(tmp_path):
-    shipped = (REPO / "deploy" / "solo12-id.toml").read_text()
+    duration_s = 0.2
+    summary, shipped = run_shipped_fleet(tmp_path, "solo12-id", [("duration_s = 2.0", f"duration_s = {duration_s}")])
     spec = tomllib.loads(shipped)
     assert sorted(n["args"]["board_id"] for n in spec["node"] if n["kind"] == "board") == list(range(6))
-    duration_s = 0.2
-    fleet_file = tmp_path / "solo12-id.toml"
-    fleet_file.write_text(shipped.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{next_port()}")
-                          .replace("duration_s = 2.0", f"duration_s = {duration_s}"))  # fmt: skip
-    run = FleetRun(fleet_file, tmp_path / "run")
-    try:
-        summary = run.wait(timeout_s=600)
-        assert run.leftovers == [], run.leftovers
-    finally:
-        run.close()
     assert summary["completed"], summary["events"]
     cfg = RunConfig(robot="solo12", kp=1000.0, mode="interp", kd_rule="paper", latency_ticks=40,
                     duration_s=duration_s)  # fmt: skip
