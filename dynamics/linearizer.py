@@ -5,7 +5,10 @@
 - ``interp``: A = ∂τ/∂x, the full n × 2n Jacobian (the paper's method);
 - ``zoh``: A = 0, so τ = τ_k is held between evaluations (the paper's baseline);
 - ``diag``: only each joint's own ∂τ_j/∂q_j and ∂τ_j/∂v_j, the joint-impedance
-  law that stock firmware can run.
+  law that stock firmware can run;
+- ``riccati``: A = −K₀, the Riccati gain of an MPC's solver (controllers/mpc.py), so that
+  τ = u₀ − K₀ (x − x₀). The controller gives it as its A, so here it passes like interp's;
+  RunConfig allows the mode only with the mpc controller.
 
 The route of a law, and the one check made at each step:
 
@@ -40,9 +43,9 @@ import numpy as np
 from vhfi.dynamics.errors import ConfigError, RejectedData
 from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS
 from vhfi.schema.messages import FeedbackLaw
-from vhfi.schema.modes import LAW_INTERP, LAW_WITHHELD, LAW_ZOH, LINEARIZER_MODES, SAFE_LAW_TIMEOUT
+from vhfi.schema.modes import LAW_INTERP, LAW_RICCATI, LAW_WITHHELD, LAW_ZOH, LINEARIZER_MODES, SAFE_LAW_TIMEOUT
 
-MODES = LINEARIZER_MODES  # interp, zoh, diag
+MODES = LINEARIZER_MODES  # interp, zoh, diag, riccati
 REJECTED_OUTPUT = "controller_output"  # not what the wire can carry (shape, NaN): refused before the wire
 REJECTED_GAIN = "max_gain"  # |A| above the linearizer's sanity bound
 REARM_REASONS = (SAFE_LAW_TIMEOUT,)  # only a lapse of laws is the linearizer's to repair
@@ -171,7 +174,7 @@ class Linearizer:
 
     def feedback_matrix(self, A_full: np.ndarray) -> np.ndarray:
         """A as the mode wants it."""
-        if self.mode == LAW_INTERP:
+        if self.mode in (LAW_INTERP, LAW_RICCATI):
             return A_full.copy()
         if self.mode == LAW_ZOH:
             return np.zeros_like(A_full)

@@ -94,7 +94,8 @@ class SafetyParams:
     """Board watchdog thresholds and the SAFE law, in seconds; the defaults and their sources are
     the firmware's (boards/config.py). RunConfig.firmware_config() turns them into ticks."""
 
-    law_timeout_s: float = LAW_TIMEOUT_S
+    # None: default_law_timeout_s(the run's controller rate): the uOmodri's 5 ms, or two controller periods.
+    law_timeout_s: float | None = None
     # None: PEER_STALE_S, or twice the ring's own delay on a ring long enough to reach it (boards/ring.py).
     peer_stale_s: float | None = None
     # None: the robot file's [safety] value (Bolt's SAFE_DAMPING_NMS_PER_RAD, Solo-12's 0.2), set by RunConfig.
@@ -104,7 +105,8 @@ class SafetyParams:
     joint_velocity_limit_rad_s: float | None = None
 
     def __post_init__(self) -> None:
-        _require_positive(self, "law_timeout_s")
+        if self.law_timeout_s is not None:
+            _require_positive(self, "law_timeout_s")
         if self.joint_velocity_limit_rad_s is not None:
             _require_positive(self, "joint_velocity_limit_rad_s")
         if self.peer_stale_s is not None:
@@ -113,6 +115,15 @@ class SafetyParams:
             _require_non_negative(self, "safe_damping_nms_per_rad")
         if self.safe_mode not in SAFE_MODES:
             raise ConfigError(f"safe_mode must be one of {', '.join(SAFE_MODES)}, got {self.safe_mode!r}")
+
+
+def default_law_timeout_s(controller_rate_hz: float) -> float:
+    """The boards' law watchdog [s] when a run sets none: the uOmodri's SPI timeout (5 ms), or two controller
+    periods for a controller slower than 400 Hz, whose laws are further apart than that (an MPC at 25-200 Hz).
+    One late law is tolerated; a second is a lapse."""
+    if not is_finite_positive(controller_rate_hz):  # RunConfig refuses such a rate; this must not fail first
+        return LAW_TIMEOUT_S
+    return max(LAW_TIMEOUT_S, 2.0 / controller_rate_hz)
 
 
 def _require_positive(obj: object, name: str) -> None:

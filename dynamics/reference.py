@@ -123,6 +123,12 @@ class CircleReference:
         """p*(t) [m]."""
         return self.sample(t_s)[0]
 
+    def positions_m(self, t_s: np.ndarray) -> np.ndarray:
+        """(T, 3) p*(t) [m] at each of T times: an MPC's horizon at once."""
+        phase = self.omega_rad_s * np.asarray(t_s, dtype=float)
+        return (np.asarray(self.center_m) + self.radius_m * np.cos(phase)[:, None] * self._basis[0]
+                + self.radius_m * np.sin(phase)[:, None] * self._basis[1])  # fmt: skip
+
     def velocity_m_s(self, t_s: float) -> np.ndarray:
         """ṗ*(t) [m/s]."""
         return self.sample(t_s)[1]

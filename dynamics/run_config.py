@@ -11,17 +11,20 @@ from vhfi.boards.config import FirmwareConfig
 from vhfi.dynamics.controllers.plugin import is_user_controller, load_controller_class
 from vhfi.dynamics.errors import ConfigError
 from vhfi.dynamics.linearizer import MODES
+from vhfi.schema.modes import LAW_RICCATI
 from vhfi.boards.config import PEER_STALE_TICKS, RING_HOP_TICKS, TICK_HZ, VELOCITY_CUTOFF_HZ
 from vhfi.boards.ring import default_peer_stale_ticks
-from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS, SafetyParams
+from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS, SafetyParams, default_law_timeout_s
 from vhfi.dynamics.plant_profile import PlantProfile
 from vhfi.dynamics.robot import BOLT, BoardMap, robot_of
 from vhfi.dynamics.robot_file import RobotFile, find_urdf, is_built_in_robot, robot_path
 from vhfi.schema.rules import is_finite_non_negative, is_finite_positive, is_int_at_least
+from vhfi.dynamics.mpc_params import MpcParams
 from vhfi.dynamics.run_options import (ControllerParams, board_map_from, controller_params_from, kwargs_from_table,
-                                       option, safety_from, show_board_map, show_controller_params, show_safety)
+                                       mpc_from, option, safety_from, show_board_map, show_controller_params, show_mpc,
+                                       show_safety)
 
-CONTROLLERS = ("id", "rl")
+CONTROLLERS = ("id", "rl", "mpc")
 RL_PREFIX = "rl:"  # controller = "rl:<policy folder>": the rl controller with that policy
 KD_RULES = ("paper", "critical")
 # SafetyParams fields a robot file gives when the run does not: [safety] in dynamics/robots/<name>.toml.
@@ -43,13 +46,16 @@ class RunConfig:
 
     robot: str = option("bolt", "the robot: a built-in robot's name (bolt, solo12) or the path of a robot file "
                               "(docs/architecture.md, \"Robot files\")")  # fmt: skip
-    controller: str = option("id", "id, rl, rl:<policy folder>, or a user controller 'package.module:Class' "
+    controller: str = option("id", "id, rl, rl:<policy folder>, mpc, or a user controller 'package.module:Class' "
                                    "(controllers/plugin.py)")  # fmt: skip
     controller_params: ControllerParams = option((), "a user controller's parameters, KEY=VALUE items "
                                                  "([run.controller_params]; read with RunConfig.param)",
                                                  parse=controller_params_from, show=show_controller_params,
                                                  flag="--controller-param")  # fmt: skip
     kp: float = option(500.0, "task-space stiffness Kp", unit="1/s^2")
+    mpc: MpcParams = option(MpcParams(), "controller mpc: horizon, node step, iterations and weights, KEY=VALUE "
+                            "items ([run.mpc]; dynamics/mpc_params.py)", parse=mpc_from, show=show_mpc,
+                            default_text="dynamics/mpc_params.py's")  # fmt: skip
     kd_rule: str = option("paper", "paper: Kd = sqrt(2 Kp); critical: 2 sqrt(Kp)")
     mode: str = option("interp", f"linearizer mode: {', '.join(MODES)}", flag="--modes")
     duration_s: float = option(5.0, "simulated seconds per run", unit="s", flag="--duration",
@@ -108,6 +114,17 @@ class RunConfig:
             raise self._bad("controller_params", "none for a built-in controller",
                             f"controller {self.controller!r} takes no controller_params (got "
                             f"{show_controller_params(self.controller_params)}); they are for a user controller")  # fmt: skip
+        if not isinstance(self.mpc, MpcParams):
+            raise self._bad("mpc", "KEY=VALUE items or an MpcParams",
+                            f"mpc must be an MpcParams (a [run.mpc] table or --mpc items are parsed into one), got "
+                            f"{type(self.mpc).__name__}")  # fmt: skip
+        if self.mpc != MpcParams() and self.controller != "mpc":
+            raise self._bad("mpc", "the defaults unless the controller is mpc",
+                            f"mpc parameters ({show_mpc(self.mpc)}) are for controller 'mpc', not {self.controller!r}")  # fmt: skip
+        if self.mode == LAW_RICCATI and self.controller != "mpc":
+            raise self._bad("mode", "riccati only with controller mpc",
+                            f"mode 'riccati' passes an MPC solver's own Riccati gains; controller {self.controller!r} "
+                            "has none (use interp, which linearizes any controller)")  # fmt: skip
         if not is_finite_positive(self.kp):
             raise self._bad("kp", "a finite number > 0 [1/s^2]", f"kp must be a finite number > 0 [1/s^2], got {self.kp!r}")
         if self.kd_rule not in KD_RULES:
@@ -215,13 +232,19 @@ class RunConfig:
             velocity_filter=self.velocity_filter,
             velocity_cutoff_hz=self.velocity_cutoff_hz,
             torque_limit_nm=self.profile.actuator.torque_limit_nm,
-            law_timeout_ticks=max(1, int(round(s.law_timeout_s * TICK_HZ))),
+            law_timeout_ticks=max(1, int(round(self.law_timeout_s * TICK_HZ))),
             peer_stale_ticks=(default_peer_stale_ticks(self.hop_ticks, self.board_map.n_boards, PEER_STALE_TICKS)
                               if s.peer_stale_s is None else max(1, int(round(s.peer_stale_s * TICK_HZ)))),
             safe_mode=s.safe_mode,
             safe_damping_nms_per_rad=s.safe_damping_nms_per_rad,
             joint_velocity_limit_rad_s=s.joint_velocity_limit_rad_s,
         )
+
+    @property
+    def law_timeout_s(self) -> float:
+        """The boards' law watchdog [s]: [run.safety] law_timeout_s, else default_law_timeout_s(controller rate)."""
+        given = self.safety.law_timeout_s
+        return default_law_timeout_s(self.controller_rate_hz) if given is None else float(given)
 
     @property
     def settle_window_s(self) -> float:

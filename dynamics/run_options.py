@@ -9,6 +9,7 @@ from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 from vhfi.dynamics.errors import ConfigError, UnknownKeysError
+from vhfi.dynamics.mpc_params import MpcParams
 from vhfi.dynamics.parameters import SafetyParams
 from vhfi.dynamics.robot import BoardMap
 
@@ -89,21 +90,47 @@ def kwargs_from_table(cls, table: Mapping[str, Any], where: str = "[run]") -> di
 
 def safety_from(value: Mapping | str) -> SafetyParams:
     """[run.safety] = {law_timeout_s = 0.02}, or the flag's 'law_timeout_s=0.02,safe_mode=zero'."""
-    fields = {f.name: f for f in dataclasses.fields(SafetyParams)}
+    return _params_from(SafetyParams, value, "safety", "law_timeout_s=0.02")
+
+
+def mpc_from(value: Mapping | str) -> MpcParams:
+    """[run.mpc] = {horizon_nodes = 20, frame_weight = 1e3}, or the flag's 'horizon_nodes=20,frame_weight=1e3'."""
+    return _params_from(MpcParams, value, "mpc", "horizon_nodes=20")
+
+
+def show_mpc(mpc: MpcParams) -> str:
+    """Only what differs from the defaults (a CLI string that gives the same MpcParams)."""
+    default = MpcParams()
+    return ",".join(f"{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in dataclasses.asdict(mpc).items()
+                    if v != getattr(default, k))  # fmt: skip
+
+
+def _params_from(cls, value: Mapping | str, name: str, example: str):
+    """A dataclass of parameters from a [run.<name>] table or a --<name> flag's 'k=v,k2=v2' items."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    flag, table_name = f"--{name}", f"[run.{name}]"
     if isinstance(value, str):
         table = {}
-        for key, text in _key_values(value, "--safety", "law_timeout_s=0.02"):
+        for key, text in _key_values(value, flag, example):
             if key not in fields:
-                raise UnknownKeysError("--safety", [key], fields)
-            table[key] = text if isinstance(fields[key].default, str) else _number(key, text)
+                raise UnknownKeysError(flag, [key], fields)
+            default = fields[key].default
+            if isinstance(default, str):
+                table[key] = text
+            elif isinstance(default, bool):
+                table[key] = _bool(key, text)
+            elif isinstance(default, int):
+                table[key] = _int(key, text)
+            else:
+                table[key] = _number(key, text)
         value = table
     if not isinstance(value, Mapping):
-        raise ConfigError(f"[run.safety] must be a table with keys {', '.join(fields)}, got {type(value).__name__}",
-                          field="[run.safety]", value=value, expected=f"a table with keys {', '.join(fields)}")  # fmt: skip
+        raise ConfigError(f"{table_name} must be a table with keys {', '.join(fields)}, got {type(value).__name__}",
+                          field=table_name, value=value, expected=f"a table with keys {', '.join(fields)}")  # fmt: skip
     unknown = set(value) - set(fields)
     if unknown:
-        raise UnknownKeysError("[run.safety]", unknown, fields)
-    return SafetyParams(**value)
+        raise UnknownKeysError(table_name, unknown, fields)
+    return cls(**value)
 
 
 def show_safety(safety: SafetyParams) -> str:
@@ -175,6 +202,19 @@ def _key_values(text: str, flag: str, example: str) -> list[tuple[str, str]]:
             raise ConfigError(field=flag, value=item, expected=f"KEY=VALUE items, e.g. {example}")
         pairs.append((key, value))
     return pairs
+
+
+def _bool(key: str, text: str) -> bool:
+    if text not in ("true", "false"):
+        raise ConfigError(field=key, value=text, expected="true or false")
+    return text == "true"
+
+
+def _int(key: str, text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise ConfigError(field=key, value=text, expected="an integer") from None
 
 
 def _number(key: str, text: str) -> float:

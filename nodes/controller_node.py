@@ -10,7 +10,8 @@ import msgspec
 import numpy as np
 
 from vhfi.dynamics.controllers.factory import make_controller
-from vhfi.dynamics.controllers.jacobian import check_rate_budget, jacobian_source
+from vhfi.dynamics.controllers.jacobian import check_rate_budget, controller_result, jacobian_source
+from vhfi.dynamics.errors import ControllerStepFailed
 from vhfi.dynamics.linearizer import output_problem
 from vhfi.boards.config import TICK_S
 from vhfi.schema import BoardState, Inbox, Linearization, encode, linearization_key, liveliness_key, topic_pattern
@@ -103,13 +104,17 @@ class ControllerLoop:
             x[[self.n_joints + j for j in s.joint_index]] = s.v_rad_s
         t0 = time.perf_counter()
         c2 = time.thread_time()
-        tau, A = self.controller.evaluate(k * TICK_S, x)
+        try:
+            tau, A = self.controller.evaluate(k * TICK_S, x)
+            problem = None
+        except ControllerStepFailed as exc:  # e.g. an MPC solve that failed: withheld, as a bad output is
+            tau, A, problem = None, None, str(exc)
         dt_us = (time.perf_counter() - t0) * 1e6
         self.cpu["evaluate"] += time.thread_time() - c2
         self.compute_us.append(dt_us)
         self.evaluated += 1
         self.last_tick = k
-        problem = output_problem(x, tau, A, self.n_joints)
+        problem = problem or output_problem(x, tau, A, self.n_joints)
         if problem is not None:
             # The linearizer rejects it in-process. Here the reason goes instead, so that the linearizer counts it
             # (once, for the fleet) and tells the boards no law comes for this state: lockstep boards stop waiting.
@@ -127,7 +132,8 @@ class ControllerLoop:
                     "compute_us_p50": float(np.median(self.compute_us)) if self.compute_us else None,
                     "callback_cpu_s": dict(self.cpu),
                     "state_transit_us_p50": float(np.median(self.transit_us)) if self.transit_us else None,
-                    "withheld_linearizations": self.withheld, "rejected": self.inbox.rejected}  # fmt: skip
+                    "withheld_linearizations": self.withheld, "rejected": self.inbox.rejected,
+                    **controller_result(self.controller)}  # fmt: skip
 
 
 def main(ctx: NodeContext) -> int:

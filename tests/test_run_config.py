@@ -13,7 +13,7 @@ from vhfi.dynamics.errors import ConfigError, UnknownKeysError
 from vhfi.dynamics.robot import find_bolt_urdf
 from vhfi.dynamics.run_config import RunConfig, default_settle_s
 from vhfi.dynamics.run_options import run_options
-from vhfi.nodes.cli.main import ID_FIXED, build_parser
+from vhfi.nodes.cli.main import ID_FIXED, MPC_FIXED, build_parser
 from vhfi.nodes.cli.run_flags import SWEEP_DEFAULTS, add_run_flags, run_config_from_args
 from vhfi.nodes.context import run_config_from_table
 from vhfi.nodes.fleet.spec import load_fleet, thaw
@@ -50,6 +50,10 @@ SAMPLE_TABLE = {
 }
 SAMPLE_FLAGS = {**{k: str(v) for k, v in SAMPLE_TABLE.items()}, "safety": "law_timeout_s=0.02,safe_mode=zero",
                 "controller_params": "gain=2.0,label=a"}
+# The MPC's own parameters go with its controller only (RunConfig refuses them with another).
+SAMPLE_MPC_TABLE = {"controller": "mpc", "mode": "riccati",
+                    "mpc": {"horizon_nodes": 10, "frame_weight": 2000.0, "armature": False}}
+SAMPLE_MPC_FLAGS = {"controller": "mpc", "mode": "riccati", "mpc": "horizon_nodes=10,frame_weight=2000,armature=false"}
 DURATION_S = 1.5
 
 
@@ -65,7 +69,8 @@ def experiment_parser(command: str) -> argparse.ArgumentParser:
 def test_every_field_is_declared_as_an_option_with_a_flag_and_a_run_key():
     assert [o.name for o in OPTIONS] == [f.name for f in dataclasses.fields(RunConfig)]
     # Each command has a flag for every field but those it fixes; the command itself names the controller.
-    fixed = {"id": set(ID_FIXED), "sensitivity": set(ID_FIXED), "rl": {"controller", "controller_params"}, "run": set()}
+    fixed = {"id": set(ID_FIXED), "sensitivity": set(ID_FIXED), "rl": {"controller", "controller_params", "mpc"},
+             "run": set(), "mpc": set(MPC_FIXED)}  # fmt: skip
     for command, fixed_here in fixed.items():
         flags = {a.dest: a.option_strings for a in experiment_parser(command)._actions}
         for opt in OPTIONS:
@@ -75,7 +80,7 @@ def test_every_field_is_declared_as_an_option_with_a_flag_and_a_run_key():
                 assert flags.get(opt.name) == [opt.flag], f"`vhfi experiment {command}` has no flag {opt.flag} for {opt.name}"
     assert {o.name for o in OPTIONS if not o.spec.run_key} == NOT_RUN_KEYS
     # Every field a [run] key may set has a sample, so a new field cannot slip past the next test.
-    assert set(SAMPLE_TABLE) == {o.name for o in OPTIONS} - NOT_RUN_KEYS
+    assert set(SAMPLE_TABLE) | set(SAMPLE_MPC_TABLE) == {o.name for o in OPTIONS} - NOT_RUN_KEYS
 
 
 def test_each_run_key_and_each_flag_sets_its_field_and_both_agree():
@@ -94,6 +99,19 @@ def test_each_run_key_and_each_flag_sets_its_field_and_both_agree():
     sweep = {name: getattr(from_table, name) for name in SWEEP_DEFAULTS}
     assert run_config_from_args(args, **sweep) == from_table
     assert from_table.safety.law_timeout_s == 0.02 and from_table.profile.name == "nominal"
+
+
+def test_the_mpc_run_keys_and_flags_set_its_fields_and_agree():
+    from_table = RunConfig.from_table(SAMPLE_MPC_TABLE, DURATION_S)
+    assert from_table.mpc != RunConfig().mpc and from_table.mode == "riccati"
+    argv = ["--duration", str(DURATION_S)]
+    opts = {o.name: o for o in OPTIONS}
+    for name, text in SAMPLE_MPC_FLAGS.items():
+        argv += [opts[name].flag, text]
+    parser = argparse.ArgumentParser()
+    add_run_flags(parser)
+    args = parser.parse_args(argv)
+    assert run_config_from_args(args, mode="riccati") == from_table
 
 
 @pytest.mark.parametrize("command, own", [("id", {}), ("rl", {"controller": "rl", "controller_rate_hz": 200.0}),
@@ -152,5 +170,7 @@ def test_every_shipped_fleet_file_loads(path, monkeypatch):
     spec = load_fleet(str(path))
     cfg = run_config_from_table(thaw(spec.run), spec.duration_s)
     for key, value in thaw(spec.run).items():
-        if key not in ("profile", "safety", "board_map", "policy_path"):
+        if key == "mpc":
+            assert {k: getattr(cfg.mpc, k) for k in value} == value
+        elif key not in ("profile", "safety", "board_map", "policy_path"):
             assert getattr(cfg, key) == value, key

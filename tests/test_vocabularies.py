@@ -29,7 +29,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 # a schema change: old recordings and the monitor's styles read these exact strings.
 WIRE_BOARD_MODES = ("idle", "armed", "safe")
 WIRE_SAFE_REASONS = ("", "law_timeout", "stale_peer", "limit", "disarmed")
-WIRE_LAW_MODES = ("interp", "zoh", "diag", "withheld")
+WIRE_LAW_MODES = ("interp", "zoh", "diag", "riccati", "withheld")
 WIRE_HEALTH_STATUSES = ("starting", "ok", "degraded", "safe", "stopping", "fault")
 
 
@@ -64,7 +64,7 @@ def _law_mode_ties() -> list[str]:
     bad += _mismatch("dynamics.linearizer.MODES", tuple(linearizer.MODES), modes.LINEARIZER_MODES)
     for mode in modes.LINEARIZER_MODES:
         try:
-            RunConfig(mode=mode, duration_s=1.0)
+            RunConfig(mode=mode, duration_s=1.0, controller="mpc" if mode == modes.LAW_RICCATI else "id")
         except ConfigError as exc:
             bad.append(f"RunConfig refuses linearizer mode {mode!r}: {exc}")
     try:

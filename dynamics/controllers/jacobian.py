@@ -32,6 +32,12 @@ def jacobian_source(controller) -> str:
     return getattr(controller, "jacobian_source", SOURCE_CONTROLLER)
 
 
+def controller_result(controller) -> dict:
+    """What a controller reports of its own work for a run's JSON (an MPC's solve times), or {}."""
+    result = getattr(controller, "result", None)
+    return dict(result()) if callable(result) else {}
+
+
 def with_jacobian(controller) -> TorqueController:
     """The controller as a TorqueController, its A's source decided once here.
 

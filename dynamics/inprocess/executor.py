@@ -21,7 +21,7 @@ from vhfi.boards.state import F_MODE, SAFE
 from vhfi.dynamics.controllers.base import TorqueController
 from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.controllers.jacobian import with_jacobian
-from vhfi.dynamics.errors import ConfigError, PhysicsError
+from vhfi.dynamics.errors import ConfigError, ControllerStepFailed, PhysicsError
 from vhfi.dynamics.inprocess.fused import FusedLoop
 from vhfi.dynamics.linearizer import (
     ArmPolicy,
@@ -116,8 +116,11 @@ class InProcessExecutor:
         fleet: the boards' law watchdog decides what happens if laws lapse.
         """
         state_tick = self.assemble_published_state()
-        tau_k, A = self.controller.evaluate(state_tick * TICK_S, self.x_published)
         try:
+            try:
+                tau_k, A = self.controller.evaluate(state_tick * TICK_S, self.x_published)
+            except ControllerStepFailed as exc:  # e.g. an MPC solve that failed: no law, as for a bad output
+                raise self.linearizer.reject(state_tick, str(exc)) from None
             # What the fleet's controller node refuses to send (there is no wire here), then the linearizer's bound.
             problem = output_problem(self.x_published, tau_k, A, self.linearizer.n_joints)
             if problem is not None:

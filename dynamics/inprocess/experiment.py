@@ -10,7 +10,7 @@ import time
 import numpy as np
 
 from vhfi.boards.config import PUBLISH_HZ
-from vhfi.dynamics.controllers.jacobian import SOURCE_CONTROLLER, jacobian_source
+from vhfi.dynamics.controllers.jacobian import SOURCE_CONTROLLER, controller_result, jacobian_source
 from vhfi.dynamics.inprocess.executor import InProcessExecutor, Trajectory
 from vhfi.dynamics.metrics import percentiles, run_track, vibration_rms
 from vhfi.dynamics.run_config import RunConfig
@@ -30,8 +30,10 @@ class RunResult:
     trajectory: Trajectory  # the 1 kHz log, for the per-run figures (run_plots)
 
 
-def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str = SOURCE_CONTROLLER) -> RunResult:
-    """The run's record and curves; jacobian: where the controller's A came from (controllers/jacobian.py)."""
+def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str = SOURCE_CONTROLLER,
+                 controller_stats: dict | None = None) -> RunResult:  # fmt: skip
+    """The run's record and curves; jacobian: where the controller's A came from (controllers/jacobian.py);
+    controller_stats: what the controller reports of its own work (controller_result: an MPC's solves)."""
     track = run_track(cfg, traj.t_s, traj.q_rad, traj.v_rad_s)
     window = traj.t_s >= cfg.settle_window_s
     if traj.aborted and not window.any():
@@ -65,6 +67,8 @@ def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str 
         "trajectory_sha256": traj.sha256(),
         "latency_ticks": cfg.latency_ticks,
         "decimation": cfg.decimation,
+        "controller_rate_hz": cfg.controller_rate_hz,
+        **(controller_stats or {}),
     }
     return RunResult(
         record=record,
@@ -94,7 +98,8 @@ def run_one(cfg: RunConfig) -> RunResult:
     executor = InProcessExecutor(cfg)
     start = time.perf_counter()
     traj = executor.run()
-    return evaluate_run(cfg, traj, time.perf_counter() - start, jacobian_source(executor.controller))
+    return evaluate_run(cfg, traj, time.perf_counter() - start, jacobian_source(executor.controller),
+                        controller_result(executor.controller))  # fmt: skip
 
 
 def default_workers() -> int:

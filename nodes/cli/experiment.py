@@ -36,8 +36,8 @@ def parse_floats(text: str, what: str) -> list[float]:
 def parse_modes(text: str) -> list[str]:
     modes = [m.strip() for m in text.split(",") if m.strip()]
     if not modes:
-        raise ConfigError("--modes must name at least one of interp, zoh, diag", field="--modes", value=text,
-                          expected="at least one of interp, zoh, diag")  # fmt: skip
+        raise ConfigError("--modes must name at least one of interp, zoh, diag, riccati", field="--modes", value=text,
+                          expected="at least one of interp, zoh, diag, riccati")  # fmt: skip
     return modes
 
 
@@ -54,7 +54,8 @@ def run_with_progress(configs: list[RunConfig], workers: int | None, label: str)
         def done(result):
             rec = result.record
             status = "ABORT" if rec["aborted"] else f"{rec['pos_err_mm']['p50']:.2f} mm"
-            progress.update(task, advance=1, last=f"last: Kp={rec['kp']:g} {rec['mode']} {status}")
+            what = f"Kp={rec['kp']:g}" if rec["controller"] == "id" else f"{rec['controller']} {rec['controller_rate_hz']:g} Hz"
+            progress.update(task, advance=1, last=f"last: {what} {rec['mode']} {status}")
 
         return run_many(configs, workers=workers, on_done=done)
 

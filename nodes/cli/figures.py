@@ -9,7 +9,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-MODE_STYLE = {"zoh": ("tab:red", "o"), "interp": ("tab:blue", "s"), "diag": ("tab:green", "^")}
+MODE_STYLE = {"zoh": ("tab:red", "o"), "interp": ("tab:blue", "s"), "diag": ("tab:green", "^"),
+              "riccati": ("tab:purple", "D")}
+CONTROLLER_LINE = {"mpc": "-", "id": "--", "rl": ":"}
 
 
 def position_error_vs_kp(results, path: pathlib.Path) -> pathlib.Path:
@@ -97,9 +99,7 @@ def _per_mode_over_time(results, series, label, ylabel: str, title: str, path: p
 
 
 def _tracked(results) -> str:
-    """What the error is of: Bolt's right foot, or the mean over another robot's task frames."""
-    robot = results[0].record.get("robot", "bolt") if results else "bolt"
-    return "right-foot" if robot == "bolt" else f"{robot} task-frame mean"
+    return _tracked_records([r.record for r in results])
 
 
 def _offsets(n: int):
@@ -111,3 +111,52 @@ def _top(results) -> float:
     values = [r.record["pos_err_mm"]["p95"] for r in results if not r.record["aborted"]]
     values = [v for v in values if v == v]
     return max(values) * 1.5 if values else 100.0
+
+
+def error_and_vibration_vs_rate(records: list[dict], path: pathlib.Path) -> pathlib.Path:
+    """`vhfi experiment mpc`: position error (p50, p5–p95) and vibration against controller rate, one line per
+    controller and mode (MPC solid, ID dashed, RL dotted); an aborted run is an x at the top."""
+    fig, (ax, ax_vib) = plt.subplots(1, 2, figsize=(12, 4.5))
+    ok = [r["pos_err_mm"]["p95"] for r in records if not r["aborted"] and r["pos_err_mm"]["p95"] == r["pos_err_mm"]["p95"]]
+    top = max(ok) * 1.5 if ok else 100.0
+    series = dict.fromkeys((r["controller"], r["mode"]) for r in records)
+    for i, (controller, mode) in enumerate(series):
+        color, marker = MODE_STYLE.get(mode, ("k", "o"))
+        line = CONTROLLER_LINE.get(controller, "-.")
+        runs = sorted((r for r in records if (r["controller"], r["mode"]) == (controller, mode)),
+                      key=lambda r: r["controller_rate_hz"])  # fmt: skip
+        label = f"{controller} {mode}" + (f" (Kp {runs[0]['kp']:g})" if controller == "id" else "")
+        shift = 1.0 + 0.04 * (i - (len(series) - 1) / 2)  # side by side on the log axis
+        good = [r for r in runs if not r["aborted"]]
+        rates = [r["controller_rate_hz"] * shift for r in good]
+        p50 = [r["pos_err_mm"]["p50"] for r in good]
+        err = [[r["pos_err_mm"]["p50"] - r["pos_err_mm"]["p5"] for r in good],
+               [r["pos_err_mm"]["p95"] - r["pos_err_mm"]["p50"] for r in good]]  # fmt: skip
+        ax.errorbar(rates, p50, yerr=err, color=color, marker=marker, linestyle=line, capsize=3, label=label)
+        aborted = [r["controller_rate_hz"] * shift for r in runs if r["aborted"]]
+        ax.plot(aborted, [top] * len(aborted), marker="x", color=color, markersize=9, linestyle="none")
+        ax_vib.plot([r["controller_rate_hz"] for r in runs], [r["vibration"] for r in runs], color=color,
+                    marker=marker, linestyle=line, label=label)  # fmt: skip
+        for r in runs:
+            if r["aborted"]:
+                ax_vib.plot([r["controller_rate_hz"]], [r["vibration"]], marker="x", color=color, markersize=9)
+    for a in (ax, ax_vib):
+        a.set_xscale("log")
+        a.set_yscale("log")
+        a.set_xlabel("controller rate [Hz]")
+        a.grid(True, which="both", alpha=0.3)
+    ax.set_ylabel(f"{_tracked_records(records)} position error [mm] (p5–p50–p95; x: aborted)")
+    ax.set_title("Tracking error vs controller rate (hardware profile)")
+    ax.legend(fontsize=7)
+    ax_vib.set_ylabel("joint velocity RMS, 20 Hz high-pass [rad/s]")
+    ax_vib.set_title("Vibration (x: aborted)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _tracked_records(records: list[dict]) -> str:
+    """What the error is of: Bolt's right foot, or the mean over another robot's task frames."""
+    robot = records[0].get("robot", "bolt") if records else "bolt"
+    return "right-foot" if robot == "bolt" else f"{robot} task-frame mean"

@@ -26,7 +26,9 @@ class _FilledOnUse(argparse.ArgumentParser):
 
 # The ID experiments run the inverse-dynamics controller: a controller or policy flag there would run
 # another one under the ID experiment's name.
-ID_FIXED = ("controller", "controller_params", "policy_path")
+ID_FIXED = ("controller", "controller_params", "policy_path", "mpc")
+# `experiment mpc` names its controllers itself and sweeps the rate; Kp is its ID comparison's (--id-kp).
+MPC_FIXED = ("controller", "controller_params", "policy_path", "controller_rate_hz", "kp")
 
 
 def _experiment_options(*extra: tuple[tuple, dict], **run_flags):
@@ -59,8 +61,21 @@ def build_parser() -> argparse.ArgumentParser:
     exp_sub.add_parser("rl", help="learned torque policy, zoh against interp (paper Fig. 4)",
                        fill=_experiment_options((("--out",), {"default": "out/experiment-rl",
                                                               "help": "folder for the figures"}),
-                                                exclude=("controller", "controller_params"), required=("policy_path",),
+                                                exclude=("controller", "controller_params", "mpc"), required=("policy_path",),
                                                 defaults={"controller_rate_hz": 200.0}))  # the paper's policy rate  # fmt: skip
+    exp_sub.add_parser("mpc", help="MPC at several rates, zoh / riccati / interp, beside ID and RL",
+                       fill=_experiment_options((("--out",), {"default": "out/experiment-mpc",
+                                                              "help": "folder for the figure"}),
+                                                (("--rate",), {"default": "25,50,100,200,500",
+                                                               "help": "comma-separated MPC rates [Hz]"}),
+                                                (("--id-kp",), {"type": float, "default": 1000.0,
+                                                                "help": "ID at this Kp [1/s^2] at every rate, zoh and "
+                                                                        "interp, for comparison (0: none)"}),
+                                                (("--rl-policy",), {"default": "policies/circle",
+                                                                    "help": "RL with this policy at 200 Hz, zoh and "
+                                                                            "interp, for comparison ('': none)"}),
+                                                exclude=MPC_FIXED,
+                                                defaults={"mode": "zoh,riccati,interp", "duration_s": 5.0}))  # fmt: skip
     exp_sub.add_parser("run", help="any controller (id, rl, or 'package.module:Class'): Kp and mode sweep",
                        fill=_experiment_options())
     exp_sub.add_parser("sensitivity", help="sweep the estimated plant/firmware parameters",
@@ -153,6 +168,7 @@ COMMANDS = {
     ("experiment", "id"): ("experiment", "cmd_experiment_id"),
     ("experiment", "rl"): ("experiment", "cmd_experiment_rl"),
     ("experiment", "run"): ("experiment", "cmd_experiment_run"),
+    ("experiment", "mpc"): ("experiment_mpc", "cmd_experiment_mpc"),
     ("experiment", "sensitivity"): ("experiment", "cmd_experiment_sensitivity"),
     ("fleet", None): ("fleet", "cmd_fleet"),
     ("train", None): ("train", "cmd_train_rl"),

@@ -1,0 +1,258 @@
+"""Model predictive control of the foot circles with crocoddyl, and the law its Riccati gains give.
+
+At each call the MPC solves, from the measured state x and the previous solution shifted in time, the
+problem of mpc_params.MpcParams, and its feedback policy at the first node is
+
+    τ(x') = u₀ − K₀ (x' − x₀)    (crocoddyl's sign: K₀ multiplies the state error with a minus)
+
+so the law the boards run is A = −K₀, b = u₀ + K₀ x₀: the linearizer's mode ``riccati``.
+
+Its A comes from one of two places (``jacobian``):
+
+- "riccati": −K₀, free with the solve (modes riccati and zoh, where A is zeroed anyway);
+- "resolve": ∂τ/∂x by central differences, each probe a solve from the same warm start as the call's own
+  (modes interp and diag: the MPC's torque output linearized like any controller's). It costs 2·2n more
+  solves per call. A lockstep or in-process run pays it in wall time only; a realtime fleet refuses a rate
+  that it cannot keep (check_rate_budget), as for any controller.
+
+A call the solver cannot finish (a non-finite result, or no step accepted by the line search) raises
+ControllerStepFailed: counted, no law is sent, and the previous law stays until the law watchdog decides.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import crocoddyl
+import numpy as np
+import pinocchio as pin
+
+from vhfi.dynamics.controllers.jacobian import SOURCE_FINITE_DIFFERENCES
+from vhfi.dynamics.errors import ConfigError, ControllerStepFailed, ModelError
+from vhfi.dynamics.mpc_params import MpcParams
+from vhfi.dynamics.reference import CircleReference
+from vhfi.dynamics.robot_file import RobotFile
+from vhfi.schema.modes import LAW_DIAG, LAW_INTERP
+
+SOURCE_RICCATI = "riccati"
+JACOBIANS = {"riccati": SOURCE_RICCATI, "resolve": SOURCE_FINITE_DIFFERENCES}
+PROBE_STEP = 1e-6  # [rad | rad/s] central differences of the resolve Jacobian
+# The linearizer modes that use the MPC's A as the derivative of its torque output; the others take −K₀.
+RESOLVE_MODES = (LAW_INTERP, LAW_DIAG)
+REG_INIT = 1e-9  # every solve starts from the same regularization: a call's result depends on its inputs only
+
+
+class SolveStats:
+    """Wall time of each solve [µs], overruns of the controller period, and failed calls."""
+
+    def __init__(self, period_us: float):
+        self.period_us = period_us
+        self.solve_us: list[float] = []
+        self.overruns = 0
+        self.failures = 0
+        self.first_failure = ""
+
+    def add(self, solve_us: float) -> None:
+        self.solve_us.append(solve_us)
+        self.overruns += solve_us > self.period_us
+
+    def fail(self, reason: str) -> None:
+        self.failures += 1
+        self.first_failure = self.first_failure or reason
+
+    def as_dict(self) -> dict:
+        times = np.array(self.solve_us) if self.solve_us else np.array([math.nan])
+        return {"mpc_solves": len(self.solve_us), "mpc_solve_us_p50": float(np.percentile(times, 50)),
+                "mpc_solve_us_p99": float(np.percentile(times, 99)), "mpc_overruns": self.overruns,
+                "mpc_failures": self.failures, "mpc_first_failure": self.first_failure}  # fmt: skip
+
+
+def jacobian_for_mode(mode: str) -> str:
+    """"resolve" for the modes that linearize the torque output (interp, diag), else "riccati"."""
+    return "resolve" if mode in RESOLVE_MODES else "riccati"
+
+
+def _resampled(rows: np.ndarray, shift_nodes: float) -> np.ndarray:
+    """rows (N, m) at nodes 0..N-1, sampled at nodes i + shift_nodes (linear, held at the last row)."""
+    at = np.clip(np.arange(len(rows)) + shift_nodes, 0, len(rows) - 1)  # a call earlier than the last: held
+    i0 = np.floor(at).astype(np.int64)
+    i1 = np.minimum(i0 + 1, len(rows) - 1)
+    w = (at - i0)[:, None]
+    return rows[i0] * (1.0 - w) + rows[i1] * w
+
+
+@dataclasses.dataclass(frozen=True)
+class Solution:
+    """One solve: the state and torque trajectories (H + 1, 2n), (H, n), and the first node's gain K₀ (n, 2n)."""
+
+    xs: np.ndarray
+    us: np.ndarray
+    K0: np.ndarray
+
+    def policy(self, x: np.ndarray) -> np.ndarray:
+        """τ = u₀ − K₀ (x − x₀)."""
+        return self.us[0] - self.K0 @ (x - self.xs[0])
+
+    def riccati_law(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A, b) = (−K₀, u₀ + K₀ x₀): τ = A x + b is the policy."""
+        return -self.K0, self.us[0] + self.K0 @ self.xs[0]
+
+
+class MpcController:
+    """τ(x; t) from a receding-horizon FDDP solve; A = −K₀ or by re-solves (module docstring).
+
+    One instance owns its solver and warm start: call it from one thread, in time order.
+    """
+
+    name = "mpc"
+
+    def __init__(self, params: MpcParams, references: tuple[CircleReference, ...], model, robot: RobotFile,
+                 rate_hz: float, armature_kgm2: float = 0.0, jacobian: str = "riccati"):  # fmt: skip
+        if jacobian not in JACOBIANS:
+            raise ConfigError(f"mpc jacobian must be one of {', '.join(JACOBIANS)}, got {jacobian!r}")
+        if len(references) != len(robot.task_frames):
+            raise ConfigError(f"robot {robot.name} has {len(robot.task_frames)} task frames; got "
+                              f"{len(references)} references")  # fmt: skip
+        self.params = params
+        self.rate_hz = float(rate_hz)
+        self.robot = robot
+        self.references = tuple(references)
+        self.jacobian_source = JACOBIANS[jacobian]
+        self._n = n = robot.n_joints
+        self._model = model.copy()  # the armature is ours to set; the shared model stays rigid bodies only
+        if self._model.nv != n:
+            raise ConfigError(f"model must have nv = {n} (fixed-base {robot.name}), got nv = {self._model.nv}")
+        self._model.armature = np.full(n, float(armature_kgm2)) if params.armature else np.zeros(n)
+        self._x_home = np.concatenate([np.array(robot.home_rad, dtype=float), np.zeros(n)])
+        self._node_offsets_s = params.node_dt_s * np.arange(params.horizon_nodes + 1)
+        self._frame_residuals: list[list] = []  # [node][task frame]: the residuals whose reference moves
+        self._solver = self._build_solver()
+        self.stats = SolveStats(1e6 / self.rate_hz)
+        self._t_warm_s = 0.0  # the time of the warm start's first node
+        self._last = self._first_warm_start()
+
+    # -- the problem -----------------------------------------------------------------------------------------
+    def _build_solver(self) -> crocoddyl.SolverFDDP:
+        p = self.params
+        state = crocoddyl.StateMultibody(self._model)
+        actuation = crocoddyl.ActuationModelFull(state)
+        nodes = [self._node(state, actuation, p.node_dt_s, 1.0) for _ in range(p.horizon_nodes)]
+        terminal = self._node(state, actuation, 0.0, p.terminal_factor)
+        problem = crocoddyl.ShootingProblem(self._x_home.copy(), nodes, terminal)
+        # One thread: crocoddyl's default (OpenMP, one per core) contends with the boards and the plant for the
+        # same cores, and its spinning threads made a solve 5x slower beside a second run on this 2-core machine.
+        problem.nthreads = 1
+        solver = crocoddyl.SolverFDDP(problem)
+        solver.th_stop = 1e-300  # a call runs its iterations: "converged" is no reason to skip the step
+        return solver
+
+    def _node(self, state, actuation, dt_s: float, factor: float) -> crocoddyl.IntegratedActionModelEuler:
+        p, n, nu = self.params, self._n, actuation.nu
+        costs = crocoddyl.CostModelSum(state, nu)
+        residuals = []
+        for frame in self.robot.task_frames:
+            if not self._model.existFrame(frame):
+                raise ModelError(f"model has no frame {frame!r}; the MPC tracks that frame")
+            residual = crocoddyl.ResidualModelFrameTranslation(state, self._model.getFrameId(frame), np.zeros(3), nu)
+            costs.addCost(f"frame_{frame}", crocoddyl.CostModelResidual(state, residual), factor * p.frame_weight)
+            residuals.append(residual)
+        self._frame_residuals.append(residuals)
+        state_weights = np.concatenate([np.full(n, p.posture_weight), np.full(n, p.velocity_weight)])
+        posture = crocoddyl.CostModelResidual(state, crocoddyl.ActivationModelWeightedQuad(state_weights),
+                                              crocoddyl.ResidualModelState(state, self._x_home.copy(), nu))  # fmt: skip
+        costs.addCost("state", posture, factor)
+        if dt_s > 0:  # a running node pays for its torque; the terminal node has none
+            torque = crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelControlGrav(state, nu))
+            costs.addCost("torque", torque, p.torque_weight)
+        dynamics = crocoddyl.DifferentialActionModelFreeFwdDynamics(state, actuation, costs)
+        dynamics.armature = self._model.armature.copy()
+        return crocoddyl.IntegratedActionModelEuler(dynamics, dt_s)
+
+    def _first_warm_start(self) -> "Solution":
+        """At home, at rest, at t = 0: gravity compensation held, solved first_iterations times."""
+        data = self._model.createData()
+        q_home = self._x_home[: self._n]
+        u_grav = pin.computeGeneralizedGravity(self._model, data, q_home)
+        H = self.params.horizon_nodes
+        xs, us = np.tile(self._x_home, (H + 1, 1)), np.tile(u_grav, (H, 1))
+        result = self._solve(0.0, self._x_home, xs, us, self.params.first_iterations)
+        if result is None:
+            raise ConfigError("mpc: the first solve, at home at rest, failed; check the weights and the horizon "
+                              f"({self.stats.first_failure})")  # fmt: skip
+        self.stats = SolveStats(1e6 / self.rate_hz)  # the construction's solve is no call
+        return result
+
+    # -- a call ----------------------------------------------------------------------------------------------
+    def _set_references(self, t_s: float) -> None:
+        targets = [reference.positions_m(t_s + self._node_offsets_s) for reference in self.references]
+        for node, residuals in enumerate(self._frame_residuals):
+            for residual, positions in zip(residuals, targets):
+                residual.reference = positions[node]
+
+    def _shifted_warm_start(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The previous solution resampled at this call's node times, linearly, held past its end."""
+        return (_resampled(self._last.xs, (t_s - self._t_warm_s) / self.params.node_dt_s),
+                _resampled(self._last.us, (t_s - self._t_warm_s) / self.params.node_dt_s))  # fmt: skip
+
+    def _solve(self, t_s: float, x: np.ndarray, xs: np.ndarray, us: np.ndarray, iterations: int) -> "Solution | None":
+        """The solution from x at t_s, or None (counted) when the solver could not take a step."""
+        solver = self._solver
+        self._set_references(t_s)
+        solver.problem.x0 = x
+        try:
+            solver.solve(list(xs), list(us), iterations, False, REG_INIT)
+        except Exception as exc:  # noqa: BLE001 - crocoddyl raises plain RuntimeErrors
+            self.stats.fail(f"solver raised {type(exc).__name__}: {exc}")
+            return None
+        xs_out, us_out = np.array(solver.xs), np.array(solver.us)
+        if not (np.all(np.isfinite(xs_out)) and np.all(np.isfinite(us_out)) and np.all(np.isfinite(solver.K[0]))):
+            self.stats.fail(f"solve at t = {t_s:.4f} s gave NaN or inf")
+            return None
+        return Solution(xs_out, us_out, np.array(solver.K[0]))
+
+    def evaluate(self, t_s: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(τ (n,) [Nm], A (n, 2n)) at state x and time t_s; raises ControllerStepFailed (counted)."""
+        x = np.array(x, dtype=float)
+        start = time.perf_counter()
+        xs_warm, us_warm = self._shifted_warm_start(t_s)
+        result = self._solve(t_s, x, xs_warm, us_warm, self.params.iterations)
+        self.stats.add((time.perf_counter() - start) * 1e6)  # the call's solve: warm start, references, FDDP
+        if result is None:
+            raise ControllerStepFailed(f"mpc solve failed: {self.stats.first_failure}")
+        tau = result.policy(x)
+        A = -result.K0 if self.jacobian_source == SOURCE_RICCATI else self._resolve_jacobian(t_s, x, xs_warm, us_warm)
+        self._t_warm_s, self._last = t_s, result
+        return tau, A
+
+    def riccati_law(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A, b) = (−K₀, u₀ + K₀ x₀) of the last call's solve."""
+        return self._last.riccati_law()
+
+    def _resolve_jacobian(self, t_s: float, x: np.ndarray, xs_warm: np.ndarray, us_warm: np.ndarray) -> np.ndarray:
+        """∂τ/∂x by central differences, each probe solved from the call's own warm start; not timed as solves."""
+        n_state = x.size
+        A = np.empty((self._n, n_state))
+        probe = x.copy()
+        stats = self.stats
+        self.stats = SolveStats(stats.period_us)  # the probes are the Jacobian's, not calls
+        try:
+            for j in range(n_state):
+                columns = []
+                for step in (PROBE_STEP, -PROBE_STEP):
+                    probe[j] = x[j] + step
+                    result = self._solve(t_s, probe, xs_warm, us_warm, self.params.iterations)
+                    if result is None:
+                        raise ControllerStepFailed(f"mpc probe solve failed: {self.stats.first_failure}")
+                    columns.append(result.policy(probe))
+                probe[j] = x[j]
+                A[:, j] = (columns[0] - columns[1]) / (2.0 * PROBE_STEP)
+        finally:
+            stats.failures += self.stats.failures
+            self.stats = stats
+        return A
+
+    def result(self) -> dict:
+        """What a run's JSON records of the solves."""
+        return {**self.stats.as_dict(), "mpc_jacobian": self.jacobian_source}
