@@ -116,6 +116,36 @@ def bench_linearize(n: int, seed: int = 0, robot: str = "bolt") -> dict:
 SHIPPED_POLICY = pathlib.Path(__file__).resolve().parents[2] / "policies" / "circle"
 
 
+def bench_mpc(n: int, rate_hz: float = 100.0) -> dict:
+    """The MPC on Bolt (dynamics/mpc_params.py defaults) driven along its own predicted trajectory, one call per
+    period: the solve (warm start, references, one FDDP iteration), the riccati law (A, b) from the solve, and
+    interp's A by re-solves, on a tenth of the calls."""
+    from vhfi.dynamics.controllers.mpc import SOURCE_RICCATI
+
+    cfg = RunConfig(controller="mpc", mode="riccati", controller_rate_hz=rate_hz)
+    mpc = make_controller(cfg)
+    assert mpc.jacobian_source == SOURCE_RICCATI
+    resolve = make_controller(cfg.replace(mode="interp"))
+    x = np.concatenate([cfg.robot_file.home_rad, np.zeros(cfg.n_joints)])
+    law, probes = [], []
+    for i in range(n):
+        t_s = i / rate_hz
+        mpc.evaluate(t_s, x)
+        t0 = time.perf_counter()
+        mpc.riccati_law()
+        law.append(time.perf_counter() - t0)
+        if i % 10 == 0:
+            t0 = time.perf_counter()
+            resolve.evaluate(t_s, x)
+            probes.append(time.perf_counter() - t0)
+        x = mpc._last.xs[min(len(mpc._last.xs) - 1, int(round(1 / (rate_hz * cfg.mpc.node_dt_s))))]
+    stats = mpc.result()
+    return {"mpc_solve_us_p50": stats["mpc_solve_us_p50"], "mpc_solve_us_p99": stats["mpc_solve_us_p99"],
+            "mpc_riccati_law_us_p50": _percentiles_us(law)["p50"],
+            "mpc_interp_resolve_us_p50": _percentiles_us(probes)["p50"], "mpc_rate_hz": rate_hz,
+            "mpc_horizon_nodes": cfg.mpc.horizon_nodes}  # fmt: skip
+
+
 def bench_rl(n: int, policy=SHIPPED_POLICY, seed: int = 0) -> dict:
     """The shipped policy: forward pass, closed-form τ + A, and torch.func.jacrev on the same network;
     and jacrev on a 256-128 MLP, the issue's scale reference."""
@@ -246,6 +276,7 @@ def cmd_bench(args) -> int:
     result = {**fused, "tick_us": parts, **lin, "machine": machine()}
     if (SHIPPED_POLICY / "policy.json").is_file():
         result.update(bench_rl(args.samples))
+    result.update(bench_mpc(max(50, args.samples // 10)))
     result["solo12"] = solo = bench_solo12(args)
     if not args.skip_fleet:
         from vhfi.nodes.monitor.cost import monitor_cost_us
@@ -274,6 +305,10 @@ def cmd_bench(args) -> int:
         table.add_row("rl_jacobian_us_p50 (closed form, τ and A)", f"{result['rl_jacobian_us_p50']:.1f}")
         table.add_row("rl_jacrev_us_p50 (torch.func, same policy)", f"{result['rl_jacrev_us_p50']:.1f}")
         table.add_row("mlp_256_128_jacrev_us_p50", f"{result['mlp_256_128_jacrev_us_p50']:.1f}")
+    table.add_row(f"mpc_solve_us p50 / p99 (FDDP, horizon {result['mpc_horizon_nodes']}, 1 iteration)",
+                  f"{result['mpc_solve_us_p50']:.0f} / {result['mpc_solve_us_p99']:.0f}")
+    table.add_row("mpc_riccati_law_us_p50 (A = -K0, b = u0 + K0 x0)", f"{result['mpc_riccati_law_us_p50']:.1f}")
+    table.add_row("mpc_interp_resolve_us_p50 (call + A by re-solves)", f"{result['mpc_interp_resolve_us_p50']:.0f}")
     table.add_row("solo12: fused_rtf (6 boards + ID controller)", f"{solo['fused_rtf']:.2f}")
     table.add_row("solo12: fused tick [µs]", f"{solo['fused_tick_us']:.2f}")
     table.add_row("solo12: id_linearize_us_p50 (12 x 24 A)", f"{solo['id_linearize_us_p50']:.1f}")
