@@ -34,7 +34,7 @@ def controller_output(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def mode_matrix(mode: str, A_full: np.ndarray) -> np.ndarray:
     """A for a mode, written here from the paper's definitions, independently of the linearizer."""
-    if mode == "interp":
+    if mode in ("interp", "riccati"):  # riccati: the controller's A is the solver's −K₀, passed as it is
         return A_full.copy()
     if mode == "zoh":
         return np.zeros_like(A_full)

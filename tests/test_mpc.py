@@ -170,6 +170,7 @@ def test_the_lockstep_mpc_fleet_equals_its_in_process_run(tmp_path):
     traj = InProcessExecutor(cfg).run()
     assert not traj.aborted and traj.laws_applied > 0
     assert summary["trajectory_sha256"] == traj.sha256()
+    assert summary["mpc"]["mpc_solves"] == 21 and summary["mpc"]["mpc_failures"] == 0, summary["mpc"]
 
 
 def test_experiment_mpc_reports_rates_modes_and_solve_times(tmp_path):

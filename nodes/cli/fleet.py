@@ -35,6 +35,11 @@ def cmd_fleet(args) -> int:
         lat = summary["latency_us"]
         table.add_row("latency p50/p99/p99.9 [µs]", f"{lat['p50']:.0f} / {lat['p99']:.0f} / {lat['p999']:.0f}")
     table.add_row("overruns", str(summary["overruns"]))
+    mpc = summary.get("mpc")
+    if mpc:
+        table.add_row("mpc solve p50/p99 [µs], overruns, failures",
+                      f"{mpc['mpc_solve_us_p50']:.0f} / {mpc['mpc_solve_us_p99']:.0f}, {mpc['mpc_overruns']}, "
+                      f"{mpc['mpc_failures']}")  # fmt: skip
     if summary.get("tracking"):
         err = summary["tracking"]["pos_err_mm"]
         table.add_row("foot error p50/p95 [mm]", f"{err['p50']:.2f} / {err['p95']:.2f}")

@@ -48,6 +48,8 @@ def summarize(rd: pathlib.Path, spec: FleetSpec, events: list[str], run_wall_s: 
         "cpu_s": {k: v.get("cpu_s") for k, v in results.items()},
         "recording": results.get("monitor", {}).get("recording"),
         "jacobian_source": results.get("controller", {}).get("jacobian_source"),  # where A came from; None: elsewhere
+        # An MPC's solves (controllers/mpc.py): times, overruns of its period, failures; None for other controllers.
+        "mpc": {k: v for k, v in results.get("controller", {}).items() if k.startswith("mpc_")} or None,
         # Linearizations refused (a withheld law sent instead), counted once, by the linearizer: the controller
         # forwards its own refusals to it (Linearization.withheld).
         **RejectionRecord.from_dict(results.get("linearizer", {})).as_dict(),
