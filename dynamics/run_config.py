@@ -120,7 +120,8 @@ class RunConfig:
                             f"{type(self.mpc).__name__}")  # fmt: skip
         if self.mpc != MpcParams() and self.controller != "mpc":
             raise self._bad("mpc", "the defaults unless the controller is mpc",
-                            f"mpc parameters ({show_mpc(self.mpc)}) are for controller 'mpc', not {self.controller!r}")  # fmt: skip
+                            f"mpc parameters ({show_mpc(self.mpc)}) are for controller 'mpc', not {self.controller!r}: "
+                            "remove [run.mpc] (--mpc) or set controller = 'mpc'")  # fmt: skip
         if self.mode == LAW_RICCATI and self.controller != "mpc":
             raise self._bad("mode", "riccati only with controller mpc",
                             f"mode 'riccati' passes an MPC solver's own Riccati gains; controller {self.controller!r} "

@@ -144,7 +144,9 @@ def main(ctx: NodeContext) -> int:
         pub = session.declare_publisher(linearization_key(ctx.robot), **COMMAND)
         loop = ControllerLoop(cfg, pub, cfg.firmware_config().n_boards, go_path=ctx.go_path)
         if ctx.clock == "realtime":  # lockstep waits for every law; real time cannot
-            cost_us = check_rate_budget(loop.controller, np.concatenate([cfg.robot_file.home_rad, np.zeros(cfg.n_joints)]))
+            # On an instance of its own: timing calls must not move the run's controller (an MPC's warm start).
+            cost_us = check_rate_budget(make_controller(cfg), np.concatenate([cfg.robot_file.home_rad,
+                                                                              np.zeros(cfg.n_joints)]))  # fmt: skip
             log.info("one evaluation takes %.0f µs of the %.0f µs period", cost_us, 1e6 / cfg.controller_rate_hz)
         sub = session.declare_subscriber(topic_pattern(ctx.robot, "board", "state"),
                                          ctx.in_callback(lambda sample: loop.on_payload(sample.payload.to_bytes())))  # fmt: skip

@@ -14,7 +14,7 @@ import pytest
 from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.controllers.jacobian import check_rate_budget
 from vhfi.dynamics.controllers.mpc import MpcController, SOURCE_RICCATI
-from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.errors import ConfigError, ControllerStepFailed
 from vhfi.dynamics.inprocess.executor import InProcessExecutor
 from vhfi.dynamics.linearizer import Linearizer
 from vhfi.dynamics.mpc_params import MpcParams
@@ -70,7 +70,7 @@ def test_the_riccati_law_has_crocoddyls_sign_checked_against_perturbed_converged
     for _ in range(3):
         delta = rng.normal(scale=1e-4, size=x.size)
         warm = mpc._last
-        result = mpc._solve(0.1, x + delta, warm.xs, warm.us, 60)
+        result = mpc._solve(0.1, x + delta, warm.xs, warm.us, 60)  # not a call: the controller's state stays
         du = result.us[0] - warm.us[0]
         # Within 10 % (the solves stop short of exact convergence); the opposite sign would be 200 % off.
         assert np.linalg.norm(du - A @ delta) < 0.1 * np.linalg.norm(A @ delta), (du, A @ delta)
@@ -86,9 +86,14 @@ def test_interp_on_the_mpc_differentiates_its_torque_output_and_meets_the_riccat
     x = home_state(base) + 0.01
     tau_r, A_r = riccati.evaluate(0.05, x)
     tau_i, A_i = interp.evaluate(0.05, x)
-    np.testing.assert_array_equal(tau_r, tau_i)  # the probes do not touch the call's own solve
     np.testing.assert_allclose(A_i, A_r, atol=1e-4 * np.abs(A_r).max())
     assert np.abs(A_r).max() > 1.0  # [Nm/rad]: a gain, not zero
+    # The probes leave no trace: the next call starts from the same warm start in both, and gives the same bits.
+    for t_s in (0.06, 0.07):
+        tau_r, _ = riccati.evaluate(t_s, x + t_s)
+        tau_i, _ = interp.evaluate(t_s, x + t_s)
+        np.testing.assert_array_equal(tau_r, tau_i)
+        np.testing.assert_array_equal(riccati.riccati_law()[1], interp.riccati_law()[1])
 
 
 def test_riccati_mode_sends_the_gain_as_it_is_and_zoh_holds_u0():
@@ -148,14 +153,13 @@ def test_a_failed_solve_is_counted_sends_no_law_and_the_previous_law_stays():
     def failing_third_call(t_s, x, xs, us, iterations):
         calls.append(t_s)
         if len(calls) == 3:
-            mpc.stats.fail(f"solve at t = {t_s:.4f} s gave NaN or inf")
-            return None
+            raise ControllerStepFailed(f"mpc solve at t = {t_s:.4f} s gave NaN or inf")
         return solve(t_s, x, xs, us, iterations)
 
     mpc._solve = failing_third_call
     traj = executor.run()
-    assert traj.rejections.count == 1 and "mpc solve failed" in traj.rejections.first_reason
-    assert mpc.result()["mpc_failures"] == 1
+    assert traj.rejections.count == 1 and "mpc solve at t = 0.0200 s gave NaN" in traj.rejections.first_reason
+    assert mpc.result()["mpc_failures"] == 1 and "gave NaN" in mpc.result()["mpc_first_failure"]
     # One law missing at 100 Hz is within the watchdog (two periods): the previous law carried the boards on.
     assert not traj.aborted, traj.abort_reason
     # Every call's law applied but the failed one's, and the last call's (due after the run's end).
@@ -189,3 +193,12 @@ def test_experiment_mpc_reports_rates_modes_and_solve_times(tmp_path):
     assert mpc["mpc_jacobian"] == SOURCE_RICCATI and mpc["mpc_failures"] == 0
     assert set(payload["lowest_good_rate_hz"]) == {"mpc:zoh", "mpc:riccati", "id:zoh", "id:interp"}
     assert (tmp_path / "mpc_rate_sweep.png").stat().st_size > 10_000
+
+
+def test_the_law_watchdog_covers_two_periods_of_a_slow_controller_and_a_set_timeout_wins():
+    from vhfi.dynamics.parameters import SafetyParams
+
+    ticks = {rate: RunConfig(controller_rate_hz=rate).firmware_config().law_timeout_ticks for rate in (1000, 500, 200, 50)}
+    assert ticks == {1000: 200, 500: 200, 200: 400, 50: 1600}  # 5 ms (the uOmodri's) or two periods of 25 µs ticks
+    given = RunConfig(controller_rate_hz=50.0, safety=SafetyParams(law_timeout_s=0.002))
+    assert given.firmware_config().law_timeout_ticks == 80 and given.law_timeout_s == 0.002

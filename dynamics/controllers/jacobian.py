@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from vhfi.dynamics.controllers.base import TorqueController, finite_difference_jacobian
-from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.errors import ConfigError, RejectedData
 
 SOURCE_CONTROLLER, SOURCE_TORCH, SOURCE_FINITE_DIFFERENCES = "controller", "torch.func", "finite_differences"
 
@@ -106,13 +106,18 @@ class TorchJacobian:
 
 
 def evaluation_cost_us(controller: TorqueController, x: np.ndarray, samples: int = 20) -> float:
-    """The median wall time of one evaluate (τ and A) at state x [µs], after one warm-up call."""
-    controller.evaluate(0.0, x)
+    """The median wall time of one evaluate (τ and A) at state x [µs], after one warm-up call, one period apart.
+    The calls change a stateful controller (an MPC's warm start): time an instance of its own."""
     times = []
-    for i in range(samples):
-        start = time.perf_counter()
-        controller.evaluate(i / controller.rate_hz, x)
-        times.append(time.perf_counter() - start)
+    try:
+        controller.evaluate(0.0, x)
+        for i in range(samples):
+            start = time.perf_counter()
+            controller.evaluate((i + 1) / controller.rate_hz, x)
+            times.append(time.perf_counter() - start)
+    except RejectedData as exc:  # e.g. an MPC solve that failed at home at rest: nothing to run with
+        raise ConfigError(f"controller {controller.name!r} failed while its evaluation was timed at the home "
+                          f"posture: {exc}") from None  # fmt: skip
     return statistics.median(times) * 1e6
 
 

@@ -38,34 +38,40 @@ from vhfi.schema.modes import LAW_DIAG, LAW_INTERP
 
 SOURCE_RICCATI = "riccati"
 JACOBIANS = {"riccati": SOURCE_RICCATI, "resolve": SOURCE_FINITE_DIFFERENCES}
-PROBE_STEP = 1e-6  # [rad | rad/s] central differences of the resolve Jacobian
+PROBE_STEP = 1e-6  # [rad | rad/s] the central differences of interp's A, in q and v alike
 # The linearizer modes that use the MPC's A as the derivative of its torque output; the others take −K₀.
 RESOLVE_MODES = (LAW_INTERP, LAW_DIAG)
-REG_INIT = 1e-9  # every solve starts from the same regularization: a call's result depends on its inputs only
+REG_INIT = 1e-9  # [-] FDDP's initial regularization: every solve starts from the same regularization: a call's result depends on its inputs only
 
 
 class SolveStats:
-    """Wall time of each solve [µs], overruns of the controller period, and failed calls."""
+    """Per call: the solve's wall time [µs] (warm start, references, FDDP) and the whole call's (with interp's
+    re-solves); overruns of the controller period by the whole call; failed calls, and the first reason."""
 
     def __init__(self, period_us: float):
         self.period_us = period_us
         self.solve_us: list[float] = []
+        self.call_us: list[float] = []
         self.overruns = 0
         self.failures = 0
         self.first_failure = ""
 
-    def add(self, solve_us: float) -> None:
+    def add(self, solve_us: float, call_us: float) -> None:
         self.solve_us.append(solve_us)
-        self.overruns += solve_us > self.period_us
+        self.call_us.append(call_us)
+        self.overruns += call_us > self.period_us
 
     def fail(self, reason: str) -> None:
         self.failures += 1
         self.first_failure = self.first_failure or reason
 
     def as_dict(self) -> dict:
-        times = np.array(self.solve_us) if self.solve_us else np.array([math.nan])
-        return {"mpc_solves": len(self.solve_us), "mpc_solve_us_p50": float(np.percentile(times, 50)),
-                "mpc_solve_us_p99": float(np.percentile(times, 99)), "mpc_overruns": self.overruns,
+        def pct(values, q):
+            return float(np.percentile(values, q)) if values else math.nan
+
+        return {"mpc_solves": len(self.solve_us), "mpc_solve_us_p50": pct(self.solve_us, 50),
+                "mpc_solve_us_p99": pct(self.solve_us, 99), "mpc_call_us_p50": pct(self.call_us, 50),
+                "mpc_call_us_p99": pct(self.call_us, 99), "mpc_overruns": self.overruns,
                 "mpc_failures": self.failures, "mpc_first_failure": self.first_failure}  # fmt: skip
 
 
@@ -76,7 +82,7 @@ def jacobian_for_mode(mode: str) -> str:
 
 def _resampled(rows: np.ndarray, shift_nodes: float) -> np.ndarray:
     """rows (N, m) at nodes 0..N-1, sampled at nodes i + shift_nodes (linear, held at the last row)."""
-    at = np.clip(np.arange(len(rows)) + shift_nodes, 0, len(rows) - 1)  # a call earlier than the last: held
+    at = np.minimum(np.arange(len(rows)) + shift_nodes, len(rows) - 1)
     i0 = np.floor(at).astype(np.int64)
     i1 = np.minimum(i0 + 1, len(rows) - 1)
     w = (at - i0)[:, None]
@@ -121,10 +127,12 @@ class MpcController:
         self.references = tuple(references)
         self.jacobian_source = JACOBIANS[jacobian]
         self._n = n = robot.n_joints
-        self._model = model.copy()  # the armature is ours to set; the shared model stays rigid bodies only
+        self._model = model  # rigid bodies only: the rotors enter through crocoddyl's armature, once
         if self._model.nv != n:
             raise ConfigError(f"model must have nv = {n} (fixed-base {robot.name}), got nv = {self._model.nv}")
-        self._model.armature = np.full(n, float(armature_kgm2)) if params.armature else np.zeros(n)
+        # [kg m^2] joint side, added to the mass matrix's diagonal by crocoddyl (not also in the model, which
+        # Pinocchio's crba would count a second time).
+        self.armature_kgm2 = np.full(n, float(armature_kgm2)) if params.armature else np.zeros(n)
         self._x_home = np.concatenate([np.array(robot.home_rad, dtype=float), np.zeros(n)])
         self._node_offsets_s = params.node_dt_s * np.arange(params.horizon_nodes + 1)
         self._frame_residuals: list[list] = []  # [node][task frame]: the residuals whose reference moves
@@ -167,7 +175,7 @@ class MpcController:
             torque = crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelControlGrav(state, nu))
             costs.addCost("torque", torque, p.torque_weight)
         dynamics = crocoddyl.DifferentialActionModelFreeFwdDynamics(state, actuation, costs)
-        dynamics.armature = self._model.armature.copy()
+        dynamics.armature = self.armature_kgm2.copy()
         return crocoddyl.IntegratedActionModelEuler(dynamics, dt_s)
 
     def _first_warm_start(self) -> "Solution":
@@ -177,12 +185,11 @@ class MpcController:
         u_grav = pin.computeGeneralizedGravity(self._model, data, q_home)
         H = self.params.horizon_nodes
         xs, us = np.tile(self._x_home, (H + 1, 1)), np.tile(u_grav, (H, 1))
-        result = self._solve(0.0, self._x_home, xs, us, self.params.first_iterations)
-        if result is None:
-            raise ConfigError("mpc: the first solve, at home at rest, failed; check the weights and the horizon "
-                              f"({self.stats.first_failure})")  # fmt: skip
-        self.stats = SolveStats(1e6 / self.rate_hz)  # the construction's solve is no call
-        return result
+        try:
+            return self._solve(0.0, self._x_home, xs, us, self.params.first_iterations)
+        except ControllerStepFailed as exc:
+            raise ConfigError(f"mpc: the first solve, at home at rest, failed ({exc}); check the weights and the "
+                              "horizon") from None  # fmt: skip
 
     # -- a call ----------------------------------------------------------------------------------------------
     def _set_references(self, t_s: float) -> None:
@@ -193,64 +200,65 @@ class MpcController:
 
     def _shifted_warm_start(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """The previous solution resampled at this call's node times, linearly, held past its end."""
-        return (_resampled(self._last.xs, (t_s - self._t_warm_s) / self.params.node_dt_s),
-                _resampled(self._last.us, (t_s - self._t_warm_s) / self.params.node_dt_s))  # fmt: skip
+        shift_nodes = (t_s - self._t_warm_s) / self.params.node_dt_s
+        if shift_nodes < 0:
+            raise ValueError(f"mpc called at t = {t_s} s, before its previous call at {self._t_warm_s} s: calls "
+                             "must come in time order (build a new controller to start again)")  # fmt: skip
+        return _resampled(self._last.xs, shift_nodes), _resampled(self._last.us, shift_nodes)
 
-    def _solve(self, t_s: float, x: np.ndarray, xs: np.ndarray, us: np.ndarray, iterations: int) -> "Solution | None":
-        """The solution from x at t_s, or None (counted) when the solver could not take a step."""
+    def _solve(self, t_s: float, x: np.ndarray, xs: np.ndarray, us: np.ndarray, iterations: int) -> Solution:
+        """The solution from x at t_s and the warm start (xs, us); ControllerStepFailed when there is none."""
         solver = self._solver
         self._set_references(t_s)
         solver.problem.x0 = x
         try:
             solver.solve(list(xs), list(us), iterations, False, REG_INIT)
         except Exception as exc:  # noqa: BLE001 - crocoddyl raises plain RuntimeErrors
-            self.stats.fail(f"solver raised {type(exc).__name__}: {exc}")
-            return None
+            raise ControllerStepFailed(f"mpc solve at t = {t_s:.4f} s raised {type(exc).__name__}: {exc}") from exc
         xs_out, us_out = np.array(solver.xs), np.array(solver.us)
         if not (np.all(np.isfinite(xs_out)) and np.all(np.isfinite(us_out)) and np.all(np.isfinite(solver.K[0]))):
-            self.stats.fail(f"solve at t = {t_s:.4f} s gave NaN or inf")
-            return None
+            raise ControllerStepFailed(f"mpc solve at t = {t_s:.4f} s gave NaN or inf")
+        if np.array_equal(us_out, us):
+            # The line search accepted no step: the result is the warm start, planned from another state.
+            raise ControllerStepFailed(f"mpc solve at t = {t_s:.4f} s: the line search accepted no step")
         return Solution(xs_out, us_out, np.array(solver.K[0]))
 
     def evaluate(self, t_s: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(τ (n,) [Nm], A (n, 2n)) at state x and time t_s; raises ControllerStepFailed (counted)."""
+        """(τ (n,) [Nm], A (n, 2n)) at state x and time t_s; ControllerStepFailed (counted) when the solver
+        could not give them. A failed call keeps the previous solution as the next warm start."""
         x = np.array(x, dtype=float)
         start = time.perf_counter()
-        xs_warm, us_warm = self._shifted_warm_start(t_s)
-        result = self._solve(t_s, x, xs_warm, us_warm, self.params.iterations)
-        self.stats.add((time.perf_counter() - start) * 1e6)  # the call's solve: warm start, references, FDDP
-        if result is None:
-            raise ControllerStepFailed(f"mpc solve failed: {self.stats.first_failure}")
-        tau = result.policy(x)
-        A = -result.K0 if self.jacobian_source == SOURCE_RICCATI else self._resolve_jacobian(t_s, x, xs_warm, us_warm)
+        try:
+            xs_warm, us_warm = self._shifted_warm_start(t_s)
+            result = self._solve(t_s, x, xs_warm, us_warm, self.params.iterations)
+            solve_us = (time.perf_counter() - start) * 1e6
+            if self.jacobian_source == SOURCE_RICCATI:
+                A = -result.K0
+            else:
+                A = self._resolve_jacobian(t_s, x, xs_warm, us_warm)
+        except ControllerStepFailed as exc:
+            self.stats.fail(str(exc))
+            raise
+        self.stats.add(solve_us, (time.perf_counter() - start) * 1e6)
         self._t_warm_s, self._last = t_s, result
-        return tau, A
+        return result.policy(x), A
 
     def riccati_law(self) -> tuple[np.ndarray, np.ndarray]:
         """(A, b) = (−K₀, u₀ + K₀ x₀) of the last call's solve."""
         return self._last.riccati_law()
 
     def _resolve_jacobian(self, t_s: float, x: np.ndarray, xs_warm: np.ndarray, us_warm: np.ndarray) -> np.ndarray:
-        """∂τ/∂x by central differences, each probe solved from the call's own warm start; not timed as solves."""
+        """∂τ/∂x by central differences, each probe solved from the call's own warm start."""
         n_state = x.size
         A = np.empty((self._n, n_state))
         probe = x.copy()
-        stats = self.stats
-        self.stats = SolveStats(stats.period_us)  # the probes are the Jacobian's, not calls
-        try:
-            for j in range(n_state):
-                columns = []
-                for step in (PROBE_STEP, -PROBE_STEP):
-                    probe[j] = x[j] + step
-                    result = self._solve(t_s, probe, xs_warm, us_warm, self.params.iterations)
-                    if result is None:
-                        raise ControllerStepFailed(f"mpc probe solve failed: {self.stats.first_failure}")
-                    columns.append(result.policy(probe))
-                probe[j] = x[j]
-                A[:, j] = (columns[0] - columns[1]) / (2.0 * PROBE_STEP)
-        finally:
-            stats.failures += self.stats.failures
-            self.stats = stats
+        for j in range(n_state):
+            columns = []
+            for step in (PROBE_STEP, -PROBE_STEP):
+                probe[j] = x[j] + step
+                columns.append(self._solve(t_s, probe, xs_warm, us_warm, self.params.iterations).policy(probe))
+            probe[j] = x[j]
+            A[:, j] = (columns[0] - columns[1]) / (2.0 * PROBE_STEP)
         return A
 
     def result(self) -> dict:
