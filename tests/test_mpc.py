@@ -202,3 +202,24 @@ def test_the_law_watchdog_covers_two_periods_of_a_slow_controller_and_a_set_time
     assert ticks == {1000: 200, 500: 200, 200: 400, 50: 1600}  # 5 ms (the uOmodri's) or two periods of 25 µs ticks
     given = RunConfig(controller_rate_hz=50.0, safety=SafetyParams(law_timeout_s=0.002))
     assert given.firmware_config().law_timeout_ticks == 80 and given.law_timeout_s == 0.002
+
+
+def test_the_mpc_model_adds_the_rotors_reflected_inertia_once():
+    import pinocchio as pin
+
+    cfg = RunConfig(controller="mpc", mode="riccati", controller_rate_hz=RATE_HZ)
+    mpc = make_controller(cfg)
+    J = cfg.profile.actuator.reflected_inertia_kgm2  # 4.5e-6 kg m^2 * 9^2 on Bolt
+    np.testing.assert_array_equal(mpc.armature_kgm2, np.full(6, J))
+    dynamics = mpc._solver.problem.runningModels[0].differential
+    data = dynamics.createData()
+    rng = np.random.default_rng(0)
+    x, u = home_state(cfg) + rng.normal(scale=0.2, size=12), rng.normal(size=6)
+    dynamics.calc(data, x, u)
+    model = mpc._model
+    pdata = model.createData()
+    M = pin.crba(model, pdata, x[:6])
+    M = np.triu(M) + np.triu(M, 1).T  # crba fills the upper triangle
+    a = np.linalg.solve(M + J * np.eye(6), u - pin.nonLinearEffects(model, pdata, x[:6], x[6:]))
+    np.testing.assert_allclose(data.xout, a, rtol=1e-9, atol=1e-9)
+    assert not np.any(model.armature)  # in the model as well, Pinocchio's crba would count it a second time
