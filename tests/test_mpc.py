@@ -207,6 +207,8 @@ def test_the_law_watchdog_covers_two_periods_of_a_slow_controller_and_a_set_time
 def test_the_mpc_model_adds_the_rotors_reflected_inertia_once():
     import pinocchio as pin
 
+    from vhfi.dynamics.robot_file import find_urdf
+
     cfg = RunConfig(controller="mpc", mode="riccati", controller_rate_hz=RATE_HZ)
     mpc = make_controller(cfg)
     J = cfg.profile.actuator.reflected_inertia_kgm2  # 4.5e-6 kg m^2 * 9^2 on Bolt
@@ -216,10 +218,10 @@ def test_the_mpc_model_adds_the_rotors_reflected_inertia_once():
     rng = np.random.default_rng(0)
     x, u = home_state(cfg) + rng.normal(scale=0.2, size=12), rng.normal(size=6)
     dynamics.calc(data, x, u)
-    model = mpc._model
+    model = pin.buildModelFromUrdf(str(find_urdf(cfg.robot_file, None)))  # rigid bodies, built here
     pdata = model.createData()
     M = pin.crba(model, pdata, x[:6])
     M = np.triu(M) + np.triu(M, 1).T  # crba fills the upper triangle
     a = np.linalg.solve(M + J * np.eye(6), u - pin.nonLinearEffects(model, pdata, x[:6], x[6:]))
     np.testing.assert_allclose(data.xout, a, rtol=1e-9, atol=1e-9)
-    assert not np.any(model.armature)  # in the model as well, Pinocchio's crba would count it a second time
+    assert not np.any(mpc._model.armature)  # in the model as well, Pinocchio's crba would count it a second time
