@@ -96,7 +96,7 @@ def cmd_experiment_mpc(args) -> int:
     records = [r.record for r in results]
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    figure = figures.error_and_vibration_vs_rate(records, out / "mpc_rate_sweep.png")
+    figure = figures.error_and_vibration_vs_rate(records, out / "mpc_rate_sweep.png", SHAKING_VIBRATION_RAD_S)
     print_mpc_table(records, f"MPC against ID and RL, {base.robot_file.name}, {base.profile.name} profile, "
                              f"{base.duration_s:g} s per run")  # fmt: skip
     lowest = {f"{c}:{m}": lowest_good_rate(records, c, m)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pathlib
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -113,9 +114,10 @@ def _top(results) -> float:
     return max(values) * 1.5 if values else 100.0
 
 
-def error_and_vibration_vs_rate(records: list[dict], path: pathlib.Path) -> pathlib.Path:
+def error_and_vibration_vs_rate(records: list[dict], path: pathlib.Path, shaking_rad_s: float | None = None) -> pathlib.Path:
     """`vhfi experiment mpc`: position error (p50, p5–p95) and vibration against controller rate, one line per
-    controller and mode (MPC solid, ID dashed, RL dotted); an aborted run is an x at the top."""
+    controller and mode (MPC solid, ID dashed, RL dotted); an aborted run is an x at the top; shaking_rad_s: the
+    vibration above which a run shakes, drawn as a line."""
     fig, (ax, ax_vib) = plt.subplots(1, 2, figsize=(12, 4.5))
     ok = [r["pos_err_mm"]["p95"] for r in records if not r["aborted"] and r["pos_err_mm"]["p95"] == r["pos_err_mm"]["p95"]]
     top = max(ok) * 1.5 if ok else 100.0
@@ -132,19 +134,27 @@ def error_and_vibration_vs_rate(records: list[dict], path: pathlib.Path) -> path
         p50 = [r["pos_err_mm"]["p50"] for r in good]
         err = [[r["pos_err_mm"]["p50"] - r["pos_err_mm"]["p5"] for r in good],
                [r["pos_err_mm"]["p95"] - r["pos_err_mm"]["p50"] for r in good]]  # fmt: skip
-        ax.errorbar(rates, p50, yerr=err, color=color, marker=marker, linestyle=line, capsize=3, label=label)
+        hollow = {"markerfacecolor": "none", "markersize": 10} if mode == "riccati" else {}  # riccati meets interp
+        ax.errorbar(rates, p50, yerr=err, color=color, marker=marker, linestyle=line, capsize=3, label=label, **hollow)
         aborted = [r["controller_rate_hz"] * shift for r in runs if r["aborted"]]
         ax.plot(aborted, [top] * len(aborted), marker="x", color=color, markersize=9, linestyle="none")
         ax_vib.plot([r["controller_rate_hz"] for r in runs], [r["vibration"] for r in runs], color=color,
-                    marker=marker, linestyle=line, label=label)  # fmt: skip
+                    marker=marker, linestyle=line, label=label, **hollow)  # fmt: skip
         for r in runs:
             if r["aborted"]:
                 ax_vib.plot([r["controller_rate_hz"]], [r["vibration"]], marker="x", color=color, markersize=9)
+    rates = sorted({r["controller_rate_hz"] for r in records})
     for a in (ax, ax_vib):
         a.set_xscale("log")
         a.set_yscale("log")
+        a.set_xticks(rates, [f"{rate:g}" for rate in rates])
+        a.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         a.set_xlabel("controller rate [Hz]")
         a.grid(True, which="both", alpha=0.3)
+    if shaking_rad_s is not None:
+        ax_vib.axhline(shaking_rad_s, color="grey", linestyle=":", linewidth=1)
+        ax_vib.annotate("shaking", (rates[0], shaking_rad_s), textcoords="offset points", xytext=(2, 3),
+                        fontsize=7, color="grey")  # fmt: skip
     ax.set_ylabel(f"{_tracked_records(records)} position error [mm] (p5–p50–p95; x: aborted)")
     ax.set_title("Tracking error vs controller rate (hardware profile)")
     ax.legend(fontsize=7)
