@@ -31,6 +31,11 @@ KD_RULES = ("paper", "critical")
 ROBOT_SAFETY = ("safe_damping_nms_per_rad", "joint_velocity_limit_rad_s")
 
 
+def drives_bolt(robot: RobotFile) -> bool:
+    """Whether the RL policy can drive this robot: Bolt's joints, task frame and home posture."""
+    return (robot.joints, robot.task_frames, robot.home_rad) == (BOLT.joints, BOLT.task_frames, BOLT.home_rad)
+
+
 def default_settle_s(duration_s: float) -> float:
     """The metrics' settle time when none is given: 0.5 s, or a quarter of a short run."""
     return min(0.5, duration_s / 4)
@@ -156,8 +161,7 @@ class RunConfig:
                             f"multiple of the {publish}-tick state publication (e.g. 1000, 500, 250, 200 Hz)")  # fmt: skip
         find_urdf(self.robot_file, self.urdf_path)  # a missing URDF fails here, not mid-run
         robot = self.robot_file
-        bolt_like = (robot.joints, robot.task_frames, robot.home_rad) == (BOLT.joints, BOLT.task_frames, BOLT.home_rad)
-        if self.controller == "rl" and not bolt_like:
+        if self.controller == "rl" and not drives_bolt(robot):
             raise self._bad("controller", "id or a user controller on this robot",
                             f"controller 'rl' drives Bolt only (its policy observes Bolt's 6 joints and right foot); "
                             f"robot {robot.name!r} takes id or a user controller")  # fmt: skip

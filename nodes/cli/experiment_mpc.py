@@ -10,7 +10,7 @@ from rich.table import Table
 from vhfi.dynamics.controllers.mpc import RESOLVE_MODES
 from vhfi.dynamics.errors import ConfigError
 from vhfi.dynamics.mpc_params import MpcParams
-from vhfi.dynamics.run_config import RunConfig
+from vhfi.dynamics.run_config import RunConfig, drives_bolt
 from vhfi.nodes.cli import figures
 from vhfi.nodes.cli.experiment import (SHAKING_VIBRATION_RAD_S, _write_json, console, parse_floats, parse_modes,
                                        run_with_progress)  # fmt: skip
@@ -87,6 +87,9 @@ def cmd_experiment_mpc(args) -> int:
         raise ConfigError(f"--rl-policy {rl_policy!r} is no folder; give a folder of `vhfi train rl`, or '' for none",
                           field="--rl-policy", value=rl_policy, expected="a policy folder or ''")  # fmt: skip
     base = run_config_from_args(args, controller="mpc")
+    if rl_policy and not drives_bolt(base.robot_file):
+        console.print(f"no RL comparison: the policy drives Bolt only, this run's robot is {base.robot_file.name}")
+        rl_policy = None
     configs = mpc_configs(base, rates, modes, args.id_kp, rl_policy)  # every run validated before the first
     interp_runs = sum(c.controller == "mpc" and c.mode in RESOLVE_MODES for c in configs)
     if interp_runs:
