@@ -29,7 +29,7 @@ sweep: $(VENV) bytecode
 	$(BIN)/vhfi experiment id --kp 100,500,1000,2000,5000 --modes zoh,interp --duration 2 --out out/sweep --json out/sweep/results.json
 
 test: $(VENV) bytecode
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=20
 
 bench: $(VENV) bytecode
 	$(BIN)/vhfi bench --json out/bench.json
