@@ -6,6 +6,8 @@
 - ``zoh``: A = 0, so τ = τ_k is held between evaluations (the paper's baseline);
 - ``diag``: only each joint's own ∂τ_j/∂q_j and ∂τ_j/∂v_j, the joint-impedance
   law that stock firmware can run;
+- ``local``: each board's rows keep only the columns of its own joints (their q and v): the law a
+  board could run from its own encoders alone, without the ring's state of the others;
 - ``riccati``: A = −K₀, the Riccati gain of an MPC's solver (controllers/mpc.py), so that
   τ = u₀ − K₀ (x − x₀). The controller gives it as its A, so here it passes like interp's;
   RunConfig allows the mode only with the mpc controller.
@@ -43,9 +45,10 @@ import numpy as np
 from vhfi.dynamics.errors import ConfigError, RejectedData
 from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS
 from vhfi.schema.messages import FeedbackLaw
-from vhfi.schema.modes import LAW_INTERP, LAW_RICCATI, LAW_WITHHELD, LAW_ZOH, LINEARIZER_MODES, SAFE_LAW_TIMEOUT
+from vhfi.schema.modes import (LAW_INTERP, LAW_LOCAL, LAW_RICCATI, LAW_WITHHELD, LAW_ZOH, LINEARIZER_MODES,
+                               SAFE_LAW_TIMEOUT)
 
-MODES = LINEARIZER_MODES  # interp, zoh, diag, riccati
+MODES = LINEARIZER_MODES  # interp, zoh, diag, riccati, local
 REJECTED_OUTPUT = "controller_output"  # not what the wire can carry (shape, NaN): refused before the wire
 REJECTED_GAIN = "max_gain"  # |A| above the linearizer's sanity bound
 REARM_REASONS = (SAFE_LAW_TIMEOUT,)  # only a lapse of laws is the linearizer's to repair
@@ -158,6 +161,7 @@ class Linearizer:
         self.board_rows = tuple(np.asarray(rows, dtype=np.int64) for rows in joint_index)
         self.n_joints = int(sum(rows.size for rows in self.board_rows))
         self._diag_mask = self._make_diag_mask(self.n_joints)
+        self._local_mask = self._make_local_mask(self.board_rows, self.n_joints)
         self.rejections = RejectionRecord()
 
     @property
@@ -172,12 +176,22 @@ class Linearizer:
         mask[np.arange(n), n + np.arange(n)] = True
         return mask
 
+    @staticmethod
+    def _make_local_mask(board_rows, n: int) -> np.ndarray:
+        mask = np.zeros((n, 2 * n), dtype=bool)
+        for rows in board_rows:
+            own = np.concatenate([rows, n + rows])  # the board's joints' q and v columns
+            mask[np.ix_(rows, own)] = True
+        return mask
+
     def feedback_matrix(self, A_full: np.ndarray) -> np.ndarray:
         """A as the mode wants it."""
         if self.mode in (LAW_INTERP, LAW_RICCATI):
             return A_full.copy()
         if self.mode == LAW_ZOH:
             return np.zeros_like(A_full)
+        if self.mode == LAW_LOCAL:
+            return np.where(self._local_mask, A_full, 0.0)
         return np.where(self._diag_mask, A_full, 0.0)
 
     def reject(self, state_tick: int, problem: str, **fields) -> LinearizationRejected:

@@ -29,11 +29,12 @@ LAW_INTERP = "interp"  # A = dtau/dx, the paper's method
 LAW_ZOH = "zoh"  # A = 0: torque held between controller evaluations (the paper's baseline)
 LAW_DIAG = "diag"  # per-joint blocks only: the stock joint-impedance baseline
 LAW_RICCATI = "riccati"  # A = −K₀, an MPC solver's own Riccati gain (controllers/mpc.py)
+LAW_LOCAL = "local"  # each board's rows keep only its own joints' columns: a law without the ring
 # No law for this apply tick (the linearization was rejected): A_rows = 0, b = 0, never applied. A lockstep
 # board stops waiting for the tick and keeps its current law; its watchdog decides, as in-process.
 LAW_WITHHELD = "withheld"
 # The modes a linearizer builds laws in (RunConfig.mode, `--modes`); a withheld law is no mode to choose.
-LINEARIZER_MODES: tuple[str, ...] = (LAW_INTERP, LAW_ZOH, LAW_DIAG, LAW_RICCATI)
+LINEARIZER_MODES: tuple[str, ...] = (LAW_INTERP, LAW_ZOH, LAW_DIAG, LAW_RICCATI, LAW_LOCAL)
 LAW_MODES: tuple[str, ...] = (*LINEARIZER_MODES, LAW_WITHHELD)
 
 # Node health (Health.status).

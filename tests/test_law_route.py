@@ -32,12 +32,19 @@ def controller_output(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return x, tau, A
 
 
-def mode_matrix(mode: str, A_full: np.ndarray) -> np.ndarray:
+def mode_matrix(mode: str, A_full: np.ndarray, board_map) -> np.ndarray:
     """A for a mode, written here from the paper's definitions, independently of the linearizer."""
     if mode in ("interp", "riccati"):  # riccati: the controller's A is the solver's −K₀, passed as it is
         return A_full.copy()
     if mode == "zoh":
         return np.zeros_like(A_full)
+    if mode == "local":  # a board's rows see only its own joints, q and v
+        A = np.zeros_like(A_full)
+        for joints in board_map:
+            for row in joints:
+                for j in joints:
+                    A[row, j], A[row, N + j] = A_full[row, j], A_full[row, N + j]
+        return A
     own = np.zeros_like(A_full, dtype=bool)
     for j in range(N):
         own[j, j] = own[j, N + j] = True  # ∂τ_j/∂q_j and ∂τ_j/∂v_j
@@ -47,7 +54,7 @@ def mode_matrix(mode: str, A_full: np.ndarray) -> np.ndarray:
 def assert_rows_of_the_full_law(board_map, mode: str, seed: int) -> None:
     x, tau, A_full = controller_output(seed)
     laws = Linearizer(board_map, mode, 40).build(x, tau, A_full, 400)
-    A = mode_matrix(mode, A_full)
+    A = mode_matrix(mode, A_full, board_map)
     b = tau - A @ x  # b = τ_k − A x_k, for all joints at once
     assert [law.board_id for law in laws] == list(range(len(board_map)))
     for law, joints in zip(laws, board_map):

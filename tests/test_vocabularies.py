@@ -29,7 +29,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 # a schema change: old recordings and the monitor's styles read these exact strings.
 WIRE_BOARD_MODES = ("idle", "armed", "safe")
 WIRE_SAFE_REASONS = ("", "law_timeout", "stale_peer", "limit", "disarmed")
-WIRE_LAW_MODES = ("interp", "zoh", "diag", "riccati", "withheld")
+WIRE_LAW_MODES = ("interp", "zoh", "diag", "riccati", "local", "withheld")
 WIRE_HEALTH_STATUSES = ("starting", "ok", "degraded", "safe", "stopping", "fault")
 
 

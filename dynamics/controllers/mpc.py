@@ -11,7 +11,7 @@ Its A comes from one of two places (``jacobian``):
 
 - "riccati": −K₀, free with the solve (modes riccati and zoh, where A is zeroed anyway);
 - "resolve": ∂τ/∂x by central differences, each probe a solve from the same warm start as the call's own
-  (modes interp and diag: the MPC's torque output linearized like any controller's). It costs 2·2n more
+  (modes interp, diag and local: the MPC's torque output linearized like any controller's). It costs 2·2n more
   solves per call. A lockstep or in-process run pays it in wall time only; a realtime fleet refuses a rate
   that it cannot keep (check_rate_budget), as for any controller.
 
@@ -34,13 +34,13 @@ from vhfi.dynamics.errors import ConfigError, ControllerStepFailed, ModelError
 from vhfi.dynamics.mpc_params import MpcParams
 from vhfi.dynamics.reference import CircleReference
 from vhfi.dynamics.robot_file import RobotFile
-from vhfi.schema.modes import LAW_DIAG, LAW_INTERP
+from vhfi.schema.modes import LAW_DIAG, LAW_INTERP, LAW_LOCAL
 
 SOURCE_RICCATI = "riccati"
 JACOBIANS = {"riccati": SOURCE_RICCATI, "resolve": SOURCE_FINITE_DIFFERENCES}
 PROBE_STEP = 1e-6  # [rad | rad/s] the central differences of interp's A, in q and v alike
 # The linearizer modes that use the MPC's A as the derivative of its torque output; the others take −K₀.
-RESOLVE_MODES = (LAW_INTERP, LAW_DIAG)
+RESOLVE_MODES = (LAW_INTERP, LAW_DIAG, LAW_LOCAL)
 REG_INIT = 1e-9  # [-] FDDP's initial regularization: every solve starts from the same regularization: a call's result depends on its inputs only
 
 
