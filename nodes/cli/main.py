@@ -48,7 +48,7 @@ def _experiment_options(*extra: tuple[tuple, dict], **run_flags):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vhfi", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_FilledOnUse)
 
     exp = sub.add_parser("experiment", help="run the paper's experiments in-process")
     exp_sub = exp.add_subparsers(dest="experiment", required=True, parser_class=_FilledOnUse)
@@ -81,6 +81,15 @@ def build_parser() -> argparse.ArgumentParser:
     exp_sub.add_parser("sensitivity", help="sweep the estimated plant/firmware parameters",
                        fill=_experiment_options(exclude=ID_FIXED, defaults={"kp": "500,2000", "duration_s": 2.0}))
 
+    sub.add_parser("render", help="runs drawn offscreen, one panel per mode, side by side, to a GIF",
+                   fill=_experiment_options((("--out",), {"default": "out/render/zoh_vs_interp.gif",
+                                                          "help": "the GIF to write"}),
+                                            (("--slowdown",), {"type": float, "default": 20.0,
+                                                               "help": "times slower than real time"}),
+                                            (("--fps",), {"type": float, "default": 25.0, "help": "frames per second"}),
+                                            (("--size",), {"type": int, "default": 360, "help": "panel size [px]"}),
+                                            exclude=ID_FIXED,
+                                            defaults={"kp": "1000", "duration_s": 0.2}))  # fmt: skip
     fleet = sub.add_parser("fleet", help="run the system as one OS process per part")
     fleet_sub = fleet.add_subparsers(dest="fleet_command", required=True)
     up = fleet_sub.add_parser("up", help="start a fleet file's nodes, run, stop in order")
@@ -179,6 +188,7 @@ COMMANDS = {
     ("deploy", None): ("deploy", "cmd_deploy"),
     ("doctor", None): ("doctor", "cmd_doctor"),
     ("bench", None): ("bench", "cmd_bench"),
+    ("render", None): ("render", "cmd_render"),
 }
 
 
