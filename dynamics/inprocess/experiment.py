@@ -129,5 +129,23 @@ def run_many(configs: list[RunConfig], workers: int | None = None, on_done=None)
     return results  # type: ignore[return-value]
 
 
+PROFILE_GROUPS = ("actuator", "transmission", "friction")  # PlantProfile's parameter groups
+
+
+def profile_parameters(base: RunConfig) -> dict[str, str]:
+    """Plant parameter name -> its group in the run's profile (belt_stiffness_nm_per_rad -> transmission)."""
+    return {f.name: group for group in PROFILE_GROUPS for f in dataclasses.fields(getattr(base.profile, group))}
+
+
+def with_setting(base: RunConfig, name: str, value) -> RunConfig:
+    """base with one run option or plant parameter changed, the robot's other parameters kept."""
+    groups = profile_parameters(base)
+    if name in groups:
+        group = getattr(base.profile, groups[name])
+        changed = dataclasses.replace(group, **{name: value})
+        return base.replace(profile=dataclasses.replace(base.profile, **{groups[name]: changed}))
+    return base.replace(**{name: value})
+
+
 def sweep_configs(base: RunConfig, kps, modes) -> list[RunConfig]:
     return [base.replace(kp=float(kp), mode=mode) for kp in kps for mode in modes]

@@ -13,7 +13,7 @@ from rich.table import Table
 
 from vhfi.nodes.cli import figures
 from vhfi.dynamics.errors import ConfigError
-from vhfi.dynamics.inprocess.experiment import run_many, sweep_configs
+from vhfi.dynamics.inprocess.experiment import run_many, sweep_configs, with_setting
 from vhfi.dynamics.run_config import RunConfig
 
 from vhfi.nodes.cli.run_flags import run_config_from_args
@@ -189,25 +189,9 @@ SENSITIVITY = {
 
 
 def sensitivity_configs(base: RunConfig, kps, modes) -> list[tuple[str, float, RunConfig]]:
-    out = []
-    for name, values in SENSITIVITY.items():
-        for value in values:
-            if name == "belt_stiffness_nm_per_rad":
-                # One parameter changed, the robot's others kept (its actuator, its belt damping).
-                p = base.profile
-                cfg = base.replace(profile=dataclasses.replace(
-                    p, transmission=dataclasses.replace(p.transmission, belt_stiffness_nm_per_rad=value)))
-            elif name == "coulomb_nm":
-                p = base.profile
-                cfg = base.replace(profile=dataclasses.replace(
-                    p, friction=dataclasses.replace(p.friction, coulomb_nm=value)))
-            elif name == "velocity_cutoff_hz":
-                cfg = base.replace(velocity_cutoff_hz=value)
-            else:
-                cfg = base.replace(latency_ticks=int(value))
-            for c in sweep_configs(cfg, kps, modes):
-                out.append((name, value, c))
-    return out
+    """One parameter changed at a time (the robot's others kept), at every Kp and mode."""
+    return [(name, value, c) for name, values in SENSITIVITY.items() for value in values
+            for c in sweep_configs(with_setting(base, name, value), kps, modes)]  # fmt: skip
 
 
 def cmd_experiment_sensitivity(args) -> int:
@@ -235,6 +219,14 @@ def _json_safe(value):
     if isinstance(value, (list, tuple)):
         return [_json_safe(v) for v in value]
     return value
+
+
+def finish(args, payload: dict, figure: pathlib.Path) -> int:
+    """An experiment's end: its JSON where --json asks, and where its figure is."""
+    if args.json:
+        _write_json(args.json, payload)
+    console.print(f"figure in {figure}")
+    return 0
 
 
 def _write_json(path: str, payload: dict) -> None:

@@ -12,7 +12,7 @@ from vhfi.dynamics.errors import ConfigError
 from vhfi.dynamics.mpc_params import MpcParams
 from vhfi.dynamics.run_config import RunConfig, drives_bolt
 from vhfi.nodes.cli import figures
-from vhfi.nodes.cli.experiment import (SHAKING_VIBRATION_RAD_S, _write_json, console, parse_floats, parse_modes,
+from vhfi.nodes.cli.experiment import (SHAKING_VIBRATION_RAD_S, console, finish, parse_floats, parse_modes,
                                        run_with_progress)  # fmt: skip
 from vhfi.nodes.cli.run_flags import run_config_from_args
 
@@ -118,7 +118,4 @@ def cmd_experiment_mpc(args) -> int:
                "mpc": dict(vars(base.mpc)), "shaking_vibration_rad_s": SHAKING_VIBRATION_RAD_S,
                "lowest_good_rate_hz": lowest, "riccati_against_interp": comparison, "runs": records,
                "figures": [str(figure)]}  # fmt: skip
-    if args.json:
-        _write_json(args.json, payload)
-    console.print(f"figure in {figure}")
-    return 0
+    return finish(args, payload, figure)

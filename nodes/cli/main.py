@@ -76,6 +76,13 @@ def build_parser() -> argparse.ArgumentParser:
                                                                             "interp, for comparison ('': none)"}),
                                                 exclude=MPC_FIXED,
                                                 defaults={"mode": "zoh,riccati,interp", "duration_s": 5.0}))  # fmt: skip
+    exp_sub.add_parser("map", help="stability boundary: the largest Kp that tracks, over a grid of settings",
+                       fill=_experiment_options((("--axis",), {"action": "append", "default": [],
+                                                               "help": "NAME=V1,V2,...: a run option or plant "
+                                                                       "parameter to sweep (repeatable)"}),
+                                                (("--out",), {"default": "out/experiment-map",
+                                                              "help": "folder for the figure"}),
+                                                defaults={"duration_s": 2.0}))  # fmt: skip
     exp_sub.add_parser("run", help="any controller (id, rl, or 'package.module:Class'): Kp and mode sweep",
                        fill=_experiment_options())
     exp_sub.add_parser("sensitivity", help="sweep the estimated plant/firmware parameters",
@@ -178,6 +185,7 @@ COMMANDS = {
     ("experiment", "rl"): ("experiment", "cmd_experiment_rl"),
     ("experiment", "run"): ("experiment", "cmd_experiment_run"),
     ("experiment", "mpc"): ("experiment_mpc", "cmd_experiment_mpc"),
+    ("experiment", "map"): ("experiment_map", "cmd_experiment_map"),
     ("experiment", "sensitivity"): ("experiment", "cmd_experiment_sensitivity"),
     ("fleet", None): ("fleet", "cmd_fleet"),
     ("train", None): ("train", "cmd_train_rl"),
