@@ -17,6 +17,7 @@ def test_an_axis_is_a_run_option_or_a_plant_parameter_with_typed_values():
     assert parse_axis("decimation=1,4,16", base) == ("decimation", [1, 4, 16])
     assert parse_axis("velocity_filter=lpf,diff", base) == ("velocity_filter", ["lpf", "diff"])
     assert parse_axis("belt_stiffness_nm_per_rad=50,150", base) == ("belt_stiffness_nm_per_rad", [50.0, 150.0])
+    assert parse_axis("encoder_counts_per_motor_turn=4000,20000", base)[1] == [4000, 20000]  # an int parameter
     for text, message in [("decimation", "expected NAME=V1,V2"), ("gain=1,2", "no run option or plant parameter"),
                           ("decimation=1.5", "not int values"), ("latency_ticks=8,8", "given twice"),
                           ("kp=1,2", "no run option")]:  # fmt: skip

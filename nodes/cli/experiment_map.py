@@ -46,7 +46,7 @@ def parse_axis(text: str, base: RunConfig) -> tuple[str, list]:
     if name not in scalars and name not in plant:
         raise ConfigError(f"--axis {name!r} is no run option or plant parameter; valid: {', '.join(valid)}",
                           field="--axis", value=name, expected="one of " + ", ".join(valid))  # fmt: skip
-    kind = scalars.get(name, float)
+    kind = scalars[name] if name in scalars else type(getattr(getattr(base.profile, plant[name]), name))
     items = [v.strip() for v in values_text.split(",") if v.strip()]
     try:
         values = [kind(v) for v in items]  # int("2.5") and float("fast") fail here

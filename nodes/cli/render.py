@@ -140,16 +140,16 @@ def _label(cfg: RunConfig, traj: Trajectory, t_s: float) -> str:
 
 
 def cmd_render(args) -> int:
-    from vhfi.nodes.cli.experiment import console, parse_modes
+    from vhfi.nodes.cli.experiment import console, parse_floats, parse_modes
     from vhfi.nodes.cli.run_flags import run_config_from_args
 
     modes = parse_modes(args.mode)
     base = run_config_from_args(args)
-    kp = float(args.kp) if isinstance(args.kp, str) and "," not in args.kp else None
-    if kp is None:
+    kps = parse_floats(args.kp, "--kp")
+    if len(kps) != 1:
         raise ConfigError(f"--kp takes one gain here, got {args.kp!r}", field="--kp", value=args.kp,
                           expected="one number [1/s^2]")  # fmt: skip
-    configs = [base.replace(kp=kp, mode=mode) for mode in modes]
+    configs = [base.replace(kp=kps[0], mode=mode) for mode in modes]
     console.print(f"running {len(configs)} runs of {base.duration_s:g} s, then drawing them...")
     out = render_runs(configs, pathlib.Path(args.out), slowdown=args.slowdown, fps=args.fps,
                       height=args.size, width=args.size, workers=args.workers)  # fmt: skip
