@@ -18,9 +18,9 @@ def test_an_axis_is_a_run_option_or_a_plant_parameter_with_typed_values():
     assert parse_axis("velocity_filter=lpf,diff", base) == ("velocity_filter", ["lpf", "diff"])
     assert parse_axis("belt_stiffness_nm_per_rad=50,150", base) == ("belt_stiffness_nm_per_rad", [50.0, 150.0])
     assert parse_axis("encoder_counts_per_motor_turn=4000,20000", base)[1] == [4000, 20000]  # an int parameter
-    for text, message in [("decimation", "expected NAME=V1,V2"), ("gain=1,2", "no run option or plant parameter"),
-                          ("decimation=1.5", "not int values"), ("latency_ticks=8,8", "given twice"),
-                          ("kp=1,2", "no run option")]:  # fmt: skip
+    for text, message in [("decimation", "expected NAME=V1,V2"), ("gain=1,2", "no sweepable run option or plant parameter"),
+                          ("decimation=1.5", "not int values"), ("latency_ticks=8,8", "given twice"), ("decimation=,", "no values"),
+                          ("kp=1,2", "no sweepable run option")]:  # fmt: skip
         with pytest.raises(ConfigError, match=message):
             parse_axis(text, base)
 
@@ -34,6 +34,13 @@ def test_a_setting_changes_one_parameter_and_keeps_the_robots_others():
     assert with_setting(base, "decimation", 4).decimation == 4
     with pytest.raises(ConfigError):
         map_configs(base, [("decimation", [0])], [1000.0], ["interp"])  # refused before any run
+    # Whatever the axes' order, a plant parameter survives a profile or robot axis that brings its own.
+    for axes in ([("belt_stiffness_nm_per_rad", [50.0]), ("profile", ["nominal"])],
+                 [("profile", ["nominal"]), ("belt_stiffness_nm_per_rad", [50.0])]):  # fmt: skip
+        (_, cfg), = map_configs(base, axes, [1000.0], ["interp"])
+        assert cfg.profile.name == "nominal" and cfg.profile.transmission.belt_stiffness_nm_per_rad == 50.0
+    (_, solo), = map_configs(base, [("coulomb_nm", [0.05]), ("robot", ["solo12"])], [1000.0], ["interp"])
+    assert solo.profile.actuator.current_limit_a == 8.0 and solo.profile.friction.coulomb_nm == 0.05
 
 
 def test_the_boundary_is_the_largest_kp_before_the_first_that_fails():

@@ -44,7 +44,7 @@ def parse_axis(text: str, base: RunConfig) -> tuple[str, list]:
         raise ConfigError(f"--axis {text!r}: expected NAME=V1,V2,...", field="--axis", value=text,
                           expected="NAME=V1,V2,... with NAME one of " + ", ".join(valid))  # fmt: skip
     if name not in scalars and name not in plant:
-        raise ConfigError(f"--axis {name!r} is no run option or plant parameter; valid: {', '.join(valid)}",
+        raise ConfigError(f"--axis {name!r} is no sweepable run option or plant parameter; valid: {', '.join(valid)}",
                           field="--axis", value=name, expected="one of " + ", ".join(valid))  # fmt: skip
     kind = scalars[name] if name in scalars else type(getattr(getattr(base.profile, plant[name]), name))
     items = [v.strip() for v in values_text.split(",") if v.strip()]
@@ -53,6 +53,9 @@ def parse_axis(text: str, base: RunConfig) -> tuple[str, list]:
     except ValueError:
         raise ConfigError(f"--axis {name}: {values_text!r} are not {kind.__name__} values", field="--axis",
                           value=values_text, expected=f"comma-separated {kind.__name__} values") from None  # fmt: skip
+    if not values:
+        raise ConfigError(f"--axis {name}: no values in {values_text!r}", field="--axis", value=values_text,
+                          expected="at least one value")  # fmt: skip
     if len(set(values)) != len(values):
         raise ConfigError(f"--axis {name}: a value is given twice in {values_text!r}", field="--axis", value=values_text,
                           expected="distinct values")  # fmt: skip
@@ -62,10 +65,13 @@ def parse_axis(text: str, base: RunConfig) -> tuple[str, list]:
 def map_configs(base: RunConfig, axes: list[tuple[str, list]], kps, modes) -> list[tuple[dict, RunConfig]]:
     """(setting, config) for every setting of the axes' product, Kp and mode; each config validated here."""
     out = []
+    # Run options first (a new profile or robot brings its own plant parameters), plant parameters last, so
+    # that no axis's value is replaced by a later one's.
+    plant = profile_parameters(base)
     for values in itertools.product(*(vals for _, vals in axes)):
         setting = dict(zip((name for name, _ in axes), values))
         cfg = base
-        for name, value in setting.items():
+        for name, value in sorted(setting.items(), key=lambda item: item[0] in plant):
             cfg = with_setting(cfg, name, value)
         out += [(setting, c) for c in sweep_configs(cfg, kps, modes)]
     return out

@@ -8,11 +8,11 @@ clip plays slower than real time (--slowdown) so that a 100 Hz shake can be seen
 
 from __future__ import annotations
 
-import json
 import os
 import pathlib
 
-# Offscreen rendering on a machine with no display; a user's own choice (glfw, osmesa) is kept.
+# Offscreen rendering on a machine with no display; a user's own choice (glfw, osmesa) is kept. MuJoCo reads
+# it when first imported: a program that imported mujoco before this module sets MUJOCO_GL itself.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402
@@ -30,10 +30,13 @@ CIRCLE_DOTS = 48
 PANEL_LABEL_RGB = (255, 255, 255)
 
 
-def visual_model(robot: RobotFile, urdf_path=None) -> mujoco.MjModel:
-    """The robot's links with their meshes, rigid, no contacts: for drawing only."""
+def visual_model(robot: RobotFile, urdf_path=None, height: int = 480, width: int = 640) -> mujoco.MjModel:
+    """The robot's links with their meshes, rigid, no contacts, with an offscreen buffer of at least height x
+    width pixels: for drawing only."""
     urdf = find_urdf(robot, urdf_path)
     spec = mujoco.MjSpec.from_file(str(urdf))
+    spec.visual.global_.offheight = max(int(spec.visual.global_.offheight), height)
+    spec.visual.global_.offwidth = max(int(spec.visual.global_.offwidth), width)
     for mesh in spec.meshes:
         resolved = _package_file(mesh.file, urdf)
         if resolved is None:
@@ -103,13 +106,14 @@ def render_runs(configs: list[RunConfig], path: pathlib.Path, *, slowdown: float
     runs = [(cfg, r.trajectory) for cfg, r in zip(configs, run_many(configs, workers=workers))]
     base = configs[0]
     robot = base.robot_file
-    model = visual_model(robot, base.urdf_path)
+    model = visual_model(robot, base.urdf_path, height, width)
     references = CircleReference.for_task_frames(robot, base.radius_m, base.frequency_hz, base.plane)
-    panels = [PanelRenderer(model, robot, references, height, width) for _ in runs]
-    step_s = 1.0 / (fps * slowdown)  # simulated seconds per frame
+    delay_ms = max(20, 10 * round(100.0 / fps))  # a GIF stores delays in 10 ms steps; viewers clamp below 20
+    step_s = delay_ms / 1000.0 / slowdown  # simulated seconds per frame, from the delay actually stored
     end_s = max(float(traj.t_s[-1]) for _, traj in runs)
-    frames = []
+    frames, panels = [], []
     try:
+        panels += [PanelRenderer(model, robot, references, height, width) for _ in runs]
         for t_s in np.arange(0.0, end_s + 1e-12, step_s):
             row = [panel.frame(*_pose_at(traj, t_s), _label(cfg, traj, t_s)) for panel, (cfg, traj) in zip(panels, runs)]
             frame = Image.new("RGB", (width * len(row), height))
@@ -120,15 +124,16 @@ def render_runs(configs: list[RunConfig], path: pathlib.Path, *, slowdown: float
         for panel in panels:
             panel.close()
     path.parent.mkdir(parents=True, exist_ok=True)
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(round(1000 / fps)), loop=0)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=delay_ms, loop=0)
     return {"path": str(path), "frames": len(frames), "simulated_s": end_s, "slowdown": slowdown,
+            "fps": 1000.0 / delay_ms,
             "runs": [{"mode": cfg.mode, "kp": cfg.kp, "aborted": traj.aborted, "abort_time_s": traj.abort_time_s}
                      for cfg, traj in runs]}  # fmt: skip
 
 
 def _pose_at(traj: Trajectory, t_s: float) -> tuple[np.ndarray, float]:
     """The logged link angles at t_s, held at the last sample once a run has ended (an abort)."""
-    i = min(int(np.searchsorted(traj.t_s, t_s)), len(traj.t_s) - 1)
+    i = min(max(int(np.searchsorted(traj.t_s, t_s, side="right")) - 1, 0), len(traj.t_s) - 1)  # never ahead
     return traj.q_rad[i], t_s
 
 
@@ -140,7 +145,7 @@ def _label(cfg: RunConfig, traj: Trajectory, t_s: float) -> str:
 
 
 def cmd_render(args) -> int:
-    from vhfi.nodes.cli.experiment import console, parse_floats, parse_modes
+    from vhfi.nodes.cli.experiment import _write_json, console, parse_floats, parse_modes
     from vhfi.nodes.cli.run_flags import run_config_from_args
 
     modes = parse_modes(args.mode)
@@ -154,7 +159,7 @@ def cmd_render(args) -> int:
     out = render_runs(configs, pathlib.Path(args.out), slowdown=args.slowdown, fps=args.fps,
                       height=args.size, width=args.size, workers=args.workers)  # fmt: skip
     if args.json:
-        pathlib.Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+        _write_json(args.json, out)
     console.print(f"wrote {out['path']}: {out['frames']} frames, {out['simulated_s']:.3f} s simulated, "
                   f"{out['slowdown']:g}x slower than real time")  # fmt: skip
     return 0
