@@ -24,11 +24,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import types
 
 import crocoddyl
 import numpy as np
 import pinocchio as pin
 
+from vhfi.dynamics.controllers.base import finite_difference_jacobian
 from vhfi.dynamics.controllers.jacobian import SOURCE_FINITE_DIFFERENCES
 from vhfi.dynamics.errors import ConfigError, ControllerStepFailed, ModelError
 from vhfi.dynamics.mpc_params import MpcParams
@@ -248,18 +250,12 @@ class MpcController:
         return self._last.riccati_law()
 
     def _resolve_jacobian(self, t_s: float, x: np.ndarray, xs_warm: np.ndarray, us_warm: np.ndarray) -> np.ndarray:
-        """∂τ/∂x by central differences, each probe solved from the call's own warm start."""
-        n_state = x.size
-        A = np.empty((self._n, n_state))
-        probe = x.copy()
-        for j in range(n_state):
-            columns = []
-            for step in (PROBE_STEP, -PROBE_STEP):
-                probe[j] = x[j] + step
-                columns.append(self._solve(t_s, probe, xs_warm, us_warm, self.params.iterations).policy(probe))
-            probe[j] = x[j]
-            A[:, j] = (columns[0] - columns[1]) / (2.0 * PROBE_STEP)
-        return A
+        """∂τ/∂x by the project's central differences, each probe solved from the call's own warm start."""
+
+        def torque(t: float, probe: np.ndarray) -> np.ndarray:
+            return self._solve(t, probe, xs_warm, us_warm, self.params.iterations).policy(probe)
+
+        return finite_difference_jacobian(types.SimpleNamespace(torque=torque), t_s, x, eps=PROBE_STEP)
 
     def result(self) -> dict:
         """What a run's JSON records of the solves."""

@@ -171,10 +171,15 @@ def run_figures(results, kp: float, base, out: pathlib.Path) -> list[pathlib.Pat
 SHAKING_VIBRATION_RAD_S = 0.05
 
 
+def tracks(record: dict) -> bool:
+    """A run that ended without an abort and did not shake (vibration at most SHAKING_VIBRATION_RAD_S)."""
+    return not record["aborted"] and record["vibration"] <= SHAKING_VIBRATION_RAD_S
+
+
 def first_unstable_kp(records: list[dict]) -> float | None:
     """Lowest Kp where zoh aborted or shook (vibration above SHAKING_VIBRATION_RAD_S)."""
     for rec in sorted((r for r in records if r["mode"] == "zoh"), key=lambda r: r["kp"]):
-        if rec["aborted"] or rec["vibration"] > SHAKING_VIBRATION_RAD_S:
+        if not tracks(rec):
             return rec["kp"]
     return None
 

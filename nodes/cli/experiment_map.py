@@ -18,7 +18,7 @@ from vhfi.dynamics.inprocess.experiment import profile_parameters, sweep_configs
 from vhfi.dynamics.run_config import RunConfig
 from vhfi.dynamics.run_options import run_options
 from vhfi.nodes.cli.experiment import (SHAKING_VIBRATION_RAD_S, console, finish, parse_floats, parse_modes,
-                                       run_with_progress)  # fmt: skip
+                                       run_with_progress, tracks)  # fmt: skip
 from vhfi.nodes.cli.run_flags import run_config_from_args
 
 SWEPT_HERE = ("kp", "mode", "duration_s")  # the map's own axes and its run length are not grid axes
@@ -75,10 +75,6 @@ def map_configs(base: RunConfig, axes: list[tuple[str, list]], kps, modes) -> li
             cfg = with_setting(cfg, name, value)
         out += [(setting, c) for c in sweep_configs(cfg, kps, modes)]
     return out
-
-
-def tracks(record: dict) -> bool:
-    return not record["aborted"] and record["vibration"] <= SHAKING_VIBRATION_RAD_S
 
 
 def boundaries(settings_and_records: list[tuple[dict, dict]], kps, modes) -> list[dict]:

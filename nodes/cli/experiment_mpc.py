@@ -13,7 +13,7 @@ from vhfi.dynamics.mpc_params import MpcParams
 from vhfi.dynamics.run_config import RunConfig, drives_bolt
 from vhfi.nodes.cli import figures
 from vhfi.nodes.cli.experiment import (SHAKING_VIBRATION_RAD_S, console, finish, parse_floats, parse_modes,
-                                       run_with_progress)  # fmt: skip
+                                       run_with_progress, tracks)  # fmt: skip
 from vhfi.nodes.cli.run_flags import run_config_from_args
 
 REFERENCE_MODES = ("zoh", "interp")  # ID's and RL's modes beside the MPC's
@@ -37,7 +37,7 @@ def lowest_good_rate(records: list[dict], controller: str, mode: str) -> float |
     did too (a rate above which it fails again would make "lowest" misleading: None then)."""
     runs = sorted((r for r in records if r["controller"] == controller and r["mode"] == mode),
                   key=lambda r: r["controller_rate_hz"])  # fmt: skip
-    good = [not r["aborted"] and r["vibration"] <= SHAKING_VIBRATION_RAD_S for r in runs]
+    good = [tracks(r) for r in runs]
     if not runs or not good[-1]:
         return None
     i = len(good) - 1
