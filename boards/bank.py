@@ -82,15 +82,17 @@ class BoardBank:
         self.rejected: dict[int, collections.Counter] = {b: collections.Counter() for b in range(cfg.n_boards)}
 
     # -- boundary -----------------------------------------------------------
-    def install_law(self, board_id: int, A_rows, b_nm, apply_tick: int, seq: int, state_tick: int = -1) -> bool:
+    def install_law(self, board_id: int, A_rows, b_nm, apply_tick: int, seq: int, state_tick: int = -1,
+                    b_dot_nm_s=None) -> bool:  # fmt: skip
         """Stage a law in the pending buffer; it swaps in at ``apply_tick``.
 
         The in-process boundary: the firmware limits, then order (seq above
         every law staged for this board before; in the fleet the Inbox checks
         order instead, per sender). Returns False (and counts the reason) when
-        the law is refused; the active law is never touched by a refused one.
+        the law is refused; the active law is never touched by a refused one. b_dot_nm_s is the law's time
+        term ḃ (None: none).
         """
-        if not self.check_law(board_id, A_rows, b_nm, apply_tick):
+        if not self.check_law(board_id, A_rows, b_nm, apply_tick, b_dot_nm_s, state_tick):
             return False
         newest = int(self._newest_seq[board_id])
         if not isinstance(seq, (int, np.integer)) or seq <= newest:
@@ -99,16 +101,17 @@ class BoardBank:
         self._newest_seq[board_id] = seq
         A = np.ascontiguousarray(A_rows, dtype=np.float64)  # the stager takes float64, as the buffer holds
         b = np.ascontiguousarray(b_nm, dtype=np.float64)
-        stage_law(self._pending, board_id, A, b, int(apply_tick), int(seq), int(state_tick))
+        b_dot = np.zeros(2) if b_dot_nm_s is None else np.ascontiguousarray(b_dot_nm_s, dtype=np.float64)
+        stage_law(self._pending, board_id, A, b, b_dot, int(apply_tick), int(seq), int(state_tick))
         return True
 
-    def check_law(self, board_id: int, A_rows, b_nm, apply_tick: int) -> bool:
+    def check_law(self, board_id: int, A_rows, b_nm, apply_tick: int, b_dot_nm_s=None, state_tick: int = -1) -> bool:
         """The firmware limits (boards/limits.py), without staging, for a caller that queues laws itself.
 
         Reads no firmware memory. False counts the reason: the law must then never be applied.
         """
         self._check_board(board_id)
-        problem = law_problem(A_rows, b_nm, apply_tick, self.cfg.n_state)
+        problem = law_problem(A_rows, b_nm, apply_tick, self.cfg.n_state, b_dot_nm_s, state_tick)
         if problem is not None:
             self._reject(board_id, problem.reason, problem.text)
             return False

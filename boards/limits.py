@@ -1,6 +1,6 @@
 """What the firmware accepts as a law: one stateless check, the same for both executors.
 
-A law is its board's rows of A (2, 2n), b (2,) and an apply tick. Order
+A law is its board's rows of A (2, 2n), b (2,), the time term ḃ (2,) and an apply tick. Order
 (a seq newer than the last) is not the firmware's to judge: the Inbox checks
 it per sender on the wire side (schema/inbox.py), and this check reads no
 state, so the communication thread never reads what the firmware thread owns.
@@ -27,19 +27,27 @@ class LawProblem(NamedTuple):
     text: str
 
 
-def law_problem(A_rows, b_nm, apply_tick, n_state: int) -> LawProblem | None:
-    """None when the firmware can apply the law as given, else what is wrong with it."""
+def law_problem(A_rows, b_nm, apply_tick, n_state: int, b_dot_nm_s=None, state_tick: int = -1) -> LawProblem | None:
+    """None when the firmware can apply the law as given, else what is wrong with it.
+
+    b_dot_nm_s None is no time term. A time term needs the state tick it counts from (>= 0).
+    """
     try:
         A_rows = np.asarray(A_rows)
         b_nm = np.asarray(b_nm)
+        b_dot = np.zeros(2) if b_dot_nm_s is None else np.asarray(b_dot_nm_s)
     except (ValueError, TypeError) as exc:
-        return LawProblem(LIMIT_SHAPE, f"A_rows/b are not rectangular arrays: {exc}")
-    if A_rows.shape != (2, n_state) or b_nm.shape != (2,):
-        return LawProblem(LIMIT_SHAPE, f"expected A_rows (2, {n_state}) and b (2,), got {A_rows.shape} and {b_nm.shape}")
-    if A_rows.dtype.kind not in "fi" or b_nm.dtype.kind not in "fi":
-        return LawProblem(LIMIT_DTYPE, f"expected real arrays, got {A_rows.dtype} and {b_nm.dtype}")
-    if not (np.all(np.isfinite(A_rows)) and np.all(np.isfinite(b_nm))):
-        return LawProblem(LIMIT_NON_FINITE, "A_rows or b holds NaN or inf")
+        return LawProblem(LIMIT_SHAPE, f"A_rows/b/b_dot are not rectangular arrays: {exc}")
+    if A_rows.shape != (2, n_state) or b_nm.shape != (2,) or b_dot.shape != (2,):
+        return LawProblem(LIMIT_SHAPE, f"expected A_rows (2, {n_state}), b (2,) and b_dot (2,), got {A_rows.shape}, "
+                                       f"{b_nm.shape} and {b_dot.shape}")  # fmt: skip
+    if A_rows.dtype.kind not in "fi" or b_nm.dtype.kind not in "fi" or b_dot.dtype.kind not in "fi":
+        return LawProblem(LIMIT_DTYPE, f"expected real arrays, got {A_rows.dtype}, {b_nm.dtype} and {b_dot.dtype}")
+    if not (np.all(np.isfinite(A_rows)) and np.all(np.isfinite(b_nm)) and np.all(np.isfinite(b_dot))):
+        return LawProblem(LIMIT_NON_FINITE, "A_rows, b or b_dot holds NaN or inf")
     if not isinstance(apply_tick, (int, np.integer)) or apply_tick < 0:
         return LawProblem(LIMIT_APPLY_TICK, f"apply_tick must be an integer >= 0, got {apply_tick!r}")
+    if np.any(b_dot != 0.0) and not (isinstance(state_tick, (int, np.integer)) and 0 <= state_tick <= apply_tick):
+        return LawProblem(LIMIT_APPLY_TICK, f"a law with a time term needs its state tick in [0, apply_tick = "
+                                            f"{apply_tick}], got {state_tick!r}")  # fmt: skip
     return None

@@ -28,16 +28,17 @@ from vhfi.boards.state import (
 
 class PendingView(NamedTuple):
     """The fields of a FirmwareMemory the stager writes, for a caller in Python (the bank): numba types every
-    argument on every call from Python, and three arrays cost a fraction of the whole memory's seventeen.
+    argument on every call from Python, and four arrays cost a fraction of the whole memory's nineteen.
     Every function here takes a FirmwareMemory or this view."""
 
     status: np.ndarray
     pend_A: np.ndarray
     pend_b: np.ndarray
+    pend_b_dot: np.ndarray
 
     @classmethod
     def of(cls, mem) -> "PendingView":
-        return cls(status=mem.status, pend_A=mem.pend_A, pend_b=mem.pend_b)
+        return cls(status=mem.status, pend_A=mem.pend_A, pend_b=mem.pend_b, pend_b_dot=mem.pend_b_dot)
 
 
 @numba.njit(nogil=True, cache=True)
@@ -47,17 +48,18 @@ def law_pending(mem, b) -> bool:
 
 
 @numba.njit(nogil=True, cache=True)
-def stage_law(mem, b, A_rows, b_nm, apply_tick, seq, state_tick) -> bool:
+def stage_law(mem, b, A_rows, b_nm, b_dot_nm_s, apply_tick, seq, state_tick) -> bool:
     """Stage a law for board b in its pending buffer, to swap in at apply_tick.
 
-    A_rows (2, 2n) and b_nm (2,) are float64. Returns True when it replaced
-    a staged law that had not swapped in (a superseded law). The valid flag
+    A_rows (2, 2n), b_nm (2,) and b_dot_nm_s (2,), the time term (zeros for
+    none), are float64. Returns True when it replaced a staged law that had not swapped in (a superseded law). The valid flag
     is written last, so the tick never sees half a law.
     """
     st = mem.status
     superseded = st[b, F_PEND_VALID] == 1
     for r in range(2):
         mem.pend_b[b, r] = b_nm[r]
+        mem.pend_b_dot[b, r] = b_dot_nm_s[r]
         for s in range(A_rows.shape[1]):
             mem.pend_A[b, r, s] = A_rows[r, s]
     st[b, F_PEND_APPLY] = apply_tick

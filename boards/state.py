@@ -114,8 +114,10 @@ class FirmwareMemory(NamedTuple):
     tau_cmd_nm: np.ndarray  # (B, 2) held motor torque
     law_A: np.ndarray  # (B, 2, 2n) active law rows
     law_b: np.ndarray  # (B, 2)
+    law_b_dot: np.ndarray  # (B, 2) [Nm/s] the law's time term ḃ, applied as ḃ (k − state tick) dt
     pend_A: np.ndarray  # (B, 2, 2n) the other buffer
     pend_b: np.ndarray  # (B, 2)
+    pend_b_dot: np.ndarray  # (B, 2)
     link_x: np.ndarray  # (B, H+2, 2n)
     link_tick: np.ndarray  # (B, H+2, B)
     link_sent: np.ndarray  # (B, H+2)
@@ -157,8 +159,10 @@ class FirmwareMemory(NamedTuple):
             tau_cmd_nm=np.zeros((B, 2)),
             law_A=np.zeros((B, 2, S)),
             law_b=np.zeros((B, 2)),
+            law_b_dot=np.zeros((B, 2)),
             pend_A=np.zeros((B, 2, S)),
             pend_b=np.zeros((B, 2)),
+            pend_b_dot=np.zeros((B, 2)),
             link_x=np.zeros((B, ring_slots(H), S)),
             link_tick=np.full((B, ring_slots(H), B), -1, dtype=np.int64),
             link_sent=np.full((B, ring_slots(H)), -1, dtype=np.int64),

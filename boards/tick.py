@@ -7,8 +7,10 @@ Written once and called by every executor. Per board and per tick (DESIGN.md,
 2. take the frame the predecessor sent H ticks ago, keep the newest state of
    every board, and send the successor what this board now knows;
 3. swap in a pending law at its apply tick, run the watchdog;
-4. every D ticks compute τ_rows = A_rows·x + b_rows (or the SAFE law), clamp
-   to the current limit and hold it. The executor applies it one tick later.
+4. every D ticks compute τ_rows = A_rows·x + b_rows + ḃ_rows·(t − t_k) (or the
+   SAFE law), clamp to the current limit and hold it. The executor applies it
+   one tick later. ḃ is the law's time term, zero unless the run asks for it;
+   t_k is the tick of the state the law was built from.
 """
 
 from __future__ import annotations
@@ -73,6 +75,7 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
     ip, fp, jidx, st = mem.int_params, mem.float_params, mem.joint_index, mem.status
     q_prev, v_est, known_x, known_tick = mem.q_prev_rad, mem.v_est_rad_s, mem.known_x, mem.known_tick
     tau_cmd, law_A, law_b, pend_A, pend_b, pub_x = mem.tau_cmd_nm, mem.law_A, mem.law_b, mem.pend_A, mem.pend_b, mem.pub_x
+    law_b_dot, pend_b_dot = mem.law_b_dot, mem.pend_b_dot
     in_x, in_tick, in_sent = inl.x, inl.tick, inl.sent
     out_x, out_tick, out_sent = outl.x, outl.tick, outl.sent
     n_boards = ip[P_N_BOARDS]
@@ -154,6 +157,7 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
     if st[b, F_PEND_VALID] == 1 and k >= st[b, F_PEND_APPLY]:
         for r in range(2):
             law_b[b, r] = pend_b[b, r]
+            law_b_dot[b, r] = pend_b_dot[b, r]
             for s in range(2 * n):
                 law_A[b, r, s] = pend_A[b, r, s]
         st[b, F_PEND_VALID] = 0
@@ -186,8 +190,10 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
     # 4. Torque, every D ticks, or at once when the mode just changed.
     if changed or k % ip[P_DECIMATION] == 0:
         if st[b, F_MODE] == ARMED and st[b, F_LAW_ACTIVE] == 1:
-            t0 = law_b[b, 0]
-            t1 = law_b[b, 1]
+            # b + ḃ (t − t_k): with no time term ḃ = 0 and this is b, bit for bit.
+            since_s = (k - st[b, F_LAW_STATE_TICK]) * fp[P_DT]
+            t0 = law_b[b, 0] + law_b_dot[b, 0] * since_s
+            t1 = law_b[b, 1] + law_b_dot[b, 1] * since_s
             for s in range(2 * n):
                 t0 += law_A[b, 0, s] * known_x[b, s]
                 t1 += law_A[b, 1, s] * known_x[b, s]

@@ -12,6 +12,11 @@
   τ = u₀ − K₀ (x − x₀). The controller gives it as its A, so here it passes like interp's;
   RunConfig allows the mode only with the mpc controller.
 
+With ``time_term`` (RunConfig.time_term; any mode) the law also expands in time: τ(x, t) ≈ τ_k + A (x − x_k)
++ ḃ (t − t_k), with ḃ = ∂τ/∂t at (x_k, t_k) from the controller (controllers/jacobian.py, torque_rate). The
+paper's law holds t at t_k between evaluations, so a moving reference is tracked late by about L + T/2
+(docs/results.md, "The frozen reference"); the boards apply ḃ (t − t_k) on their own clock.
+
 The route of a law, and the one check made at each step:
 
 1. controller output (x_k, τ_k, A): ``output_problem`` asks whether it is something the wire can carry
@@ -65,12 +70,14 @@ class BoardLaw:
     apply_tick: int
     state_tick: int
     mode: str  # one of MODES, or LAW_WITHHELD: no law for this apply tick
+    b_dot_nm_s: np.ndarray | None = None  # (k,) [Nm/s] the time term ḃ, read-only; None: none
 
 
 def feedback_law(law: BoardLaw, *, sender: str, seq: int) -> FeedbackLaw:
     """The one conversion of a board's law to its wire message; the header's tick is the law's state tick."""
     return FeedbackLaw(sender=sender, seq=seq, tick=law.state_tick, board_id=law.board_id, A_rows=law.A_rows,
-                       b_nm=law.b_nm, apply_tick=law.apply_tick, state_tick=law.state_tick, mode=law.mode)  # fmt: skip
+                       b_nm=law.b_nm, apply_tick=law.apply_tick, state_tick=law.state_tick, mode=law.mode,
+                       b_dot_nm_s=law.b_dot_nm_s)  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,21 +115,26 @@ def rejection_text(state_tick: int, problem: str) -> str:
     return f"linearization at tick {state_tick} rejected: {problem}"
 
 
-def output_problem(x_k, tau_k, A_full, n_joints: int) -> str | None:
-    """Why a controller output is not (x (2n,), τ (n,), A (n, 2n)) of finite numbers, or None.
+def output_problem(x_k, tau_k, A_full, n_joints: int, tau_dot=None) -> str | None:
+    """Why a controller output is not (x (2n,), τ (n,), A (n, 2n)[, ∂τ/∂t (n,)]) of finite numbers, or None.
 
     This is what the wire can carry (step 1 of the route): the fleet's controller node asks before it sends,
-    the in-process executor in place of the wire.
+    the in-process executor in place of the wire. tau_dot None: a law without a time term.
     """
     try:
         x_k, tau_k, A_full = (np.asarray(a, dtype=float) for a in (x_k, tau_k, A_full))
+        tau_dot = None if tau_dot is None else np.asarray(tau_dot, dtype=float)
     except (TypeError, ValueError) as exc:
         return f"controller output is not numeric arrays: {exc}"
     n = n_joints
     if x_k.shape != (2 * n,) or tau_k.shape != (n,) or A_full.shape != (n, 2 * n):
         return f"expected x ({2 * n},), tau ({n},), A ({n}, {2 * n}); got {x_k.shape}, {tau_k.shape}, {A_full.shape}"
+    if tau_dot is not None and tau_dot.shape != (n,):
+        return f"expected dtau/dt ({n},), got {tau_dot.shape}"
     if not (np.all(np.isfinite(x_k)) and np.all(np.isfinite(tau_k)) and np.all(np.isfinite(A_full))):
         return "controller output holds NaN or inf"
+    if tau_dot is not None and not np.all(np.isfinite(tau_dot)):
+        return "controller's dtau/dt holds NaN or inf"
     return None
 
 
@@ -147,14 +159,18 @@ class LinearizationRejected(RejectedData):
 class Linearizer:
     """Builds and splits laws; the only component allowed to command boards."""
 
-    def __init__(self, joint_index, mode: str = LAW_INTERP, latency_ticks: int = HOST_LINK_LATENCY_TICKS, max_gain: float = 1e6):
+    def __init__(self, joint_index, mode: str = LAW_INTERP, latency_ticks: int = HOST_LINK_LATENCY_TICKS,
+                 max_gain: float = 1e6, time_term: bool = False):  # fmt: skip
         if mode not in MODES:
             raise ConfigError(f"unknown linearizer mode {mode!r}; valid modes: {', '.join(MODES)}")
         if isinstance(latency_ticks, bool) or not isinstance(latency_ticks, (int, np.integer)) or latency_ticks < 1:
             raise ConfigError(f"host-link latency L must be an integer >= 1 tick, got {latency_ticks!r}")
         if isinstance(max_gain, bool) or not isinstance(max_gain, (int, float)) or not (math.isfinite(max_gain) and max_gain > 0):
             raise ConfigError(f"max_gain must be a finite number > 0 [Nm/rad, Nm.s/rad], got {max_gain!r}")
+        if not isinstance(time_term, bool):
+            raise ConfigError(f"time_term must be true or false, got {time_term!r}")
         self.mode = mode
+        self.time_term = time_term
         self.latency_ticks = int(latency_ticks)
         self.max_gain = float(max_gain)
         # Board b's joints, in board-map order: its law's rows.
@@ -199,12 +215,18 @@ class Linearizer:
         self.rejections = self.rejections.added(state_tick, problem)
         return LinearizationRejected(state_tick, problem, **fields)
 
-    def build(self, x_k: np.ndarray, tau_k: np.ndarray, A_full: np.ndarray, state_tick: int) -> list[BoardLaw]:
-        """Form A and b and split them per board, from an output the wire can carry (``output_problem``).
+    def build(self, x_k: np.ndarray, tau_k: np.ndarray, A_full: np.ndarray, state_tick: int,
+              tau_dot: np.ndarray | None = None) -> list[BoardLaw]:  # fmt: skip
+        """Form A and b (and ḃ = tau_dot, ∂τ/∂t, with the time term) and split them per board, from an output the
+        wire can carry (``output_problem``).
 
-        Raises LinearizationRejected (counted, reason kept) when |A| is above max_gain.
+        Raises LinearizationRejected (counted, reason kept) when |A| is above max_gain, or when the time term
+        is on and the output has no ∂τ/∂t.
         """
         x_k, tau_k, A_full = (np.asarray(a, dtype=float) for a in (x_k, tau_k, A_full))
+        if self.time_term and tau_dot is None:
+            raise self.reject(state_tick, "the law's time term is on but the controller output has no dtau/dt")
+        b_dot = np.asarray(tau_dot, dtype=float) if self.time_term else None
         gain = np.max(np.abs(A_full))
         if not gain <= self.max_gain:  # written so that a NaN, which output_problem refuses first, fails too
             problem = f"|A| reaches {gain:.3g}, above the sanity bound {self.max_gain:.3g}"
@@ -212,7 +234,8 @@ class Linearizer:
         A = self.feedback_matrix(A_full)
         b = tau_k - A @ x_k  # b = τ_k − A·x_k
         apply_tick = int(state_tick) + self.latency_ticks
-        return [self._board_law(board_id, A[rows], b[rows], apply_tick, state_tick, self.mode)
+        return [self._board_law(board_id, A[rows], b[rows], apply_tick, state_tick, self.mode,
+                                None if b_dot is None else b_dot[rows])
                 for board_id, rows in enumerate(self.board_rows)]  # fmt: skip
 
     def withheld_laws(self, state_tick: int) -> list[BoardLaw]:
@@ -224,11 +247,15 @@ class Linearizer:
                 for board_id, rows in enumerate(self.board_rows)]  # fmt: skip
 
     @staticmethod
-    def _board_law(board_id: int, A_rows, b_nm, apply_tick: int, state_tick: int, mode: str) -> BoardLaw:
+    def _board_law(board_id: int, A_rows, b_nm, apply_tick: int, state_tick: int, mode: str,
+                   b_dot_nm_s=None) -> BoardLaw:  # fmt: skip
         A_rows, b_nm = A_rows.copy(), b_nm.copy()
         A_rows.setflags(write=False)
         b_nm.setflags(write=False)
-        return BoardLaw(board_id, A_rows, b_nm, apply_tick, int(state_tick), mode)
+        if b_dot_nm_s is not None:
+            b_dot_nm_s = np.array(b_dot_nm_s, dtype=float)
+            b_dot_nm_s.setflags(write=False)
+        return BoardLaw(board_id, A_rows, b_nm, apply_tick, int(state_tick), mode, b_dot_nm_s)
 
 
 @dataclasses.dataclass(frozen=True)

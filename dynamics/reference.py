@@ -1,4 +1,4 @@
-"""A task frame's circular reference p*(t) and its first two time derivatives (Bolt's right foot by default)."""
+"""A task frame's circular reference p*(t) and its first three time derivatives (Bolt's right foot by default)."""
 
 from __future__ import annotations
 
@@ -136,6 +136,12 @@ class CircleReference:
     def acceleration_m_s2(self, t_s: float) -> np.ndarray:
         """p̈*(t) [m/s^2]."""
         return self.sample(t_s)[2]
+
+    def jerk_m_s3(self, t_s: float) -> np.ndarray:
+        """p⃛*(t) [m/s^3]: what a law's time term needs of the reference (an ID's ∂τ/∂t)."""
+        w = self.omega_rad_s
+        phase = w * t_s
+        return self.radius_m * w**3 * (math.sin(phase) * self._basis[0] - math.cos(phase) * self._basis[1])
 
 
 def _is_real(value: object) -> bool:

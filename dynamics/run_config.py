@@ -63,6 +63,8 @@ class RunConfig:
                             default_text="dynamics/mpc_params.py's")  # fmt: skip
     kd_rule: str = option("paper", "paper: Kd = sqrt(2 Kp); critical: 2 sqrt(Kp)")
     mode: str = option("interp", f"linearizer mode: {', '.join(MODES)}", flag="--modes")
+    time_term: bool = option(False, "true: the law also expands in time, tau = A x + b + b_dot (t - t_k), b_dot = "
+                                    "dtau/dt from the controller (any mode)")  # fmt: skip
     duration_s: float = option(5.0, "simulated seconds per run", unit="s", flag="--duration",
                                run_key=False)  # a fleet file sets it in [fleet] duration_s  # fmt: skip
     # A profile's name takes the robot file's parameters; a PlantProfile is taken as given.
@@ -131,6 +133,8 @@ class RunConfig:
             raise self._bad("mode", "riccati only with controller mpc",
                             f"mode 'riccati' passes an MPC solver's own Riccati gains; controller {self.controller!r} "
                             "has none (use interp, which linearizes any controller)")  # fmt: skip
+        if not isinstance(self.time_term, bool):
+            raise self._bad("time_term", "true or false", f"time_term must be true or false, got {self.time_term!r}")
         if not is_finite_positive(self.kp):
             raise self._bad("kp", "a finite number > 0 [1/s^2]", f"kp must be a finite number > 0 [1/s^2], got {self.kp!r}")
         if self.kd_rule not in KD_RULES:

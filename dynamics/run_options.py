@@ -52,7 +52,16 @@ class RunOption(NamedTuple):
         """A flag's string as the field's value."""
         if self.spec.parse is not None:
             return self.spec.parse(text)
-        return (self.spec.cli_type or (type(self.default) if self.default is not None else str))(text)
+        return self.cli_type(text)
+
+    @property
+    def cli_type(self) -> Callable[[str], Any]:
+        """What turns the flag's string into a scalar's value (a bool's default type would read 'false' as True)."""
+        if self.spec.cli_type is not None:
+            return self.spec.cli_type
+        if isinstance(self.default, bool):
+            return parse_bool
+        return type(self.default) if self.default is not None else str
 
     def help_text(self, default: Any = None) -> str:
         """--help's line; default: a command's own default, shown instead of the field's."""
@@ -202,6 +211,16 @@ def _key_values(text: str, flag: str, example: str) -> list[tuple[str, str]]:
             raise ConfigError(field=flag, value=item, expected=f"KEY=VALUE items, e.g. {example}")
         pairs.append((key, value))
     return pairs
+
+
+def parse_bool(text: str) -> bool:
+    """A flag's or an axis's 'true' or 'false' (bool("false") is True, so never the type itself); ValueError else."""
+    if text not in ("true", "false"):
+        raise ValueError(f"expected true or false, got {text!r}")
+    return text == "true"
+
+
+parse_bool.__name__ = "true/false"  # how argparse and the map's errors name the values expected
 
 
 def _bool(key: str, text: str) -> bool:

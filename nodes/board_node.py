@@ -135,11 +135,11 @@ class BoardNode:
                 if not self.realtime:
                     self.mb.post_withheld(msg.apply_tick)  # lockstep: stop waiting for it
                 return
-            if not self.bank.check_law(self.b, msg.A_rows, msg.b_nm, msg.apply_tick):
+            if not self.bank.check_law(self.b, msg.A_rows, msg.b_nm, msg.apply_tick, msg.b_dot_nm_s, msg.state_tick):
                 return  # the firmware limits; the Inbox checked order
             self.law_transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
-            self.applied_laws.note_accepted(msg.seq, msg.sender, msg.A_rows, msg.b_nm)
-            while not self.mb.post_law(msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq, msg.state_tick):
+            self.applied_laws.note_accepted(msg.seq, msg.sender, msg.A_rows, msg.b_nm, msg.b_dot_nm_s)
+            while not self.mb.post_law(msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq, msg.state_tick, msg.b_dot_nm_s):
                 if self.realtime or self.ctx.stop_event.is_set():
                     self.mailbox_full += 1  # a stuck firmware thread; the law watchdog will act
                     return

@@ -21,10 +21,13 @@ ACCEPTED_KEPT = 256  # accepted laws waiting for their swap; far more than the m
 SAMPLE_WINDOW_TICKS = TICK_HZ  # 1 s of ticks: a sample older than the newest by more never pairs (laws are ms late)
 
 
-def law_digest(A_rows: np.ndarray, b_nm: np.ndarray) -> str:
-    """SHA-256 (16 hex digits) of A_rows then b, as little-endian float64 in C order."""
+def law_digest(A_rows: np.ndarray, b_nm: np.ndarray, b_dot_nm_s: np.ndarray | None = None) -> str:
+    """SHA-256 (16 hex digits) of A_rows, b, then ḃ when the law has a time term, as little-endian float64 in C
+    order (a law without one keeps the digest it had before the term existed)."""
     h = hashlib.sha256(np.ascontiguousarray(A_rows, dtype="<f8").tobytes())
     h.update(np.ascontiguousarray(b_nm, dtype="<f8").tobytes())
+    if b_dot_nm_s is not None:
+        h.update(np.ascontiguousarray(b_dot_nm_s, dtype="<f8").tobytes())
     return h.hexdigest()[:16]
 
 
@@ -55,9 +58,9 @@ class AppliedLawRecord:
         self.applied: deque[AppliedLaw] = deque(maxlen=kept)
         self.dropped = 0
 
-    def note_accepted(self, seq: int, sender: str, A_rows, b_nm) -> None:
+    def note_accepted(self, seq: int, sender: str, A_rows, b_nm, b_dot_nm_s=None) -> None:
         with self._lock:
-            self._accepted[int(seq)] = AcceptedLaw(sender, law_digest(A_rows, b_nm))
+            self._accepted[int(seq)] = AcceptedLaw(sender, law_digest(A_rows, b_nm, b_dot_nm_s))
             while len(self._accepted) > ACCEPTED_KEPT:
                 del self._accepted[min(self._accepted)]
 

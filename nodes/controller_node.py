@@ -10,7 +10,8 @@ import msgspec
 import numpy as np
 
 from vhfi.dynamics.controllers.factory import make_controller
-from vhfi.dynamics.controllers.jacobian import check_rate_budget, controller_result, jacobian_source
+from vhfi.dynamics.controllers.jacobian import (check_rate_budget, controller_result, jacobian_source, torque_rate,
+                                                torque_rate_source)  # fmt: skip
 from vhfi.dynamics.errors import ControllerStepFailed
 from vhfi.dynamics.linearizer import output_problem
 from vhfi.boards.config import TICK_S
@@ -106,29 +107,31 @@ class ControllerLoop:
         c2 = time.thread_time()
         try:
             tau, A = self.controller.evaluate(k * TICK_S, x)
+            tau_dot = torque_rate(self.controller, k * TICK_S, x) if self.cfg.time_term else None
             problem = None
         except ControllerStepFailed as exc:  # e.g. an MPC solve that failed: withheld, as a bad output is
-            tau, A, problem = None, None, str(exc)
+            tau, A, tau_dot, problem = None, None, None, str(exc)
         dt_us = (time.perf_counter() - t0) * 1e6
         self.cpu["evaluate"] += time.thread_time() - c2
         self.compute_us.append(dt_us)
         self.evaluated += 1
         self.last_tick = k
-        problem = problem or output_problem(x, tau, A, self.n_joints)
+        problem = problem or output_problem(x, tau, A, self.n_joints, tau_dot)
         if problem is not None:
             # The linearizer rejects it in-process. Here the reason goes instead, so that the linearizer counts it
             # (once, for the fleet) and tells the boards no law comes for this state: lockstep boards stop waiting.
             self.withheld += 1
             log.warning("linearization at tick %d withheld: %s", k, problem)
-            tau, A = np.zeros(self.n_joints), np.zeros((self.n_joints, 2 * self.n_joints))
+            tau, A, tau_dot = np.zeros(self.n_joints), np.zeros((self.n_joints, 2 * self.n_joints)), None
         self.pub.put(encode(Linearization(sender="controller", seq=self.seq, tick=k, state_tick=k, x=x, tau_nm=tau,
                                           A=A, controller=self.cfg.controller, compute_us=dt_us,
-                                          withheld=(problem or "")[:MAX_TEXT_CHARS])))  # fmt: skip
+                                          withheld=(problem or "")[:MAX_TEXT_CHARS], tau_dot_nm_s=tau_dot)))  # fmt: skip
         self.seq += 1
 
     def result(self) -> dict:
         with self.lock:
             return {"evaluations": self.evaluated, "jacobian_source": jacobian_source(self.controller),
+                    **({"torque_rate_source": torque_rate_source(self.controller)} if self.cfg.time_term else {}),
                     "compute_us_p50": float(np.median(self.compute_us)) if self.compute_us else None,
                     "callback_cpu_s": dict(self.cpu),
                     "state_transit_us_p50": float(np.median(self.transit_us)) if self.transit_us else None,
@@ -146,7 +149,8 @@ def main(ctx: NodeContext) -> int:
         if ctx.clock == "realtime":  # lockstep waits for every law; real time cannot
             # On an instance of its own: timing calls must not move the run's controller (an MPC's warm start).
             cost_us = check_rate_budget(make_controller(cfg), np.concatenate([cfg.robot_file.home_rad,
-                                                                              np.zeros(cfg.n_joints)]))  # fmt: skip
+                                                                              np.zeros(cfg.n_joints)]),
+                                        time_term=cfg.time_term)  # fmt: skip
             log.info("one evaluation takes %.0f µs of the %.0f µs period", cost_us, 1e6 / cfg.controller_rate_hz)
         sub = session.declare_subscriber(topic_pattern(ctx.robot, "board", "state"),
                                          ctx.in_callback(lambda sample: loop.on_payload(sample.payload.to_bytes())))  # fmt: skip

@@ -43,7 +43,7 @@ class LinearizerLoop:
 
     def __init__(self, cfg, law_pubs, arm_pubs, clock=time.monotonic, go_path=None):
         fw = cfg.firmware_config()
-        self.lin = Linearizer(fw.joint_index, cfg.mode, cfg.latency_ticks)
+        self.lin = Linearizer(fw.joint_index, cfg.mode, cfg.latency_ticks, time_term=cfg.time_term)
         self.arm_policy = ArmPolicy(fw.n_boards)
         self.inbox = Inbox(Linearization, n_joints=fw.n_joints, name="linearizer/linearization")
         self.health_inbox = Inbox(Health, name="linearizer/health")
@@ -91,7 +91,7 @@ class LinearizerLoop:
         try:
             if msg.withheld:  # the controller refused its output: its reason is the rejection, counted here
                 raise self.lin.reject(msg.state_tick, msg.withheld)
-            laws = self.lin.build(msg.x, msg.tau_nm, msg.A, msg.state_tick)
+            laws = self.lin.build(msg.x, msg.tau_nm, msg.A, msg.state_tick, msg.tau_dot_nm_s)
         except LinearizationRejected as exc:
             # No law goes out, and the boards' law watchdog decides (as in-process). The boards hear that none
             # comes for this apply tick, so a lockstep board runs on instead of waiting for it.

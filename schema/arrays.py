@@ -10,6 +10,7 @@ import numpy.typing as npt
 
 from vhfi.schema.checks import describe
 from vhfi.schema.errors import REASON_MALFORMED, REASON_NON_FINITE, REASON_SHAPE, DecodeError
+from vhfi.schema.fields import omitted_at_default
 
 WIRE_DTYPE = "<f8"  # the only dtype on the wire: little-endian IEEE float64
 ARRAY_KEYS = ("shape", "dtype", "data")  # wire order, fixed for byte-stable encoding
@@ -22,6 +23,11 @@ FloatArray = npt.NDArray[np.float64]
 def array_field() -> Any:
     """Dataclass field marker: the codec encodes this field as a wire array."""
     return dataclasses.field(metadata={_ARRAY_META: True})
+
+
+def optional_array_field() -> Any:
+    """An array field the wire carries only when given: None (absent) by default (schema/fields.py)."""
+    return omitted_at_default(None, metadata={_ARRAY_META: True})
 
 
 def is_array_field(f: dataclasses.Field[Any]) -> bool:

@@ -19,7 +19,7 @@ from vhfi.schema.errors import (
     REASON_WRONG_KIND,
     DecodeError,
 )
-from vhfi.schema.fields import is_omitted_at_default
+from vhfi.schema.fields import is_at_default, is_omitted_at_default
 from vhfi.schema.header import SCHEMA_VERSION, Message
 from vhfi.schema.messages import MESSAGE_TYPES, validate_n_joints
 
@@ -67,7 +67,7 @@ def encode(msg: Message) -> bytes:
     optional = optional_wire_fields(type(msg))
     for name, _ in _decoders(type(msg)):
         value = getattr(msg, name)
-        if name in optional and value == optional[name]:
+        if name in optional and is_at_default(value, optional[name]):
             continue  # at its default: absent, so the bytes are those of the schema before the field existed
         wire[name] = _to_wire(value)
     return msgpack.packb(wire, use_bin_type=True)

@@ -7,7 +7,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from vhfi.schema.arrays import FloatArray, array_field, frozen_array
+from vhfi.schema.arrays import FloatArray, array_field, frozen_array, optional_array_field
 from vhfi.schema.checks import (
     check_bool,
     check_counter_map,
@@ -102,10 +102,11 @@ class Linearization(Message):
     """Controller output at one state x_k: tau_k = tau(x_k) and A = dtau/dx at x_k.
 
     x stacks (q, v) for all n joints, shape (2n,); A has shape (n, 2n) with
-    off-diagonal terms included. withheld, when not empty, is why the controller
-    refused its output at x_k (NaN, wrong shape: nothing the wire can carry);
-    tau_nm and A are zeros then, and the linearizer counts the reason and
-    commands no law for this state.
+    off-diagonal terms included. tau_dot_nm_s, when given, is ∂τ/∂t at (x_k, t_k),
+    for a law with a time term (absent otherwise). withheld, when not empty, is
+    why the controller refused its output at x_k (NaN, wrong shape: nothing the
+    wire can carry); tau_nm and A are zeros then, and the linearizer counts the
+    reason and commands no law for this state.
     """
 
     KIND = "linearization"
@@ -117,6 +118,7 @@ class Linearization(Message):
     controller: str
     compute_us: float  # [us] controller wall time for this evaluation
     withheld: str = omitted_at_default("")  # why the controller refused this output; "" when it did not
+    tau_dot_nm_s: FloatArray | None = optional_array_field()  # [N m/s], shape (n,): ∂τ/∂t; None when not asked
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -145,6 +147,14 @@ class Linearization(Message):
                 field="withheld",
             )
         self._set("withheld", withheld)
+        if self.tau_dot_nm_s is not None:
+            tau_dot = frozen_array(self.tau_dot_nm_s, "tau_dot_nm_s", ndim=1)
+            if tau_dot.shape != (n,):
+                raise _shape_error("tau_dot_nm_s", tau_dot.shape, f"({n},) = (n,) with n = len(x) / 2")
+            if withheld:
+                raise DecodeError(f"field 'tau_dot_nm_s': got a value with withheld {withheld!r}, expected none",
+                                  reason=REASON_INVALID, field="tau_dot_nm_s")  # fmt: skip
+            self._set("tau_dot_nm_s", tau_dot)
 
     @property
     def n_joints(self) -> int:
@@ -161,7 +171,10 @@ class FeedbackLaw(Message):
     """One board's rows of tau = A x + b, valid from apply_tick, computed from the state at state_tick.
 
     A_rows has shape (k, 2n): the board's k joints against the full state;
-    b_nm = tau_k - A x_k for those rows. Mode "withheld" is no law: the
+    b_nm = tau_k - A x_k for those rows. b_dot_nm_s, when given, is the time term
+    ḃ (k,): the board applies b + ḃ (t - t_k), t_k the state tick's time; absent,
+    ḃ = 0 (the paper's law, and the bytes of every law before the term existed).
+    Mode "withheld" is no law: the
     linearization for state_tick was rejected, A_rows and b_nm are zeros, and the
     board applies nothing (a lockstep board stops waiting for apply_tick).
     """
@@ -174,6 +187,7 @@ class FeedbackLaw(Message):
     apply_tick: int
     state_tick: int
     mode: str
+    b_dot_nm_s: FloatArray | None = optional_array_field()  # [N m/s], shape (k,); None: no time term
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -214,6 +228,14 @@ class FeedbackLaw(Message):
                 field="b_nm",
             )
         self._set("mode", mode)
+        if self.b_dot_nm_s is not None:
+            b_dot = frozen_array(self.b_dot_nm_s, "b_dot_nm_s", ndim=1)
+            if b_dot.shape != (k,):
+                raise _shape_error("b_dot_nm_s", b_dot.shape, f"({k},) = (k,) with k = A_rows.shape[0]")
+            if mode == LAW_WITHHELD:
+                raise DecodeError("field 'b_dot_nm_s': got a value with mode 'withheld', expected none (no law)",
+                                  reason=REASON_INVALID, field="b_dot_nm_s")  # fmt: skip
+            self._set("b_dot_nm_s", b_dot)
 
     def check_n_joints(self, n_joints: int) -> None:
         n = validate_n_joints(n_joints)

@@ -289,5 +289,6 @@ def test_a_valid_law_and_arm_command_do_reach_the_mailbox(board):
     after = _snapshot(board)
     assert after["queued"]["post_law"] == before["queued"]["post_law"] + 1
     assert after["queued"]["post_arm"] == before["queued"]["post_arm"] + 1
-    A_rows, b_nm, apply_tick, seq, _ = board.spies["post_law"].calls[-1]
+    A_rows, b_nm, apply_tick, seq, _, b_dot = board.spies["post_law"].calls[-1]
     assert np.array_equal(A_rows, law.A_rows) and np.array_equal(b_nm, law.b_nm) and (apply_tick, seq) == (law.apply_tick, 1)
+    assert b_dot is None  # the canonical law has no time term

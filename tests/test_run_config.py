@@ -47,8 +47,9 @@ SAMPLE_TABLE = {
     "urdf_path": str(find_bolt_urdf(None)),
     "policy_path": str(REPO / "policies" / "circle"),
     "lockstep_law_wait_s": 2.0,
+    "time_term": True,
 }
-SAMPLE_FLAGS = {**{k: str(v) for k, v in SAMPLE_TABLE.items()}, "safety": "law_timeout_s=0.02,safe_mode=zero",
+SAMPLE_FLAGS = {**{k: str(v).lower() if isinstance(v, bool) else str(v) for k, v in SAMPLE_TABLE.items()}, "safety": "law_timeout_s=0.02,safe_mode=zero",
                 "controller_params": "gain=2.0,label=a"}
 # The MPC's own parameters go with its controller only (RunConfig refuses them with another).
 SAMPLE_MPC_TABLE = {"controller": "mpc", "mode": "riccati",

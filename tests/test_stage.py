@@ -62,7 +62,7 @@ def tick(mem: FirmwareMemory, ticks: range) -> None:
 def test_a_staged_law_waits_in_the_pending_buffer_and_swaps_in_at_its_apply_tick():
     mem = memory()
     A, b = rows(0.5)
-    assert stage_law(mem, 1, A, b, 20, 7, 12) is False  # nothing was pending
+    assert stage_law(mem, 1, A, b, np.zeros(2), 20, 7, 12) is False  # nothing was pending
     st = mem.status[1]
     assert (st[F_PEND_VALID], st[F_PEND_APPLY], st[F_PEND_SEQ], st[F_PEND_STATE_TICK]) == (1, 20, 7, 12)
     assert np.array_equal(mem.pend_A[1], A) and np.array_equal(mem.pend_b[1], b)
@@ -83,9 +83,9 @@ def test_a_staged_law_waits_in_the_pending_buffer_and_swaps_in_at_its_apply_tick
 
 def test_staging_over_an_unapplied_law_replaces_it_and_says_so():
     mem = memory()
-    stage_law(mem, 0, *rows(0.1), 50, 1, 10)
+    stage_law(mem, 0, *rows(0.1), np.zeros(2), 50, 1, 10)
     A, b = rows(0.2)
-    assert stage_law(mem, 0, A, b, 60, 2, 20) is True
+    assert stage_law(mem, 0, A, b, np.zeros(2), 60, 2, 20) is True
     st = mem.status[0]
     assert (st[F_PEND_APPLY], st[F_PEND_SEQ], st[F_PEND_STATE_TICK]) == (60, 2, 20)
     assert np.array_equal(mem.pend_A[0], A) and np.array_equal(mem.pend_b[0], b)
@@ -117,8 +117,8 @@ def test_a_later_arm_request_replaces_an_earlier_one_and_disarm_goes_idle():
     assert (st[F_MODE], st[F_REASON], st[F_ARM_REQ]) == (IDLE, REASON_DISARMED, ARM_NONE)
 
 
-# Lines that write a pending field or buffer: `F_PEND_*] =`, `F_ARM_*] =`, `pend_A[...] =`, `pend_b[...] =`.
-PENDING_WRITE = re.compile(r"(F_PEND_\w+|F_ARM_\w+)\]\s*=[^=]|\bpend_[Ab]\[[^\]]*\]\s*=[^=]")
+# Lines that write a pending field or buffer: `F_PEND_*] =`, `F_ARM_*] =`, `pend_A[...] =`, `pend_b[...] =`, `pend_b_dot[...] =`.
+PENDING_WRITE = re.compile(r"(F_PEND_\w+|F_ARM_\w+)\]\s*=[^=]|\bpend_(A|b|b_dot)\[[^\]]*\]\s*=[^=]")
 # The stager writes them; the tick consumes them (clears the valid flag and the request); state.py initializes.
 ALLOWED = {"boards/stage.py", "boards/tick.py", "boards/state.py"}
 
@@ -137,7 +137,7 @@ def test_only_the_stager_writes_pending_laws_and_arm_requests(folder):
 def test_the_writer_scan_sees_a_write():
     """The scan above must match the forms a stray writer would take."""
     for line in ("st[b, F_PEND_VALID] = 1", "self.mem.status[b, F_ARM_REQ] = ARM_ARM", "mem.pend_A[b] = A",
-                 "pend_b[b, r] = law_b[i, r]"):  # fmt: skip
+                 "pend_b[b, r] = law_b[i, r]", "mem.pend_b_dot[b, r] = b_dot[r]"):  # fmt: skip
         assert PENDING_WRITE.search(line), line
     for line in ("if st[b, F_PEND_VALID] == 1:", "x = mem.pend_A[b]"):
         assert not PENDING_WRITE.search(line), line

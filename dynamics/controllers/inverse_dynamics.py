@@ -245,6 +245,23 @@ class InverseDynamicsController:
         A -= M @ minus_da_star_dx
         return tau, A
 
+    def torque_rate(self, t_s: float, x: np.ndarray) -> np.ndarray:
+        """∂τ/∂t at fixed x [Nm/s]: how τ moves with the reference alone, for a law's time term.
+
+        τ = RNEA(q, v, a*) depends on t only through a*, so ∂τ/∂t = M(q) ∂a*/∂t. On each task leg
+        J a*_leg = p̈* + Kp (p* − p) + Kd (ṗ* − J v) − J̇v, so ∂a*_leg/∂t = J⁻¹ (p⃛* + Kd p̈* + Kp ṗ*); the
+        posture joints' a* does not depend on t.
+        """
+        x = self._checked_state(x)
+        self._solve_a_star(t_s, x)  # fills self._J_invs at this q
+        da_star_dt = np.zeros(self._n)
+        for leg, J_inv in zip(self._legs, self._J_invs):
+            rows = leg.reference.sample(t_s)  # p*, ṗ*, p̈*
+            da_star_dt[leg.joints] = J_inv @ (leg.reference.jerk_m_s3(t_s) + self._kd * rows[2] + self._kp * rows[1])
+        M = pin.crba(self._model, self._data, x[: self._n])
+        M[self._tril] = M.T[self._tril]  # crba fills the upper triangle
+        return M @ da_star_dt
+
     def torque(self, t_s: float, x: np.ndarray) -> np.ndarray:
         """τ alone [Nm]: one kinematics pass and one RNEA, for finite differences and plotting."""
         x = self._checked_state(x)

@@ -11,6 +11,10 @@ source is the wrapper's `jacobian_source`, which the run's JSON records:
 - "finite_differences": central differences with an absolute step of 1e-6 in x, so τ itself plus
   2·n_state probes per linearization (25 evaluations for Bolt's 6 joints, 49 for Solo-12's 12), which is
   what the rate budget pays (`evaluation_cost_us`).
+
+A law with a time term (RunConfig.time_term) also needs ∂τ/∂t at fixed x, `torque_rate`: from the
+controller's own torque_rate(t_s, x) when it has one (the ID controller, exactly; the MPC, by re-solves), else
+by central differences of τ in t (TIME_STEP_S). `torque_rate_source` names which, for the run's JSON.
 """
 
 from __future__ import annotations
@@ -25,11 +29,34 @@ from vhfi.dynamics.controllers.base import TorqueController, finite_difference_j
 from vhfi.dynamics.errors import ConfigError, RejectedData
 
 SOURCE_CONTROLLER, SOURCE_TORCH, SOURCE_FINITE_DIFFERENCES = "controller", "torch.func", "finite_differences"
+TIME_STEP_S = 1e-5  # [s] central-difference step in t: far below any reference's period, far above rounding
 
 
 def jacobian_source(controller) -> str:
     """Where a controller's A comes from (a plain TorqueController computes its own)."""
     return getattr(controller, "jacobian_source", SOURCE_CONTROLLER)
+
+
+def torque_rate_source(controller) -> str:
+    """Where a controller's ∂τ/∂t comes from: its own torque_rate, or finite differences in t."""
+    return SOURCE_CONTROLLER if callable(getattr(controller, "torque_rate", None)) else SOURCE_FINITE_DIFFERENCES
+
+
+def torque_rate(controller, t_s: float, x: np.ndarray) -> np.ndarray:
+    """∂τ/∂t at fixed x [Nm/s], for a law's time term ḃ: the controller's torque_rate(t_s, x) when it has one,
+    else central differences of τ in t (its torque(t_s, x), or the τ of evaluate for a controller without one,
+    which must then not keep state between calls)."""
+    own = getattr(controller, "torque_rate", None)
+    if callable(own):
+        return np.array(own(t_s, x), dtype=float)
+    torque = getattr(controller, "torque", None)
+    if not callable(torque):
+        def torque(t: float, x_probe: np.ndarray) -> np.ndarray:
+            return controller.evaluate(t, x_probe)[0]
+    x = np.array(x, dtype=float)
+    tau_later = np.array(torque(t_s + TIME_STEP_S, x), dtype=float)  # copies: a law may hand back its own buffer
+    tau_earlier = np.array(torque(t_s - TIME_STEP_S, x), dtype=float)
+    return (tau_later - tau_earlier) / (2.0 * TIME_STEP_S)
 
 
 def controller_result(controller) -> dict:
@@ -105,15 +132,19 @@ class TorchJacobian:
         return tau.numpy().astype(float, copy=True), A.detach().numpy().astype(float, copy=True)
 
 
-def evaluation_cost_us(controller: TorqueController, x: np.ndarray, samples: int = 20) -> float:
-    """The median wall time of one evaluate (τ and A) at state x [µs], after one warm-up call, one period apart.
-    The calls change a stateful controller (an MPC's warm start): time an instance of its own."""
+def evaluation_cost_us(controller: TorqueController, x: np.ndarray, samples: int = 20, time_term: bool = False) -> float:
+    """The median wall time of one evaluate (τ and A, and ∂τ/∂t with time_term) at state x [µs], after one warm-up
+    call, one period apart. The calls change a stateful controller (an MPC's warm start): time an instance of its
+    own."""
     times = []
     try:
         controller.evaluate(0.0, x)
         for i in range(samples):
+            t_s = (i + 1) / controller.rate_hz
             start = time.perf_counter()
-            controller.evaluate((i + 1) / controller.rate_hz, x)
+            controller.evaluate(t_s, x)
+            if time_term:
+                torque_rate(controller, t_s, x)
             times.append(time.perf_counter() - start)
     except RejectedData as exc:  # e.g. an MPC solve that failed at home at rest: nothing to run with
         raise ConfigError(f"controller {controller.name!r} failed while its evaluation was timed at the home "
@@ -121,11 +152,11 @@ def evaluation_cost_us(controller: TorqueController, x: np.ndarray, samples: int
     return statistics.median(times) * 1e6
 
 
-def check_rate_budget(controller: TorqueController, x: np.ndarray, samples: int = 20) -> float:
+def check_rate_budget(controller: TorqueController, x: np.ndarray, samples: int = 20, time_term: bool = False) -> float:
     """Refuse a controller whose one evaluation (τ and A) takes longer than its period: a realtime fleet could
     not keep its rate. Returns the measured cost [µs]. The error says where A comes from, since finite
     differences are the usual reason (2·n_state + 1 evaluations of τ per linearization)."""
-    cost_us = evaluation_cost_us(controller, x, samples)
+    cost_us = evaluation_cost_us(controller, x, samples, time_term)
     period_us = 1e6 / controller.rate_hz
     if cost_us > period_us:
         raise ConfigError(f"controller {controller.name!r} takes {cost_us:.0f} µs per evaluation (A from "

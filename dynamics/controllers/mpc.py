@@ -31,7 +31,7 @@ import numpy as np
 import pinocchio as pin
 
 from vhfi.dynamics.controllers.base import finite_difference_jacobian
-from vhfi.dynamics.controllers.jacobian import SOURCE_FINITE_DIFFERENCES
+from vhfi.dynamics.controllers.jacobian import SOURCE_FINITE_DIFFERENCES, TIME_STEP_S
 from vhfi.dynamics.errors import ConfigError, ControllerStepFailed, ModelError
 from vhfi.dynamics.mpc_params import MpcParams
 from vhfi.dynamics.reference import CircleReference
@@ -142,6 +142,7 @@ class MpcController:
         self.stats = SolveStats(1e6 / self.rate_hz)
         self._t_warm_s = 0.0  # the time of the warm start's first node
         self._last = self._first_warm_start()
+        self._call_warm = None  # (t_s, xs, us) of the last evaluate: what torque_rate re-solves from
 
     # -- the problem -----------------------------------------------------------------------------------------
     def _build_solver(self) -> crocoddyl.SolverFDDP:
@@ -243,7 +244,21 @@ class MpcController:
             raise
         self.stats.add(solve_us, (time.perf_counter() - start) * 1e6)
         self._t_warm_s, self._last = t_s, result
+        self._call_warm = (t_s, xs_warm, us_warm)
         return result.policy(x), A
+
+    def torque_rate(self, t_s: float, x: np.ndarray) -> np.ndarray:
+        """∂τ/∂t at fixed x [Nm/s] for the call just made at t_s: central differences in t, each probe a re-solve
+        from that call's own warm start, like the interp A's probes (they leave no trace on later calls)."""
+        if self._call_warm is None or self._call_warm[0] != t_s:
+            raise ValueError(f"mpc torque_rate at t = {t_s} s follows no evaluate at that time: call evaluate first")
+        _, xs_warm, us_warm = self._call_warm
+        x = np.array(x, dtype=float)
+
+        def torque(t: float) -> np.ndarray:
+            return self._solve(t, x, xs_warm, us_warm, self.params.iterations).policy(x)
+
+        return (torque(t_s + TIME_STEP_S) - torque(t_s - TIME_STEP_S)) / (2.0 * TIME_STEP_S)
 
     def riccati_law(self) -> tuple[np.ndarray, np.ndarray]:
         """(A, b) = (−K₀, u₀ + K₀ x₀) of the last call's solve."""

@@ -20,7 +20,7 @@ from vhfi.boards.state import F_MODE, SAFE
 
 from vhfi.dynamics.controllers.base import TorqueController
 from vhfi.dynamics.controllers.factory import make_controller
-from vhfi.dynamics.controllers.jacobian import with_jacobian
+from vhfi.dynamics.controllers.jacobian import torque_rate, with_jacobian
 from vhfi.dynamics.errors import ConfigError, ControllerStepFailed, PhysicsError
 from vhfi.dynamics.inprocess.fused import FusedLoop
 from vhfi.dynamics.linearizer import (
@@ -86,7 +86,7 @@ class InProcessExecutor:
         if abs(period - round(period)) > 1e-9:
             raise ConfigError(f"controller rate {self.controller.rate_hz} Hz must divide the {TICK_HZ} Hz tick")
         self.controller_period_ticks = int(round(period))
-        self.linearizer = Linearizer(self.fw.joint_index, cfg.mode, cfg.latency_ticks)
+        self.linearizer = Linearizer(self.fw.joint_index, cfg.mode, cfg.latency_ticks, time_term=cfg.time_term)
         self.arm_policy = ArmPolicy(self.fw.n_boards)
         self._seq = 0
         self._rejection_logged_tick: int | None = None
@@ -117,15 +117,17 @@ class InProcessExecutor:
         """
         state_tick = self.assemble_published_state()
         try:
+            t_k = state_tick * TICK_S
             try:
-                tau_k, A = self.controller.evaluate(state_tick * TICK_S, self.x_published)
+                tau_k, A = self.controller.evaluate(t_k, self.x_published)
+                tau_dot = torque_rate(self.controller, t_k, self.x_published) if self.linearizer.time_term else None
             except ControllerStepFailed as exc:  # e.g. an MPC solve that failed: no law, as for a bad output
                 raise self.linearizer.reject(state_tick, str(exc)) from None
             # What the fleet's controller node refuses to send (there is no wire here), then the linearizer's bound.
-            problem = output_problem(self.x_published, tau_k, A, self.linearizer.n_joints)
+            problem = output_problem(self.x_published, tau_k, A, self.linearizer.n_joints, tau_dot)
             if problem is not None:
                 raise self.linearizer.reject(state_tick, problem)
-            laws = self.linearizer.build(self.x_published, tau_k, A, state_tick)
+            laws = self.linearizer.build(self.x_published, tau_k, A, state_tick, tau_dot)
         except LinearizationRejected as exc:
             self.log_rejection(state_tick, exc)
             return
@@ -150,7 +152,8 @@ class InProcessExecutor:
             for order in self.arm_policy.orders_for(laws):  # a run ends at a latch: only the first arm comes
                 self.bank.request_arm(order.board_id, at_tick=order.at_tick)
             for law in laws:
-                self.bank.install_law(law.board_id, law.A_rows, law.b_nm, law.apply_tick, seq, law.state_tick)
+                self.bank.install_law(law.board_id, law.A_rows, law.b_nm, law.apply_tick, seq, law.state_tick,
+                                      law.b_dot_nm_s)  # fmt: skip
 
     def run(self, progress=None) -> Trajectory:
         """Run cfg.duration_s; ``progress(done_ticks, total_ticks)`` is called now and then."""

@@ -10,7 +10,8 @@ import time
 import numpy as np
 
 from vhfi.boards.config import PUBLISH_HZ
-from vhfi.dynamics.controllers.jacobian import SOURCE_CONTROLLER, controller_result, jacobian_source
+from vhfi.dynamics.controllers.jacobian import (SOURCE_CONTROLLER, controller_result, jacobian_source,
+                                                torque_rate_source)  # fmt: skip
 from vhfi.dynamics.inprocess.executor import InProcessExecutor, Trajectory
 from vhfi.dynamics.metrics import percentiles, run_track, vibration_rms
 from vhfi.dynamics.run_config import RunConfig
@@ -49,6 +50,7 @@ def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str 
         "kd": _kd(cfg),
         "kd_rule": cfg.kd_rule,
         "mode": cfg.mode,
+        "time_term": cfg.time_term,
         "profile": cfg.profile.name,
         "pos_err_mm": percentiles(track.pos_err_m[window] * 1000.0),
         "vel_err": percentiles(track.vel_err_m_s[window]),
@@ -98,8 +100,10 @@ def run_one(cfg: RunConfig) -> RunResult:
     executor = InProcessExecutor(cfg)
     start = time.perf_counter()
     traj = executor.run()
-    return evaluate_run(cfg, traj, time.perf_counter() - start, jacobian_source(executor.controller),
-                        controller_result(executor.controller))  # fmt: skip
+    stats = controller_result(executor.controller)
+    if cfg.time_term:
+        stats["torque_rate_source"] = torque_rate_source(executor.controller)
+    return evaluate_run(cfg, traj, time.perf_counter() - start, jacobian_source(executor.controller), stats)
 
 
 def default_workers() -> int:

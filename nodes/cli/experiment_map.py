@@ -28,10 +28,10 @@ def scalar_options() -> dict[str, type]:
     """The RunConfig fields an axis may name, with the type of their values."""
     out = {}
     for opt in run_options(RunConfig):
-        if opt.name in SWEPT_HERE or opt.spec.parse is not None or isinstance(opt.default, bool):
+        if opt.name in SWEPT_HERE or opt.spec.parse is not None:
             continue
-        if isinstance(opt.default, (int, float, str)):
-            out[opt.name] = type(opt.default)
+        if isinstance(opt.default, (bool, int, float, str)):
+            out[opt.name] = opt.cli_type
     return out
 
 

@@ -56,4 +56,4 @@ def _argparse_type(opt: RunOption):
     """Scalars convert in argparse (a bad number is a usage error); nested fields parse in RunConfig's terms."""
     if opt.spec.parse is not None:
         return str
-    return opt.spec.cli_type or (type(opt.default) if opt.default is not None else str)
+    return opt.cli_type

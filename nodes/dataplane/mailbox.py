@@ -13,6 +13,7 @@ stores after the slot they announce.
     law_meta   int64  (LAW_SLOTS, 3)   apply_tick, seq, state_tick
     law_A      f8     (LAW_SLOTS, 2, 2n) the board's rows of A
     law_b      f8     (LAW_SLOTS, 2)
+    law_b_dot  f8     (LAW_SLOTS, 2)   the time term ḃ (zeros for none)
     arm        int64  (LAW_SLOTS, 2)   request (ARM_ARM | ARM_DISARM), at_tick (-1: the next tick)
     sample_i   int64  (SAMPLE_SLOTS, 5) tick, mode, reason, law_seq, monotonic ns
     sample_f   f8     (SAMPLE_SLOTS, 6) q_rad (2), v_rad_s (2), tau_nm (2)
@@ -87,6 +88,7 @@ class MailboxMemory(NamedTuple):
     law_meta: np.ndarray
     law_A: np.ndarray
     law_b: np.ndarray
+    law_b_dot: np.ndarray
     arm: np.ndarray
     sample_i: np.ndarray
     sample_f: np.ndarray
@@ -116,6 +118,7 @@ class Mailbox:
         self.law_meta = np.zeros((LAW_SLOTS, 3), dtype=np.int64)
         self.law_A = np.zeros((LAW_SLOTS, 2, n_state))
         self.law_b = np.zeros((LAW_SLOTS, 2))
+        self.law_b_dot = np.zeros((LAW_SLOTS, 2))
         self.arm = np.zeros((LAW_SLOTS, 2), dtype=np.int64)
         self.sample_i = np.zeros((SAMPLE_SLOTS, 5), dtype=np.int64)
         self.sample_f = np.zeros((SAMPLE_SLOTS, 6))
@@ -127,12 +130,13 @@ class Mailbox:
         self._armed_once = False
 
         self.memory = MailboxMemory(ctr=self.ctr, sleepers=self.sleepers, law_meta=self.law_meta, law_A=self.law_A,
-                                    law_b=self.law_b, arm=self.arm, sample_i=self.sample_i, sample_f=self.sample_f,
-                                    swap=self.swap)  # fmt: skip
+                                    law_b=self.law_b, law_b_dot=self.law_b_dot, arm=self.arm, sample_i=self.sample_i,
+                                    sample_f=self.sample_f, swap=self.swap)  # fmt: skip
 
     # -- comm thread -------------------------------------------------------
-    def post_law(self, A_rows, b_nm, apply_tick: int, seq: int, state_tick: int) -> bool:
-        """Queue a validated law; False when every slot is in flight (nothing is written then)."""
+    def post_law(self, A_rows, b_nm, apply_tick: int, seq: int, state_tick: int, b_dot_nm_s=None) -> bool:
+        """Queue a validated law (b_dot_nm_s None: no time term); False when every slot is in flight (nothing is
+        written then)."""
         with self._lock:
             n = int(self.ctr[LAWS_IN])
             if n - atomic_load(self.ctr, LAWS_TAKEN) >= LAW_SLOTS:
@@ -140,6 +144,7 @@ class Mailbox:
             i = n % LAW_SLOTS
             self.law_A[i] = A_rows
             self.law_b[i] = b_nm
+            self.law_b_dot[i] = 0.0 if b_dot_nm_s is None else b_dot_nm_s
             self.law_meta[i, META_APPLY_TICK] = apply_tick
             self.law_meta[i, META_SEQ] = seq
             self.law_meta[i, META_STATE_TICK] = state_tick
@@ -249,7 +254,7 @@ def take_laws(b, k, realtime, mb, fw):
             break
         i = n % LAW_SLOTS
         apply_tick = k if realtime else mb.law_meta[i, META_APPLY_TICK]
-        if stage_law(fw, b, mb.law_A[i], mb.law_b[i], apply_tick, mb.law_meta[i, META_SEQ],
+        if stage_law(fw, b, mb.law_A[i], mb.law_b[i], mb.law_b_dot[i], apply_tick, mb.law_meta[i, META_SEQ],
                      mb.law_meta[i, META_STATE_TICK]):  # fmt: skip
             ctr[LAWS_SUPERSEDED] += 1
         n += 1

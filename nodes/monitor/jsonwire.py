@@ -157,7 +157,8 @@ def wire_to_json_dict(payload: bytes) -> dict:
                 raise WireRejected(REASON_NON_FINITE, f"{cls.KIND}: field {name!r} holds NaN or inf; JSON holds neither")
             raise WireRejected(REASON_MALFORMED, f"{cls.KIND}: field {name!r} is {value!r:.80}, expected {expected}")
     for name in shape.arrays:
-        obj[name] = _array_as_lists(obj[name], name)
+        if name in obj:  # an optional array (a law's time term) may be absent
+            obj[name] = _array_as_lists(obj[name], name)
     return obj
 
 
