@@ -13,6 +13,7 @@ from rich.table import Table
 
 from vhfi.nodes.cli import figures
 from vhfi.dynamics.errors import ConfigError
+from vhfi.dynamics.inprocess.dispatch import Journal, journal_path, parse_cluster, run_records
 from vhfi.dynamics.inprocess.experiment import run_many, sweep_configs, with_setting
 from vhfi.dynamics.run_config import RunConfig
 
@@ -41,23 +42,58 @@ def parse_modes(text: str) -> list[str]:
     return modes
 
 
-def run_with_progress(configs: list[RunConfig], workers: int | None, label: str):
+def _check_workers(workers: int | None) -> None:
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}", field="--workers", value=workers,
                           expected="an integer >= 1")  # fmt: skip
-    with Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        TextColumn("{task.fields[last]}"), console=console,
-    ) as progress:  # fmt: skip
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TextColumn("{task.fields[last]}"), console=console)  # fmt: skip
+
+
+def _last_run(rec: dict) -> str:
+    status = "ABORT" if rec["aborted"] else f"{rec['pos_err_mm']['p50']:.2f} mm"
+    what = f"Kp={rec['kp']:g}" if rec["controller"] == "id" else f"{rec['controller']} {rec['controller_rate_hz']:g} Hz"
+    return f"last: {what} {rec['mode']} {status}"
+
+
+def run_with_progress(configs: list[RunConfig], workers: int | None, label: str):
+    _check_workers(workers)
+    with _progress() as progress:
         task = progress.add_task(label, total=len(configs), last="")
+        return run_many(configs, workers=workers,
+                        on_done=lambda result: progress.update(task, advance=1, last=_last_run(result.record)))
 
-        def done(result):
-            rec = result.record
-            status = "ABORT" if rec["aborted"] else f"{rec['pos_err_mm']['p50']:.2f} mm"
-            what = f"Kp={rec['kp']:g}" if rec["controller"] == "id" else f"{rec['controller']} {rec['controller_rate_hz']:g} Hz"
-            progress.update(task, advance=1, last=f"last: {what} {rec['mode']} {status}")
 
-        return run_many(configs, workers=workers, on_done=done)
+def records_with_progress(configs: list[RunConfig], workers: int | None, label: str, cluster: str | None = None,
+                          json_path: str | None = None) -> list[dict]:  # fmt: skip
+    """The runs' records, on the process pool or a Dask cluster (--cluster), with a journal beside --json
+    (dispatch.py): a sweep interrupted and started again runs only what had not finished."""
+    _check_workers(workers)
+    spec = parse_cluster(cluster) if cluster else None
+    journal = Journal(journal_path(json_path)) if json_path else None
+    if spec is not None:
+        console.print(f"runs on {spec.describe()}")
+    with _progress() as progress:
+        task = progress.add_task(label, total=len(configs), last="")
+        restored = [0]
+
+        def done(record: dict, from_journal: bool) -> None:
+            restored[0] += from_journal
+            progress.update(task, advance=1, last="(from the journal)" if from_journal else _last_run(record))
+
+        try:
+            records = run_records(configs, workers=workers, cluster=spec, journal=journal, on_done=done)
+        except KeyboardInterrupt:
+            if journal is not None and journal.path.exists():
+                console.print(f"interrupted: the finished runs are kept in {journal.path}; the same command "
+                              "resumes from them")  # fmt: skip
+            raise
+    if restored[0]:
+        console.print(f"resumed: {restored[0]} of {len(configs)} runs taken from {journal.path}")
+    return records
 
 
 def print_table(records: list[dict], title: str, extra_cols: tuple[str, ...] = ()) -> None:
@@ -227,9 +263,11 @@ def _json_safe(value):
 
 
 def finish(args, payload: dict, figure: pathlib.Path) -> int:
-    """An experiment's end: its JSON where --json asks, and where its figure is."""
+    """An experiment's end: its JSON where --json asks (then a sweep's journal is done with), and where its
+    figure is."""
     if args.json:
         _write_json(args.json, payload)
+        Journal(journal_path(args.json)).remove()
     console.print(f"figure in {figure}")
     return 0
 

@@ -18,7 +18,7 @@ from vhfi.dynamics.inprocess.experiment import profile_parameters, sweep_configs
 from vhfi.dynamics.run_config import RunConfig
 from vhfi.dynamics.run_options import run_options
 from vhfi.nodes.cli.experiment import (SHAKING_VIBRATION_RAD_S, console, finish, parse_floats, parse_modes,
-                                       run_with_progress, tracks)  # fmt: skip
+                                       records_with_progress, tracks)  # fmt: skip
 from vhfi.nodes.cli.run_flags import run_config_from_args
 
 SWEPT_HERE = ("kp", "mode", "duration_s")  # the map's own axes and its run length are not grid axes
@@ -106,9 +106,9 @@ def cmd_experiment_map(args) -> int:
     if len({name for name, _ in axes}) != len(axes):
         raise ConfigError("an --axis is given twice", field="--axis", value=args.axis, expected="distinct axes")
     pairs = map_configs(base, axes, kps, modes)  # every run validated before the first starts
-    results = run_with_progress([c for _, c in pairs], args.workers, f"stability map, {len(pairs)} runs of "
-                                f"{base.duration_s:g} s")  # fmt: skip
-    records = [dict(r.record, **setting) for (setting, _), r in zip(pairs, results)]
+    runs = records_with_progress([c for _, c in pairs], args.workers, f"stability map, {len(pairs)} runs of "
+                                 f"{base.duration_s:g} s", cluster=args.cluster, json_path=args.json)  # fmt: skip
+    records = [dict(record, **setting) for (setting, _), record in zip(pairs, runs)]
     found = boundaries([(s, r) for (s, _), r in zip(pairs, records)], kps, modes)
     _print_boundaries(found, [name for name, _ in axes], modes)
     out = pathlib.Path(args.out)

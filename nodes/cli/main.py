@@ -82,6 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
                                                                        "parameter to sweep (repeatable)"}),
                                                 (("--out",), {"default": "out/experiment-map",
                                                               "help": "folder for the figure"}),
+                                                (("--cluster",), {"default": None,
+                                                                  "help": "run on Dask: tcp://SCHEDULER:8786, or "
+                                                                          "local:N for a LocalCluster of N workers "
+                                                                          "(default: this machine's process pool)"}),
                                                 defaults={"duration_s": 2.0}))  # fmt: skip
     exp_sub.add_parser("run", help="any controller (id, rl, or 'package.module:Class'): Kp and mode sweep",
                        fill=_experiment_options())
