@@ -77,8 +77,9 @@ def map_configs(base: RunConfig, axes: list[tuple[str, list]], kps, modes) -> li
     return out
 
 
-def boundaries(settings_and_records: list[tuple[dict, dict]], kps, modes) -> list[dict]:
-    """Per setting and mode: max_stable_kp, the largest Kp before the first that fails (ascending), or None."""
+def boundaries(settings_and_records: list[tuple[dict, dict]], kps, modes, holds=tracks) -> list[dict]:
+    """Per setting and mode: max_stable_kp, the largest Kp before the first that fails (ascending), or None.
+    holds(record): whether a record passes (a run tracks; `vhfi analyze`: a prediction is stable)."""
     out, seen = [], []
     for setting, _ in settings_and_records:
         if setting not in seen:
@@ -88,32 +89,38 @@ def boundaries(settings_and_records: list[tuple[dict, dict]], kps, modes) -> lis
             runs = {r["kp"]: r for s, r in settings_and_records if s == setting and r["mode"] == mode}
             stable = None
             for kp in sorted(kps):
-                if not tracks(runs[kp]):
+                if not holds(runs[kp]):
                     break
                 stable = kp
             out.append({**setting, "mode": mode, "max_stable_kp": stable})
     return out
 
 
-def cmd_experiment_map(args) -> int:
+def grid_from_args(args, command: str) -> tuple[RunConfig, list[tuple[str, list]], list[float], list[str]]:
+    """(base config, axes, Kps, modes) of a map's flags (`vhfi experiment map`, `vhfi analyze`)."""
     kps = parse_floats(args.kp, "--kp")
     modes = parse_modes(args.mode)
     base = run_config_from_args(args)
     if not args.axis:
-        raise ConfigError("experiment map needs at least one --axis NAME=V1,V2,...", field="--axis", value=None,
+        raise ConfigError(f"{command} needs at least one --axis NAME=V1,V2,...", field="--axis", value=None,
                           expected="NAME=V1,V2,..., e.g. decimation=1,4,16")  # fmt: skip
     axes = [parse_axis(text, base) for text in args.axis]
     if len({name for name, _ in axes}) != len(axes):
         raise ConfigError("an --axis is given twice", field="--axis", value=args.axis, expected="distinct axes")
+    return base, axes, kps, modes
+
+
+def cmd_experiment_map(args) -> int:
+    base, axes, kps, modes = grid_from_args(args, "experiment map")
     pairs = map_configs(base, axes, kps, modes)  # every run validated before the first starts
     runs = records_with_progress([c for _, c in pairs], args.workers, f"stability map, {len(pairs)} runs of "
                                  f"{base.duration_s:g} s", cluster=args.cluster, json_path=args.json)  # fmt: skip
     records = [dict(record, **setting) for (setting, _), record in zip(pairs, runs)]
     found = boundaries([(s, r) for (s, _), r in zip(pairs, records)], kps, modes)
-    _print_boundaries(found, [name for name, _ in axes], modes)
+    print_boundaries(found, [name for name, _ in axes], modes)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    figure = _boundary_figure(found, axes, kps, modes, out / "stability_map.png")
+    figure = boundary_figure(found, axes, kps, modes, out / "stability_map.png")
     payload = {"experiment": "map", "robot": base.robot_file.name, "profile": base.profile.name,
                "axes": {name: values for name, values in axes}, "kps": kps, "modes": modes,
                "shaking_vibration_rad_s": SHAKING_VIBRATION_RAD_S, "boundaries": found, "runs": records,
@@ -121,11 +128,12 @@ def cmd_experiment_map(args) -> int:
     return finish(args, payload, figure)
 
 
-def _print_boundaries(found: list[dict], axis_names: list[str], modes) -> None:
+def print_boundaries(found: list[dict], axis_names: list[str], modes,
+                      title: str = "largest Kp that tracks without abort or shaking [1/s^2]") -> None:  # fmt: skip
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title="largest Kp that tracks without abort or shaking [1/s^2]")
+    table = Table(title=title)
     for col in (*axis_names, *modes):
         table.add_column(col, justify="right")
     settings = []
@@ -140,7 +148,7 @@ def _print_boundaries(found: list[dict], axis_names: list[str], modes) -> None:
     Console(width=140).print(table)
 
 
-def _boundary_figure(found: list[dict], axes, kps, modes, path: pathlib.Path) -> pathlib.Path:
+def boundary_figure(found: list[dict], axes, kps, modes, path: pathlib.Path, what: str = "tracks") -> pathlib.Path:
     """One axis: the boundary against it, a line per mode. Two or more: a heat map per mode over the first two
     axes (the others at their first value)."""
     import matplotlib
@@ -161,7 +169,7 @@ def _boundary_figure(found: list[dict], axes, kps, modes, path: pathlib.Path) ->
         ax.set_xticks(range(len(values0)), [f"{v:g}" if isinstance(v, float) else str(v) for v in values0])
         ax.set_yscale("log")
         ax.set_xlabel(name0)
-        ax.set_ylabel("largest Kp that tracks [1/s²] (missing: none)")
+        ax.set_ylabel(f"largest Kp that {what} [1/s²] (missing: none)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
     else:
@@ -182,7 +190,7 @@ def _boundary_figure(found: list[dict], axes, kps, modes, path: pathlib.Path) ->
             ax.set_yticks(range(len(values1)), [str(v) for v in values1])
             ax.set_xlabel(name0)
             ax.set_ylabel(name1)
-            ax.set_title(f"{mode}: log10 of the largest Kp that tracks (blank: none)", fontsize=8)
+            ax.set_title(f"{mode}: log10 of the largest Kp that {what} (blank: none)", fontsize=8)
             fig.colorbar(image, ax=ax)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -87,6 +87,15 @@ def build_parser() -> argparse.ArgumentParser:
                                                                           "local:N for a LocalCluster of N workers "
                                                                           "(default: this machine's process pool)"}),
                                                 defaults={"duration_s": 2.0}))  # fmt: skip
+    sub.add_parser("analyze", help="the stability boundary predicted by the closed loop's linear model",
+                   fill=_experiment_options((("--axis",), {"action": "append", "default": [],
+                                                           "help": "NAME=V1,V2,...: as `experiment map`'s "
+                                                                   "(repeatable)"}),
+                                            (("--compare",), {"default": None,
+                                                              "help": "a map's --json on the same grid: predicted "
+                                                                      "against simulated boundaries"}),
+                                            (("--out",), {"default": "out/analyze", "help": "folder for the figure"}),
+                                            defaults={"duration_s": 2.0}))  # fmt: skip
     exp_sub.add_parser("run", help="any controller (id, rl, or 'package.module:Class'): Kp and mode sweep",
                        fill=_experiment_options())
     exp_sub.add_parser("sensitivity", help="sweep the estimated plant/firmware parameters",
@@ -201,6 +210,7 @@ COMMANDS = {
     ("doctor", None): ("doctor", "cmd_doctor"),
     ("bench", None): ("bench", "cmd_bench"),
     ("render", None): ("render", "cmd_render"),
+    ("analyze", None): ("analyze", "cmd_analyze"),
 }
 
 
