@@ -185,7 +185,7 @@ def boundary_figure(found: list[dict], axes, kps, modes, path: pathlib.Path, wha
                               vmin=np.log10(min(kps)), vmax=np.log10(max(kps)))  # one scale for every mode
             for (row, col), value in np.ndenumerate(grid):
                 ax.text(col, row, "none" if np.isnan(value) else f"{10 ** value:g}", ha="center", va="center",
-                        fontsize=7, color="w")  # fmt: skip
+                        fontsize=7, color="k" if np.isnan(value) else "w")  # a blank cell is white  # fmt: skip
             ax.set_xticks(range(len(values0)), [str(v) for v in values0])
             ax.set_yticks(range(len(values1)), [str(v) for v in values1])
             ax.set_xlabel(name0)
