@@ -81,6 +81,31 @@ def run_track(cfg, t_s: np.ndarray, q_rad: np.ndarray, v_rad_s: np.ndarray) -> F
     return foot_track(t_s, q_rad, v_rad_s, references, robot, cfg.urdf_path)
 
 
+PUSH_BASELINE_S = 0.5  # [s] before a push: the error it is measured against
+RECOVERY_HOLD_S = 0.1  # [s] recovered: back within the baseline's p95 for this long
+
+
+def push_response(t_s: np.ndarray, pos_err_m: np.ndarray, start_s: float, end_s: float) -> dict:
+    """How a push moved the task frame and how long it took to come back.
+
+    push_baseline_p95_mm: the error's p95 over the PUSH_BASELINE_S before the push; push_peak_err_mm: its
+    largest from the push's start to the run's end; push_recovery_s: from the push's end until the error is
+    back within the baseline p95 for RECOVERY_HOLD_S (None: never, within the run).
+    """
+    before = pos_err_m[(t_s >= start_s - PUSH_BASELINE_S) & (t_s < start_s)]
+    baseline_m = float(np.percentile(before, 95)) if before.size else float("nan")
+    after = t_s >= start_s
+    peak_m = float(pos_err_m[after].max()) if after.any() else float("nan")
+    recovery_s = None
+    inside = (pos_err_m <= baseline_m) & (t_s >= end_s)
+    hold = int(round(RECOVERY_HOLD_S / np.median(np.diff(t_s)))) if t_s.size > 1 else 1
+    for i in np.flatnonzero(inside):
+        if i + hold <= inside.size and inside[i:i + hold].all():
+            recovery_s = float(t_s[i] - end_s)
+            break
+    return {"push_baseline_p95_mm": baseline_m * 1e3, "push_peak_err_mm": peak_m * 1e3, "push_recovery_s": recovery_s}
+
+
 def percentiles(values: np.ndarray) -> dict[str, float]:
     if values.size == 0:
         return {"p5": float("nan"), "p50": float("nan"), "p95": float("nan")}

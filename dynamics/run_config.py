@@ -19,10 +19,11 @@ from vhfi.dynamics.plant_profile import PlantProfile
 from vhfi.dynamics.robot import BOLT, BoardMap, robot_of
 from vhfi.dynamics.robot_file import RobotFile, find_urdf, is_built_in_robot, robot_path
 from vhfi.schema.rules import is_finite_non_negative, is_finite_positive, is_int_at_least
+from vhfi.dynamics.disturbance import PushParams
 from vhfi.dynamics.mpc_params import MpcParams
 from vhfi.dynamics.run_options import (ControllerParams, board_map_from, controller_params_from, kwargs_from_table,
-                                       mpc_from, option, safety_from, show_board_map, show_controller_params, show_mpc,
-                                       show_safety)
+                                       mpc_from, option, push_from, safety_from, show_board_map, show_controller_params,
+                                       show_mpc, show_push, show_safety)
 
 CONTROLLERS = ("id", "rl", "mpc")
 RL_PREFIX = "rl:"  # controller = "rl:<policy folder>": the rl controller with that policy
@@ -85,6 +86,9 @@ class RunConfig:
     radius_m: float = option(0.04, "circle radius", unit="m", flag="--radius")
     frequency_hz: float = option(1.0, "circle frequency", unit="Hz", flag="--frequency")
     plane: str = option("xz", "circle plane: xz, yz or xy")
+    push: PushParams = option(PushParams(), "a force on a body for a while, KEY=VALUE items ([run.push]; "
+                              "dynamics/disturbance.py): fx_n, fy_n, fz_n [N], start_s, duration_s [s], frame",
+                              parse=push_from, show=show_push, default_text="none")  # fmt: skip
     # Metrics ignore the start-up transient. None: default_settle_s(duration_s), read through settle_window_s,
     # so that replace(duration_s=...) keeps the rule rather than a value resolved for the old duration.
     settle_s: float | None = option(None, "seconds ignored by the metrics", unit="s", flag="--settle",
@@ -125,6 +129,14 @@ class RunConfig:
             raise self._bad("mpc", "KEY=VALUE items or an MpcParams",
                             f"mpc must be an MpcParams (a [run.mpc] table or --mpc items are parsed into one), got "
                             f"{type(self.mpc).__name__}")  # fmt: skip
+        if not isinstance(self.push, PushParams):
+            raise self._bad("push", "KEY=VALUE items or a PushParams",
+                            f"push must be a PushParams (a [run.push] table or --push items are parsed into one), got "
+                            f"{type(self.push).__name__}")  # fmt: skip
+        if self.push.active and self.push.end_tick > self.n_ticks:
+            raise self._bad("push", f"a push that ends within the run's {self.duration_s:g} s",
+                            f"push ends at {self.push.start_s + self.push.duration_s:g} s, after the run's "
+                            f"{self.duration_s:g} s")  # fmt: skip
         if self.mpc != MpcParams() and self.controller != "mpc":
             raise self._bad("mpc", "the defaults unless the controller is mpc",
                             f"mpc parameters ({show_mpc(self.mpc)}) are for controller 'mpc', not {self.controller!r}: "

@@ -9,6 +9,7 @@ from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 from vhfi.dynamics.errors import ConfigError, UnknownKeysError
+from vhfi.dynamics.disturbance import PushParams
 from vhfi.dynamics.mpc_params import MpcParams
 from vhfi.dynamics.parameters import SafetyParams
 from vhfi.dynamics.robot import BoardMap
@@ -107,11 +108,20 @@ def mpc_from(value: Mapping | str) -> MpcParams:
     return _params_from(MpcParams, value, "mpc", "horizon_nodes=20")
 
 
-def show_mpc(mpc: MpcParams) -> str:
-    """Only what differs from the defaults (a CLI string that gives the same MpcParams)."""
-    default = MpcParams()
-    return ",".join(f"{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in dataclasses.asdict(mpc).items()
+def push_from(value: Mapping | str) -> PushParams:
+    """[run.push] = {fz_n = 20.0, start_s = 1.0}, or the flag's 'fz_n=20,start_s=1,duration_s=0.01'."""
+    return _params_from(PushParams, value, "push", "fz_n=20,start_s=1,duration_s=0.01")
+
+
+def show_changed(params) -> str:
+    """Only what differs from the defaults (a CLI string that gives the same parameters)."""
+    default = type(params)()
+    return ",".join(f"{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in dataclasses.asdict(params).items()
                     if v != getattr(default, k))  # fmt: skip
+
+
+show_mpc = show_changed  # an MpcParams
+show_push = show_changed  # a PushParams
 
 
 def _params_from(cls, value: Mapping | str, name: str, example: str):

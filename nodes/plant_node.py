@@ -10,6 +10,7 @@ import time
 import numpy as np
 
 from vhfi.boards.config import TICK_S
+from vhfi.dynamics.disturbance import Pusher
 from vhfi.dynamics.plant import Plant
 from vhfi.schema import Telemetry, encode, liveliness_key, telemetry_key
 
@@ -62,6 +63,7 @@ def main(ctx: NodeContext) -> int:
     handles, shm = PlantHandles.of(plant), PlantShm.of(region)
     run(0, 0, handles, shm, live)  # compile before declaring ready
 
+    pusher = Pusher(cfg.push, plant.model, plant.data, cfg.robot_file.task_frames[0])
     publish = fw.publish_every_ticks
     n_total = cfg.n_ticks
     n_chunks = n_total // publish + 1
@@ -85,6 +87,7 @@ def main(ctx: NodeContext) -> int:
         stopped = False
         while True:
             k0, n = chunk
+            pusher.before_chunk(k0)  # as the in-process executor does, between the same chunks
             while n > 0:
                 done, status, who = run(k0, n, handles, shm, live)
                 k0, n = k0 + done, n - done

@@ -48,9 +48,10 @@ SAMPLE_TABLE = {
     "policy_path": str(REPO / "policies" / "circle"),
     "lockstep_law_wait_s": 2.0,
     "time_term": True,
+    "push": {"fz_n": 5.0, "start_s": 0.5, "duration_s": 0.02},
 }
 SAMPLE_FLAGS = {**{k: str(v).lower() if isinstance(v, bool) else str(v) for k, v in SAMPLE_TABLE.items()}, "safety": "law_timeout_s=0.02,safe_mode=zero",
-                "controller_params": "gain=2.0,label=a"}
+                "controller_params": "gain=2.0,label=a", "push": "fz_n=5.0,start_s=0.5,duration_s=0.02"}
 # The MPC's own parameters go with its controller only (RunConfig refuses them with another).
 SAMPLE_MPC_TABLE = {"controller": "mpc", "mode": "riccati",
                     "mpc": {"horizon_nodes": 10, "frame_weight": 2000.0, "armature": False}}

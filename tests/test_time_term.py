@@ -15,6 +15,7 @@ from vhfi.boards.config import TICK_S
 from vhfi.boards.limits import LIMIT_APPLY_TICK, LIMIT_NON_FINITE, LIMIT_SHAPE
 from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.controllers.inverse_dynamics import InverseDynamicsController
+from vhfi.dynamics.disturbance import PushParams
 from vhfi.dynamics.controllers.jacobian import (SOURCE_CONTROLLER, SOURCE_FINITE_DIFFERENCES, torque_rate,
                                                 torque_rate_source, with_jacobian)  # fmt: skip
 from vhfi.dynamics.inprocess.executor import InProcessExecutor
@@ -153,8 +154,11 @@ def test_the_time_term_removes_the_lag_of_the_frozen_reference():
     assert not interp["time_term"] and "torque_rate_source" not in interp
 
 
-def test_the_lockstep_fleet_with_the_time_term_equals_the_in_process_run(tmp_path):
-    run = FleetRun(write_fleet(tmp_path, duration=0.3, run_extra="time_term = true"), tmp_path / "run")
+def test_the_lockstep_fleet_with_the_time_term_and_a_push_equals_the_in_process_run(tmp_path):
+    """One fleet for two features that touch both executors: the time term (controller, wire, boards) and a push
+    (set by the plant between the same 1 ms chunks in both)."""
+    push = "push = { fx_n = 5.0, start_s = 0.1, duration_s = 0.01 }"
+    run = FleetRun(write_fleet(tmp_path, duration=0.3, run_extra=f"time_term = true\n{push}"), tmp_path / "run")
     try:
         summary = run.wait(timeout_s=600)
         assert run.leftovers == [], run.leftovers
@@ -162,6 +166,9 @@ def test_the_lockstep_fleet_with_the_time_term_equals_the_in_process_run(tmp_pat
         assert run.result("controller")["torque_rate_source"] == SOURCE_CONTROLLER
     finally:
         run.close()
-    cfg = RunConfig(kp=1000.0, mode="interp", duration_s=0.3, time_term=True)
+    cfg = RunConfig(kp=1000.0, mode="interp", duration_s=0.3, time_term=True,
+                    push=PushParams(fx_n=5.0, start_s=0.1, duration_s=0.01))  # fmt: skip
     assert summary["trajectory_sha256"] == InProcessExecutor(cfg).run().sha256()
-    assert summary["trajectory_sha256"] != InProcessExecutor(cfg.replace(time_term=False)).run().sha256()
+    others = {InProcessExecutor(cfg.replace(**change)).run().sha256()
+              for change in ({"time_term": False}, {"push": PushParams()})}  # fmt: skip
+    assert summary["trajectory_sha256"] not in others and len(others) == 2  # each of the two changes the bits

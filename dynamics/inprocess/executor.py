@@ -21,6 +21,7 @@ from vhfi.boards.state import F_MODE, SAFE
 from vhfi.dynamics.controllers.base import TorqueController
 from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.controllers.jacobian import torque_rate, with_jacobian
+from vhfi.dynamics.disturbance import Pusher
 from vhfi.dynamics.errors import ConfigError, ControllerStepFailed, PhysicsError
 from vhfi.dynamics.inprocess.fused import FusedLoop
 from vhfi.dynamics.linearizer import (
@@ -81,6 +82,7 @@ class InProcessExecutor:
         self.plant = Plant(cfg.profile, cfg.urdf_path, robot=cfg.robot_file)
         self.bank = BoardBank(self.fw)
         self.loop = FusedLoop(self.plant, self.bank, use_compiled=compiled)
+        self.pusher = Pusher(cfg.push, self.plant.model, self.plant.data, cfg.robot_file.task_frames[0])
         self.controller = with_jacobian(controller) if controller is not None else make_controller(cfg)
         period = TICK_HZ / self.controller.rate_hz
         if abs(period - round(period)) > 1e-9:
@@ -193,6 +195,7 @@ class InProcessExecutor:
             if k + publish > n_total:
                 break
             self.deliver_laws(k + publish)
+            self.pusher.before_chunk(k + 1)
             self.loop.run(k + 1, publish)
             k += publish
             if not (np.all(np.isfinite(self.plant.qpos))):

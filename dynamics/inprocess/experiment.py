@@ -9,11 +9,11 @@ import time
 
 import numpy as np
 
-from vhfi.boards.config import PUBLISH_HZ
+from vhfi.boards.config import PUBLISH_HZ, TICK_HZ
 from vhfi.dynamics.controllers.jacobian import (SOURCE_CONTROLLER, controller_result, jacobian_source,
                                                 torque_rate_source)  # fmt: skip
 from vhfi.dynamics.inprocess.executor import InProcessExecutor, Trajectory
-from vhfi.dynamics.metrics import percentiles, run_track, vibration_rms
+from vhfi.dynamics.metrics import percentiles, push_response, run_track, vibration_rms
 from vhfi.dynamics.run_config import RunConfig
 
 LOG_HZ = PUBLISH_HZ  # the trajectory is logged at each state publication
@@ -71,6 +71,9 @@ def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str 
         "decimation": cfg.decimation,
         "controller_rate_hz": cfg.controller_rate_hz,
         **(controller_stats or {}),
+        **({"push": dataclasses.asdict(cfg.push),
+            **push_response(traj.t_s, track.pos_err_m, cfg.push.start_tick / TICK_HZ, cfg.push.end_tick / TICK_HZ)}
+           if cfg.push.active else {}),
     }
     return RunResult(
         record=record,

@@ -167,7 +167,8 @@ def boundary_figure(found: list[dict], axes, kps, modes, path: pathlib.Path, wha
             ax.plot(range(len(values0)), [np.nan if y is None else y for y in ys], color=color, marker=marker,
                     label=mode)  # fmt: skip
         ax.set_xticks(range(len(values0)), [f"{v:g}" if isinstance(v, float) else str(v) for v in values0])
-        ax.set_yscale("log")
+        if any(b["max_stable_kp"] is not None for b in found):  # a log axis needs one value; none: an empty plot
+            ax.set_yscale("log")
         ax.set_xlabel(name0)
         ax.set_ylabel(f"largest Kp that {what} [1/s²] (missing: none)")
         ax.grid(True, which="both", alpha=0.3)
