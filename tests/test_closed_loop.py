@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -17,8 +15,7 @@ from vhfi.dynamics.inprocess.executor import InProcessExecutor
 from vhfi.dynamics.inprocess.experiment import with_setting
 from vhfi.dynamics.run_config import RunConfig
 from vhfi.nodes.cli.analyze import agrees
-
-from .test_golden_runs import REPO
+from vhfi.nodes.cli.main import main
 
 
 def linear_conditions(**fields) -> RunConfig:
@@ -83,23 +80,21 @@ def test_on_a_fine_grid_30_percent_is_agreement_too():
     assert agrees(1300.0, 1000.0, fine) and not agrees(1400.0, 1000.0, fine)
 
 
-def test_analyze_compares_with_a_map_of_the_same_grid_and_refuses_another(tmp_path):
+def test_analyze_compares_with_a_map_of_the_same_grid_and_refuses_another(tmp_path, capsys):
     fake_map = {"experiment": "map", "axes": {"controller_rate_hz": [250.0, 1000.0]}, "kps": [500.0, 5000.0],
                 "modes": ["zoh", "interp"],
                 "boundaries": [{"controller_rate_hz": r, "mode": m, "max_stable_kp": kp}
                                for r, m, kp in ((250.0, "zoh", None), (250.0, "interp", 5000.0),
                                                 (1000.0, "zoh", 500.0), (1000.0, "interp", 5000.0))]}  # fmt: skip
     (tmp_path / "map.json").write_text(json.dumps(fake_map))
-    cmd = [sys.executable, "-m", "vhfi.nodes.cli", "analyze", "--axis", "controller_rate_hz=250,1000", "--kp",
-           "500,5000", "--modes", "zoh,interp", "--compare", str(tmp_path / "map.json"), "--json",
-           str(tmp_path / "a.json"), "--out", str(tmp_path)]  # fmt: skip
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=REPO)
-    assert res.returncode == 0, res.stderr[-2000:]
+    args = ["analyze", "--axis", "controller_rate_hz=250,1000", "--kp", "500,5000", "--modes", "zoh,interp",
+            "--compare", str(tmp_path / "map.json"), "--json", str(tmp_path / "a.json"), "--out", str(tmp_path)]  # fmt: skip
+    assert main(args) == 0
     out = json.loads((tmp_path / "a.json").read_text())
     assert {(c["controller_rate_hz"], c["mode"]) for c in out["comparison"]} == {
         (250.0, "zoh"), (250.0, "interp"), (1000.0, "zoh"), (1000.0, "interp")}
     assert all({"predicted_kp", "simulated_kp", "agrees"} <= set(c) for c in out["comparison"])
     assert len(out["predictions"]) == 8 and all(p["spectral_radius"] > 0 for p in out["predictions"])
-    other = [*cmd[:5], "controller_rate_hz=250,500", *cmd[6:]]
-    res = subprocess.run(other, capture_output=True, text=True, timeout=300, cwd=REPO)
-    assert res.returncode == 2 and "not this one" in res.stderr, res.stderr[-2000:]
+    capsys.readouterr()
+    assert main([*args[:2], "controller_rate_hz=250,500", *args[3:]]) == 2
+    assert "not this one" in capsys.readouterr().err
