@@ -53,7 +53,7 @@ class LinearPlant:
 
 def linear_plant(cfg: RunConfig) -> LinearPlant:
     """The run's plant at home, at rest, its link gravity held by the motors, without Coulomb friction."""
-    plant = Plant(cfg.profile, cfg.urdf_path, robot=cfg.robot_file)
+    plant = Plant.of_run(cfg)
     m, d = plant.model, plant.data
     m.dof_frictionloss[:] = 0.0  # this Plant is ours alone
     n = cfg.n_joints

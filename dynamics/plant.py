@@ -40,12 +40,13 @@ def sense_encoders(qpos, first, res_rad, quantize, enc_out):
 class Plant:
     """MuJoCo model + data of one profile, with views fixed at construction."""
 
-    def __init__(self, profile: PlantProfile | None = None, urdf_path=None, robot: RobotFile | None = None):
-        """robot: a robot file's robot (dynamics/robot_file.py); None is Bolt."""
+    def __init__(self, profile: PlantProfile | None = None, urdf_path=None, robot: RobotFile | None = None,
+                 payload_kg: float = 0.0):  # fmt: skip
+        """robot: a robot file's robot (dynamics/robot_file.py); None is Bolt. payload_kg: see build_model."""
         self.profile = profile or PlantProfile()
         self.robot = BOLT if robot is None else robot
         n = self.robot.n_joints
-        self.model = build_model(self.profile, urdf_path, robot=self.robot)
+        self.model = build_model(self.profile, urdf_path, robot=self.robot, payload_kg=payload_kg)
         self.data = mujoco.MjData(self.model)
         motor = motor_side_joint_slice(self.profile, n)
         self.encoder_first = motor.start
@@ -57,6 +58,11 @@ class Plant:
         self.q_link_rad = self.data.qpos[:n]
         self.v_link_rad_s = self.data.qvel[:n]
         self.reset()
+
+    @classmethod
+    def of_run(cls, cfg) -> "Plant":
+        """The plant a RunConfig runs on: its profile, URDF, robot and payload."""
+        return cls(cfg.profile, cfg.urdf_path, robot=cfg.robot_file, payload_kg=cfg.payload_kg)
 
     def reset(self, q_rad: np.ndarray | None = None) -> None:
         """Links at q_rad (the robot's home posture when None), rotors aligned, at rest."""

@@ -23,12 +23,14 @@ from vhfi.dynamics.robot import BOLT, N_JOINTS
 from vhfi.dynamics.robot_file import RobotFile, find_urdf
 
 __all__ = ["PROFILES", "PlantProfile", "build_model", "home_qpos", "motor_side_joint_slice"]
+PAYLOAD_RADIUS_M = 0.01  # a payload's inertia is a 1 cm sphere's: a point mass, for the dynamics
 
 def build_model(profile: PlantProfile, urdf_path=None, timestep_s: float = TICK_S,
-                robot: RobotFile | None = None) -> mujoco.MjModel:  # fmt: skip
+                robot: RobotFile | None = None, payload_kg: float = 0.0) -> mujoco.MjModel:  # fmt: skip
     """Compile a robot (Bolt when None) for one profile. Contacts are off: the robot hangs on a stand.
 
-    urdf_path overrides the robot file's URDF (RunConfig.urdf_path).
+    urdf_path overrides the robot file's URDF (RunConfig.urdf_path). payload_kg: a point mass at the robot's
+    first task frame, in the plant only (RunConfig.payload_kg): the controllers' models do not know of it.
     """
     robot = BOLT if robot is None else robot
     urdf = find_urdf(robot, urdf_path)
@@ -52,6 +54,11 @@ def build_model(profile: PlantProfile, urdf_path=None, timestep_s: float = TICK_
         if body is None:
             raise ModelError(f"URDF {urdf} has no body {frame!r} (a task frame of robot {robot.name})")
         body.add_site(name=f"{frame}_site", pos=[0, 0, 0])
+    if payload_kg > 0:
+        # A point mass (a tiny sphere's inertia) fixed at the frame: MuJoCo fuses it into the frame's body.
+        inertia = 0.4 * payload_kg * PAYLOAD_RADIUS_M**2
+        spec.body(robot.task_frames[0]).add_body(name="payload", mass=payload_kg, inertia=[inertia] * 3,
+                                                 explicitinertial=True)  # fmt: skip
 
     joints = [spec.joint(name) for name in robot.joints]
     if any(j is None for j in joints):

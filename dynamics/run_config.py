@@ -86,6 +86,8 @@ class RunConfig:
     radius_m: float = option(0.04, "circle radius", unit="m", flag="--radius")
     frequency_hz: float = option(1.0, "circle frequency", unit="Hz", flag="--frequency")
     plane: str = option("xz", "circle plane: xz, yz or xy")
+    payload_kg: float = option(0.0, "a point mass at the first task frame, in the plant only: the controller does "
+                                    "not know of it", unit="kg")  # fmt: skip
     push: PushParams = option(PushParams(), "a force on a body for a while, KEY=VALUE items ([run.push]; "
                               "dynamics/disturbance.py): fx_n, fy_n, fz_n [N], start_s, duration_s [s], frame",
                               parse=push_from, show=show_push, default_text="none")  # fmt: skip
@@ -129,6 +131,9 @@ class RunConfig:
             raise self._bad("mpc", "KEY=VALUE items or an MpcParams",
                             f"mpc must be an MpcParams (a [run.mpc] table or --mpc items are parsed into one), got "
                             f"{type(self.mpc).__name__}")  # fmt: skip
+        if isinstance(self.payload_kg, bool) or not is_finite_non_negative(self.payload_kg):
+            raise self._bad("payload_kg", "a finite number >= 0 [kg]",
+                            f"payload_kg must be a finite number >= 0 [kg], got {self.payload_kg!r}")  # fmt: skip
         if not isinstance(self.push, PushParams):
             raise self._bad("push", "KEY=VALUE items or a PushParams",
                             f"push must be a PushParams (a [run.push] table or --push items are parsed into one), got "

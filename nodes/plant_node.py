@@ -50,7 +50,7 @@ def main(ctx: NodeContext) -> int:
     cfg = ctx.run
     fw = cfg.firmware_config()
     n_boards = fw.n_boards
-    plant = Plant(cfg.profile, cfg.urdf_path, robot=cfg.robot_file)
+    plant = Plant.of_run(cfg)
     region = ShmRegion(plant_path(ctx.run_id), plant_fields(cfg.n_joints, n_boards), owner=True)
     ctr, tau = region["ctr"], region["tau"]
     ctr[:] = 0

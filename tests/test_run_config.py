@@ -49,6 +49,7 @@ SAMPLE_TABLE = {
     "lockstep_law_wait_s": 2.0,
     "time_term": True,
     "push": {"fz_n": 5.0, "start_s": 0.5, "duration_s": 0.02},
+    "payload_kg": 0.1,
 }
 SAMPLE_FLAGS = {**{k: str(v).lower() if isinstance(v, bool) else str(v) for k, v in SAMPLE_TABLE.items()}, "safety": "law_timeout_s=0.02,safe_mode=zero",
                 "controller_params": "gain=2.0,label=a", "push": "fz_n=5.0,start_s=0.5,duration_s=0.02"}

@@ -79,7 +79,7 @@ class InProcessExecutor:
         self.cfg = cfg
         self.fw = cfg.firmware_config()
         checked_robot(cfg.robot)  # a user's robot file against its URDF, once per process, before any tick
-        self.plant = Plant(cfg.profile, cfg.urdf_path, robot=cfg.robot_file)
+        self.plant = Plant.of_run(cfg)
         self.bank = BoardBank(self.fw)
         self.loop = FusedLoop(self.plant, self.bank, use_compiled=compiled)
         self.pusher = Pusher(cfg.push, self.plant.model, self.plant.data, cfg.robot_file.task_frames[0])

@@ -84,7 +84,7 @@ def _warm_plant(cfg: RunConfig) -> None:
     B = cfg.firmware_config().n_boards
     region = ShmRegion(plant_path(ctx.run_id), plant_fields(cfg.n_joints, B), owner=True)
     try:
-        plant = Plant(cfg.profile, cfg.urdf_path, robot=cfg.robot_file)
+        plant = Plant.of_run(cfg)
         plant_loop()(0, 0, PlantHandles.of(plant), PlantShm.of(region), np.ones(B, dtype=np.int64))  # no tick
     finally:
         region.close()

@@ -1,4 +1,5 @@
-"""A push on the plant ([run.push]): checked when given, applied where it says, measured in the run's record."""
+"""Disturbances the controller does not know of: a push ([run.push]) and a payload (payload_kg). Checked when
+given, applied where they say, measured in the run's record."""
 
 from __future__ import annotations
 
@@ -58,3 +59,15 @@ def test_a_push_moves_the_foot_and_the_record_says_how_far_and_how_long_to_recov
     assert pushed["push_peak_err_mm"] > 2 * pushed["push_baseline_p95_mm"]  # a 50 mN·s impulse on the foot
     assert 0.0 < pushed["push_recovery_s"] < 0.4
     assert pushed["trajectory_sha256"] != quiet["trajectory_sha256"]
+
+
+def test_a_payload_is_a_mass_at_the_first_task_frame_of_the_plant_only():
+    with pytest.raises(ConfigError, match="payload_kg"):
+        RunConfig(payload_kg=-0.1)
+    cfg = RunConfig(payload_kg=0.2)
+    bare, loaded = Plant.of_run(RunConfig()), Plant.of_run(cfg)
+    added = loaded.model.body_mass - bare.model.body_mass
+    body = loaded.model.site_bodyid[loaded.model.site("FR_FOOT_site").id]
+    assert added[body] == pytest.approx(0.2) and np.count_nonzero(added) == 1  # on the foot's body, nowhere else
+    quiet, heavy = run_one(RunConfig(kp=1000.0, duration_s=1.0)).record, run_one(cfg.replace(kp=1000.0, duration_s=1.0)).record
+    assert heavy["pos_err_mm"]["p50"] > 3 * quiet["pos_err_mm"]["p50"]  # the ID's model does not know: it sags
