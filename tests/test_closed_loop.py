@@ -81,7 +81,7 @@ def test_on_a_fine_grid_30_percent_is_agreement_too():
 
 
 def test_analyze_compares_with_a_map_of_the_same_grid_and_refuses_another(tmp_path, capsys):
-    fake_map = {"experiment": "map", "axes": {"controller_rate_hz": [250.0, 1000.0]}, "kps": [500.0, 5000.0],
+    fake_map = {"experiment": "map", "robot": "bolt", "profile": "hardware", "controller": "id", "axes": {"controller_rate_hz": [250.0, 1000.0]}, "kps": [500.0, 5000.0],
                 "modes": ["zoh", "interp"],
                 "boundaries": [{"controller_rate_hz": r, "mode": m, "max_stable_kp": kp}
                                for r, m, kp in ((250.0, "zoh", None), (250.0, "interp", 5000.0),
@@ -98,3 +98,5 @@ def test_analyze_compares_with_a_map_of_the_same_grid_and_refuses_another(tmp_pa
     capsys.readouterr()
     assert main([*args[:2], "controller_rate_hz=250,500", *args[3:]]) == 2
     assert "not this one" in capsys.readouterr().err
+    assert main([*args, "--profile", "nominal"]) == 2  # the map ran on the hardware profile
+    assert "another setup" in capsys.readouterr().err

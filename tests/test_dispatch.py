@@ -98,3 +98,27 @@ def test_a_local_cluster_gives_the_pools_records_and_loses_no_run_when_a_worker_
             records = run_records(CONFIGS, client=client, on_done=kill_a_busy_worker_once)
     assert lost, "no worker held a run when the first one finished"
     assert shas(records) == shas(pool_records)  # the killed worker's runs were redone, with the same bits
+
+
+def test_a_local_cluster_of_one_worker_is_started_for_the_sweep_and_gives_the_same_record(pool_records):
+    pytest.importorskip("distributed")
+    records = run_records(CONFIGS[:1], cluster=parse_cluster("local:1"))
+    assert shas(records) == shas(pool_records[:1])
+
+
+def test_a_complete_last_line_without_its_newline_counts_as_cut(pool_records, tmp_path):
+    journal = Journal(tmp_path / "j.jsonl")
+    journal.path.write_text(json.dumps({"key": config_key(CONFIGS[0]), "record": pool_records[0]}))
+    assert journal.finished({config_key(CONFIGS[0])}) == {}  # redone: it may be an entry's first half
+    journal.append(config_key(CONFIGS[1]), pool_records[1])
+    assert list(journal.finished({config_key(c) for c in CONFIGS})) == [config_key(CONFIGS[1])]
+
+
+def test_the_config_key_follows_the_files_a_run_reads(tmp_path):
+    policy = tmp_path / "policy"
+    policy.mkdir()
+    (policy / "weights.npz").write_bytes(b"one")
+    cfg = BASE.replace(policy_path=str(policy))  # RunConfig checks a policy only for the rl controller
+    before = config_key(cfg)
+    (policy / "weights.npz").write_bytes(b"two")
+    assert config_key(cfg) != before

@@ -96,6 +96,8 @@ class FiniteDifferenceJacobian:
         self.law = law
         self.name = law.name
         self.rate_hz = law.rate_hz
+        if callable(getattr(law, "torque_rate", None)):
+            self.torque_rate = law.torque_rate  # the user's own ∂τ/∂t, not finite differences
 
     def torque(self, t_s: float, x: np.ndarray) -> np.ndarray:
         # A copy: a law that returns its own buffer would otherwise overwrite every probe with the next.
@@ -117,6 +119,8 @@ class TorchJacobian:
         self.module = module.double().eval()
         self.name = module.name
         self.rate_hz = module.rate_hz
+        if callable(getattr(module, "torque_rate", None)):
+            self.torque_rate = module.torque_rate  # the user's own ∂τ/∂t, not finite differences
 
     def torque(self, t_s: float, x: np.ndarray) -> np.ndarray:
         with self._torch.no_grad():

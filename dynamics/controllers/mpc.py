@@ -258,7 +258,11 @@ class MpcController:
         def torque(t: float) -> np.ndarray:
             return self._solve(t, x, xs_warm, us_warm, self.params.iterations).policy(x)
 
-        return (torque(t_s + TIME_STEP_S) - torque(t_s - TIME_STEP_S)) / (2.0 * TIME_STEP_S)
+        try:
+            return (torque(t_s + TIME_STEP_S) - torque(t_s - TIME_STEP_S)) / (2.0 * TIME_STEP_S)
+        except ControllerStepFailed as exc:  # the call's law is rejected: count it as the failure it is
+            self.stats.fail(str(exc))
+            raise
 
     def riccati_law(self) -> tuple[np.ndarray, np.ndarray]:
         """(A, b) = (−K₀, u₀ + K₀ x₀) of the last call's solve."""

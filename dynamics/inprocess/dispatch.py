@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
@@ -64,8 +65,34 @@ def parse_cluster(text: str) -> ClusterSpec:
 
 
 def config_key(cfg: RunConfig) -> str:
-    """SHA-256 of a RunConfig's repr: every field that decides the trajectory, nested parameters included."""
-    return hashlib.sha256(repr(cfg).encode()).hexdigest()
+    """What decides a run's record: the RunConfig's repr (every field, nested parameters included), the files it
+    names (a policy folder, a URDF, a robot file) and vhfi's own source, so that a journal written before an
+    edit of any of them is not taken for this sweep's."""
+    h = hashlib.sha256(repr(cfg).encode())
+    h.update(source_digest().encode())
+    for named in (cfg.policy_path, cfg.urdf_path, cfg.robot):
+        if named is not None:
+            h.update(_files_digest(pathlib.Path(named)).encode())
+    return h.hexdigest()
+
+
+@functools.cache
+def source_digest() -> str:
+    """SHA-256 of vhfi's Python source, read once per process."""
+    package = pathlib.Path(__file__).resolve().parents[2]  # the folder holding boards/, dynamics/, nodes/, schema/
+    return _files_digest(*(package / part for part in ("boards", "dynamics", "nodes", "schema")), suffix=".py")
+
+
+def _files_digest(*paths: pathlib.Path, suffix: str = "") -> str:
+    """SHA-256 over the files at paths (a file, or every file under a folder, in sorted order); "" for none."""
+    h = hashlib.sha256()
+    for path in paths:
+        files = sorted(f for f in path.rglob("*") if f.is_file()) if path.is_dir() else [path] if path.is_file() else []
+        for f in files:
+            if f.suffix == suffix or not suffix:
+                h.update(str(f.relative_to(path) if path.is_dir() else f.name).encode())
+                h.update(f.read_bytes())
+    return h.hexdigest()
 
 
 def record_of(cfg: RunConfig) -> dict:
@@ -88,21 +115,22 @@ class Journal:
 
     def finished(self, keys: set[str]) -> dict[str, dict]:
         """The records of these keys already in the journal. A last line cut short (a sweep killed while it
-        wrote) is dropped from the file; any other unreadable line is an error naming the line."""
+        wrote: no newline ends it) is cut from the file; any other unreadable line is an error naming the line.
+        One sweep per journal: two sweeps writing the same --json would interleave."""
         if not self.path.exists():
             return {}
-        lines = self.path.read_text().splitlines()
+        text = self.path.read_bytes()
+        whole = text.rfind(b"\n") + 1  # every entry ends with a newline: what follows the last one was cut short
+        if whole < len(text):
+            log.warning("%s: its last line is incomplete (an interrupted write); that run is redone", self.path)
+            os.truncate(self.path, whole)  # in place: the next entry starts a line of its own
+        lines = text[:whole].decode().splitlines()
         out = {}
         for number, line in enumerate(lines, 1):
             try:
                 entry = json.loads(line)
                 key, record = entry["key"], entry["record"]
             except (json.JSONDecodeError, KeyError, TypeError):
-                if number == len(lines):
-                    log.warning("%s: its last line is incomplete (an interrupted write); that run is redone", self.path)
-                    # Cut it off, so that the next entry starts a line of its own.
-                    self.path.write_text("".join(f"{kept}\n" for kept in lines[:-1]))
-                    continue
                 raise ConfigError(f"{self.path}, line {number}: not a journal entry {{\"key\", \"record\"}}; remove "
                                   "the file to start the sweep afresh", field="journal", value=line[:80],
                                   expected="one JSON object per line")  # fmt: skip

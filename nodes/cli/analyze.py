@@ -21,7 +21,7 @@ TIMING_FIELDS = ("latency_ticks", "decimation", "hop_ticks", "velocity_filter", 
 def cmd_analyze(args) -> int:
     base, axes, kps, modes = grid_from_args(args, "analyze")
     kps = sorted(kps)
-    compare = _read_map(args.compare, axes, kps, modes) if args.compare else None
+    compare = _read_map(args.compare, base, axes, kps, modes) if args.compare else None
     predictions = []
     plants, jacobians = {}, {}
     for setting, cfg in map_configs(base, axes, kps, modes):
@@ -48,8 +48,8 @@ def cmd_analyze(args) -> int:
     return finish(args, payload, figure)
 
 
-def _read_map(path: str, axes, kps, modes) -> list[dict]:
-    """A map's boundaries, checked to be for this grid."""
+def _read_map(path: str, base, axes, kps, modes) -> list[dict]:
+    """A map's boundaries, checked to be for this robot, profile, controller and grid."""
     try:
         data = json.loads(pathlib.Path(path).read_text())
     except (OSError, json.JSONDecodeError) as exc:
@@ -58,6 +58,12 @@ def _read_map(path: str, axes, kps, modes) -> list[dict]:
     if data.get("experiment") != "map":
         raise ConfigError(f"--compare {path}: not the JSON of `vhfi experiment map`", field="--compare", value=path,
                           expected="a map's JSON")  # fmt: skip
+    ours = {"robot": base.robot_file.name, "profile": base.profile.name, "controller": base.controller}
+    differ = {k: (data.get(k), v) for k, v in ours.items() if data.get(k) != v}
+    if differ:
+        raise ConfigError(f"--compare {path}: the map ran another setup: "
+                          + ", ".join(f"{k} {theirs!r} there, {mine!r} here" for k, (theirs, mine) in differ.items()),
+                          field="--compare", value=path, expected="a map of the same robot, profile and controller")  # fmt: skip
     grid = ({n: v for n, v in axes}, kps, modes)
     theirs = (data["axes"], sorted(data["kps"]), data["modes"])
     if theirs != grid:

@@ -107,6 +107,10 @@ def grid_from_args(args, command: str) -> tuple[RunConfig, list[tuple[str, list]
     axes = [parse_axis(text, base) for text in args.axis]
     if len({name for name, _ in axes}) != len(axes):
         raise ConfigError("an --axis is given twice", field="--axis", value=args.axis, expected="distinct axes")
+    for flag, values in (("--kp", kps), ("--modes", modes)):
+        if len(set(values)) != len(values):
+            raise ConfigError(f"{flag}: a value is given twice in {values}", field=flag, value=values,
+                              expected="distinct values")  # fmt: skip
     return base, axes, kps, modes
 
 
@@ -122,7 +126,7 @@ def cmd_experiment_map(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     figure = boundary_figure(found, axes, kps, modes, out / "stability_map.png")
     payload = {"experiment": "map", "robot": base.robot_file.name, "profile": base.profile.name,
-               "axes": {name: values for name, values in axes}, "kps": kps, "modes": modes,
+               "controller": base.controller, "axes": {name: values for name, values in axes}, "kps": kps, "modes": modes,
                "shaking_vibration_rad_s": SHAKING_VIBRATION_RAD_S, "boundaries": found, "runs": records,
                "figures": [str(figure)]}  # fmt: skip
     return finish(args, payload, figure)
