@@ -280,12 +280,12 @@ def leftovers(text: str | pathlib.Path, sessions: set[int] = frozenset()) -> lis
             found.append(Leftover(pid, state, ppid, "mentions the run dir", cmdline[:200]))
         elif sid in sessions:
             found.append(Leftover(pid, state, ppid, "in the launcher's session", cmdline[:200]))
-        elif ppid == os.getpid() and pid not in OWN_CHILDREN and pid != _own_resource_tracker():
+        elif ppid == os.getpid() and pid not in OWN_CHILDREN and pid != own_resource_tracker():
             found.append(Leftover(pid, state, ppid, "orphan handed to the test", cmdline[:200]))
     return found
 
 
-def _own_resource_tracker() -> int | None:
+def own_resource_tracker() -> int | None:
     """The pid of this test process's own multiprocessing resource tracker, if it started one (a Dask
     LocalCluster does): a helper that lives as long as this process, by design, not a run's orphan."""
     from multiprocessing import resource_tracker
@@ -296,7 +296,7 @@ def _own_resource_tracker() -> int | None:
 def reap_orphans() -> None:
     """Kill and reap the children of this process that no Popen of ours owns (orphans of a run)."""
     for pid, _state, ppid, _sid, _cmd in list(_proc_entries()):
-        if ppid == os.getpid() and pid not in OWN_CHILDREN and pid != _own_resource_tracker():
+        if ppid == os.getpid() and pid not in OWN_CHILDREN and pid != own_resource_tracker():
             try:
                 os.kill(pid, signal.SIGKILL)
                 os.waitpid(pid, 0)

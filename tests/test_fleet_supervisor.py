@@ -19,6 +19,8 @@ from vhfi.nodes.fleet.spec import FleetSpecError, NodeSpec, load_fleet
 from vhfi.nodes.fleet.supervisor import REAP_TIMEOUT_S, NodeEvent, Supervisor, format_status, read_status
 from vhfi.schema.errors import VhfiError
 
+from .fleet_helpers import own_resource_tracker
+
 FAKES = Path(__file__).parent / "fleet_fakes"
 FAKE_NODE = FAKES / "fake_node.py"
 FAKE_LAUNCHER = FAKES / "fake_launcher.py"
@@ -87,15 +89,17 @@ def poll_until(sup: Supervisor, done: Callable[[], bool], timeout_s: float) -> l
 
 
 def group_leftovers(pgids: set[int]) -> list[int]:
-    """Live processes in any of the groups, and any child of this test process (even a zombie: unreaped)."""
+    """Live processes in any of the groups, and any child of this test process (even a zombie: unreaped), but
+    this process's own multiprocessing resource tracker (fleet_helpers.own_resource_tracker)."""
     found = []
+    tracker = own_resource_tracker()
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
         st = proc_stat(int(entry))
         if st is None:
             continue
-        if (st[2] in pgids and st[0] not in ("Z", "X")) or st[1] == os.getpid():
+        if (st[2] in pgids and st[0] not in ("Z", "X")) or (st[1] == os.getpid() and int(entry) != tracker):
             found.append(int(entry))
     return found
 
