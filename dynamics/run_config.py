@@ -23,7 +23,7 @@ from vhfi.dynamics.disturbance import PushParams
 from vhfi.dynamics.mpc_params import MpcParams
 from vhfi.dynamics.run_options import (ControllerParams, board_map_from, controller_params_from, kwargs_from_table,
                                        mpc_from, option, push_from, safety_from, show_board_map, show_controller_params,
-                                       show_mpc, show_push, show_safety)
+                                       show_changed, show_safety)
 
 CONTROLLERS = ("id", "rl", "mpc")
 RL_PREFIX = "rl:"  # controller = "rl:<policy folder>": the rl controller with that policy
@@ -60,7 +60,7 @@ class RunConfig:
                                                  flag="--controller-param")  # fmt: skip
     kp: float = option(500.0, "task-space stiffness Kp", unit="1/s^2")
     mpc: MpcParams = option(MpcParams(), "controller mpc: horizon, node step, iterations and weights, KEY=VALUE "
-                            "items ([run.mpc]; dynamics/mpc_params.py)", parse=mpc_from, show=show_mpc,
+                            "items ([run.mpc]; dynamics/mpc_params.py)", parse=mpc_from, show=show_changed,
                             default_text="dynamics/mpc_params.py's")  # fmt: skip
     kd_rule: str = option("paper", "paper: Kd = sqrt(2 Kp); critical: 2 sqrt(Kp)")
     mode: str = option("interp", f"linearizer mode: {', '.join(MODES)}", flag="--modes")
@@ -90,7 +90,7 @@ class RunConfig:
                                     "not know of it", unit="kg")  # fmt: skip
     push: PushParams = option(PushParams(), "a force on a body for a while, KEY=VALUE items ([run.push]; "
                               "dynamics/disturbance.py): fx_n, fy_n, fz_n [N], start_s, duration_s [s], frame",
-                              parse=push_from, show=show_push, default_text="none")  # fmt: skip
+                              parse=push_from, show=show_changed, default_text="none")  # fmt: skip
     # Metrics ignore the start-up transient. None: default_settle_s(duration_s), read through settle_window_s,
     # so that replace(duration_s=...) keeps the rule rather than a value resolved for the old duration.
     settle_s: float | None = option(None, "seconds ignored by the metrics", unit="s", flag="--settle",
@@ -144,7 +144,7 @@ class RunConfig:
                             f"{self.duration_s:g} s")  # fmt: skip
         if self.mpc != MpcParams() and self.controller != "mpc":
             raise self._bad("mpc", "the defaults unless the controller is mpc",
-                            f"mpc parameters ({show_mpc(self.mpc)}) are for controller 'mpc', not {self.controller!r}: "
+                            f"mpc parameters ({show_changed(self.mpc)}) are for controller 'mpc', not {self.controller!r}: "
                             "remove [run.mpc] (--mpc) or set controller = 'mpc'")  # fmt: skip
         if self.mode == LAW_RICCATI and self.controller != "mpc":
             raise self._bad("mode", "riccati only with controller mpc",

@@ -120,9 +120,6 @@ def show_changed(params) -> str:
                     if v != getattr(default, k))  # fmt: skip
 
 
-show_mpc = show_changed  # an MpcParams
-show_push = show_changed  # a PushParams
-
 
 def _params_from(cls, value: Mapping | str, name: str, example: str):
     """A dataclass of parameters from a [run.<name>] table or a --<name> flag's 'k=v,k2=v2' items."""
@@ -234,9 +231,10 @@ parse_bool.__name__ = "true/false"  # how argparse and the map's errors name the
 
 
 def _bool(key: str, text: str) -> bool:
-    if text not in ("true", "false"):
-        raise ConfigError(field=key, value=text, expected="true or false")
-    return text == "true"
+    try:
+        return parse_bool(text)
+    except ValueError:
+        raise ConfigError(field=key, value=text, expected="true or false") from None
 
 
 def _int(key: str, text: str) -> int:

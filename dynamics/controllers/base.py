@@ -33,6 +33,21 @@ class TorqueLaw(Protocol):
         ...
 
 
+def torque_of(controller):
+    """τ(t_s, x) of a controller: its torque when it has one (τ without A), else the τ of its evaluate."""
+    torque = getattr(controller, "torque", None)
+    if torque is not None:
+        return torque
+    return lambda t_s, x_probe: controller.evaluate(t_s, x_probe)[0]
+
+
+def central_difference_in_time(torque, t_s: float, step_s: float) -> np.ndarray:
+    """∂τ/∂t ≈ (τ(t + h) − τ(t − h)) / 2h for torque(t) -> τ (copied: a law may hand back its own buffer)."""
+    later = np.array(torque(t_s + step_s), dtype=float)
+    earlier = np.array(torque(t_s - step_s), dtype=float)
+    return (later - earlier) / (2.0 * step_s)
+
+
 def finite_difference_jacobian(
     controller: TorqueController, t_s: float, x: np.ndarray, eps: float = 1e-6
 ) -> np.ndarray:
@@ -46,12 +61,7 @@ def finite_difference_jacobian(
     if x.ndim != 1 or x.size == 0 or x.size % 2:
         raise ConfigError(f"x must have shape (2n,) = (q, v) for n joints, got {x.shape}")
     n_state = x.size
-    torque = getattr(controller, "torque", None)
-    if torque is None:
-
-        def torque(t: float, x_probe: np.ndarray) -> np.ndarray:
-            return controller.evaluate(t, x_probe)[0]
-
+    torque = torque_of(controller)
     A = np.empty((n_state // 2, n_state))
     x_probe = x.copy()
     for j in range(n_state):

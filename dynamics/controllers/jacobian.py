@@ -25,7 +25,8 @@ import time
 
 import numpy as np
 
-from vhfi.dynamics.controllers.base import TorqueController, finite_difference_jacobian
+from vhfi.dynamics.controllers.base import (TorqueController, central_difference_in_time, finite_difference_jacobian,
+                                            torque_of)  # fmt: skip
 from vhfi.dynamics.errors import ConfigError, RejectedData
 
 SOURCE_CONTROLLER, SOURCE_TORCH, SOURCE_FINITE_DIFFERENCES = "controller", "torch.func", "finite_differences"
@@ -49,14 +50,8 @@ def torque_rate(controller, t_s: float, x: np.ndarray) -> np.ndarray:
     own = getattr(controller, "torque_rate", None)
     if callable(own):
         return np.array(own(t_s, x), dtype=float)
-    torque = getattr(controller, "torque", None)
-    if not callable(torque):
-        def torque(t: float, x_probe: np.ndarray) -> np.ndarray:
-            return controller.evaluate(t, x_probe)[0]
-    x = np.array(x, dtype=float)
-    tau_later = np.array(torque(t_s + TIME_STEP_S, x), dtype=float)  # copies: a law may hand back its own buffer
-    tau_earlier = np.array(torque(t_s - TIME_STEP_S, x), dtype=float)
-    return (tau_later - tau_earlier) / (2.0 * TIME_STEP_S)
+    torque, x = torque_of(controller), np.array(x, dtype=float)
+    return central_difference_in_time(lambda t: torque(t, x), t_s, TIME_STEP_S)
 
 
 def controller_result(controller) -> dict:

@@ -30,7 +30,7 @@ import crocoddyl
 import numpy as np
 import pinocchio as pin
 
-from vhfi.dynamics.controllers.base import finite_difference_jacobian
+from vhfi.dynamics.controllers.base import central_difference_in_time, finite_difference_jacobian
 from vhfi.dynamics.controllers.jacobian import SOURCE_FINITE_DIFFERENCES, TIME_STEP_S
 from vhfi.dynamics.errors import ConfigError, ControllerStepFailed, ModelError
 from vhfi.dynamics.mpc_params import MpcParams
@@ -259,7 +259,7 @@ class MpcController:
             return self._solve(t, x, xs_warm, us_warm, self.params.iterations).policy(x)
 
         try:
-            return (torque(t_s + TIME_STEP_S) - torque(t_s - TIME_STEP_S)) / (2.0 * TIME_STEP_S)
+            return central_difference_in_time(torque, t_s, TIME_STEP_S)
         except ControllerStepFailed as exc:  # the call's law is rejected: count it as the failure it is
             self.stats.fail(str(exc))
             raise

@@ -181,23 +181,26 @@ def run_records(configs: Sequence[RunConfig], *, workers: int | None = None, clu
         elif cluster is not None:
             _on_cluster(cluster, todo, finished)
         else:
-            _on_pool(todo, workers, finished)
+            keys_todo = list(todo)
+            on_pool(record_of, [todo[k] for k in keys_todo], workers, lambda i, record: finished(keys_todo[i], record))
     return [records[key] for key in keys]
 
 
-def _on_pool(todo: dict[str, RunConfig], workers: int | None, finished) -> None:
+def on_pool(fn: Callable, items: Sequence, workers: int | None, done: Callable[[int, object], None]) -> None:
+    """fn(item) for every item, in parallel processes when workers > 1 (None: up to 2 cores); done(index, result)
+    as each finishes, in any order. On an error or an interrupt nothing that has not started will."""
     from vhfi.dynamics.inprocess.experiment import default_workers
 
     workers = default_workers() if workers is None else workers
-    if workers <= 1 or len(todo) <= 1:
-        for key, cfg in todo.items():
-            finished(key, record_of(cfg))
+    if workers <= 1 or len(items) <= 1:
+        for i, item in enumerate(items):
+            done(i, fn(item))
         return
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(record_of, cfg): key for key, cfg in todo.items()}
+        futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
         try:
             for future in concurrent.futures.as_completed(futures):
-                finished(futures[future], future.result())
+                done(futures[future], future.result())
         except BaseException:
             for future in futures:
                 future.cancel()  # what has not started never will; what runs ends with the pool

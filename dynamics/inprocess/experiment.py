@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import os
 import time
@@ -119,20 +118,16 @@ def run_many(configs: list[RunConfig], workers: int | None = None, on_done=None)
     Each run is deterministic and self-contained, so parallelism cannot
     change any number.
     """
-    workers = default_workers() if workers is None else workers
+    from vhfi.dynamics.inprocess.dispatch import on_pool
+
     results: list[RunResult | None] = [None] * len(configs)
-    if workers <= 1 or len(configs) <= 1:
-        for i, cfg in enumerate(configs):
-            results[i] = run_one(cfg)
-            if on_done:
-                on_done(results[i])
-        return results  # type: ignore[return-value]
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(run_one, cfg): i for i, cfg in enumerate(configs)}
-        for future in concurrent.futures.as_completed(futures):
-            results[futures[future]] = future.result()
-            if on_done:
-                on_done(results[futures[future]])
+
+    def done(i: int, result: RunResult) -> None:
+        results[i] = result
+        if on_done:
+            on_done(result)
+
+    on_pool(run_one, configs, workers, done)
     return results  # type: ignore[return-value]
 
 
