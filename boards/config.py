@@ -11,6 +11,7 @@ from vhfi.schema.errors import ConfigError
 from vhfi.schema.rules import is_finite_non_negative, is_finite_positive, is_positive_int
 
 from vhfi.boards.ring import ring_delay_ticks
+from vhfi.boards.state_layout import StateLayout
 
 # The firmware's numbers live here, each once with its source; dynamics/parameters.py imports the ones the
 # plant shares (the actuator behind the clamp, the watchdog's SafetyParams) and the run configuration.
@@ -41,6 +42,14 @@ SAFE_DAMPING_NMS_PER_RAD = 0.3  # source: odri_control_interface, Bolt
 # "prevent hardware damage" cutoff of the paper.
 JOINT_VELOCITY_LIMIT_RAD_S = 30.0
 
+# A floating robot's IMU (a ring member): how old its newest sample may be before a board stops trusting it,
+# and what the board then does: latch SAFE, or run its law without the IMU's columns (the joint-only law).
+# estimate: five samples at 1 kHz, as long as the law watchdog's default; the master board publishes none.
+IMU_STALE_S = 0.005
+IMU_STALE_TICKS = round(IMU_STALE_S * TICK_HZ)  # 200
+IMU_STALE_SAFE, IMU_STALE_JOINT_ONLY = "safe", "joint_only"
+IMU_STALE_ACTIONS = (IMU_STALE_SAFE, IMU_STALE_JOINT_ONLY)
+
 # Velocity estimate: the low-pass above, or the raw encoder difference.
 VELOCITY_LPF, VELOCITY_DIFF = "lpf", "diff"
 VELOCITY_FILTERS = (VELOCITY_LPF, VELOCITY_DIFF)
@@ -59,6 +68,8 @@ class FirmwareConfig:
 
     ``joint_index[b]`` lists the robot joints (indices into the 6-joint vector)
     that board ``b`` drives; the full state x = (q, v) has 2 * n_joints entries.
+    With ``imu`` (a floating robot) the ring has one more member after the boards, the IMU, and
+    x = (θ, q, ω, v) has 2 * n_joints + 6 (dynamics/state_layout.py).
     The defaults are this module's constants, each with its source;
     RunConfig.firmware_config() passes them explicitly.
     """
@@ -77,6 +88,9 @@ class FirmwareConfig:
     safe_mode: str = SAFE_DAMPING
     safe_damping_nms_per_rad: float = SAFE_DAMPING_NMS_PER_RAD
     joint_velocity_limit_rad_s: float = JOINT_VELOCITY_LIMIT_RAD_S
+    imu: bool = False
+    imu_stale_ticks: int = IMU_STALE_TICKS
+    imu_stale_action: str = IMU_STALE_SAFE
 
     def __post_init__(self) -> None:
         _positive_int(self, "tick_hz")
@@ -86,6 +100,14 @@ class FirmwareConfig:
         _positive_int(self, "law_timeout_ticks")
         _positive_int(self, "peer_stale_ticks")
         _positive_int(self, "n_joints")
+        _positive_int(self, "imu_stale_ticks")
+        if not isinstance(self.imu, bool):
+            raise FirmwareConfigError(f"imu must be true or false, got {self.imu!r}", field="imu", value=self.imu,
+                                      expected="true or false")  # fmt: skip
+        if self.imu_stale_action not in IMU_STALE_ACTIONS:
+            raise FirmwareConfigError(f"imu_stale_action {self.imu_stale_action!r} unknown; valid: "
+                                      f"{', '.join(IMU_STALE_ACTIONS)}", field="imu_stale_action",
+                                      value=self.imu_stale_action, expected=f"one of {', '.join(IMU_STALE_ACTIONS)}")  # fmt: skip
         if self.tick_hz % self.decimation:
             raise FirmwareConfigError(
                 f"decimation D={self.decimation} does not divide the {self.tick_hz} Hz tick; "
@@ -120,11 +142,11 @@ class FirmwareConfig:
                 field="joint_index", value=self.joint_index, expected="2 joints per board covering every joint once",
             )
 
-        ring_delay = ring_delay_ticks(self.hop_ticks, self.n_boards)
+        ring_delay = ring_delay_ticks(self.hop_ticks, self.n_members)
         if self.peer_stale_ticks <= ring_delay:
             raise FirmwareConfigError(
                 f"peer_stale_ticks={self.peer_stale_ticks} must exceed the ring's own delay "
-                f"hop_ticks * (n_boards - 1) = {ring_delay}, or a healthy ring would latch stale_peer",
+                f"hop_ticks * (ring members - 1) = {ring_delay}, or a healthy ring would latch stale_peer",
                 field="peer_stale_ticks", value=self.peer_stale_ticks, expected=f"> {ring_delay}",
             )
 
@@ -133,8 +155,31 @@ class FirmwareConfig:
         return len(self.joint_index)
 
     @property
+    def n_members(self) -> int:
+        """Members of the ring: the boards, then a floating robot's IMU."""
+        return self.n_boards + (1 if self.imu else 0)
+
+    @property
+    def imu_member(self) -> int:
+        """The IMU's index on the ring (after the boards); only with imu."""
+        return self.n_boards
+
+    @property
+    def layout(self) -> StateLayout:
+        """Where each quantity sits in x: (q, v), or (θ, q, ω, v) with the IMU."""
+        return StateLayout(self.n_joints, floating=self.imu)
+
+    @property
+    def n_base(self) -> int:
+        return self.layout.n_base
+
+    @property
+    def n_position(self) -> int:
+        return self.layout.n_position
+
+    @property
     def n_state(self) -> int:
-        return 2 * self.n_joints
+        return self.layout.n_state
 
     @property
     def feedback_hz(self) -> float:
@@ -155,8 +200,8 @@ class FirmwareConfig:
         return np.array(self.joint_index, dtype=np.int64)
 
     def predecessor(self, board_id: int) -> int:
-        """The board whose frames this board receives (ring 0 -> 1 -> ... -> 0)."""
-        return (board_id - 1) % self.n_boards
+        """The member whose frames this member receives (ring 0 -> 1 -> ... -> B-1 [-> IMU] -> 0)."""
+        return (board_id - 1) % self.n_members
 
 
 def _positive_int(cfg: FirmwareConfig, name: str) -> None:

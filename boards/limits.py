@@ -18,6 +18,7 @@ LIMIT_DTYPE = "dtype"
 LIMIT_NON_FINITE = "non_finite"
 LIMIT_APPLY_TICK = "apply_tick"
 LIMIT_REASONS: tuple[str, ...] = (LIMIT_SHAPE, LIMIT_DTYPE, LIMIT_NON_FINITE, LIMIT_APPLY_TICK)
+QUAT_NORM_TOLERANCE = 1e-6  # a law's attitude is computed in float64: it is a unit quaternion or a mistake
 
 
 class LawProblem(NamedTuple):
@@ -27,11 +28,26 @@ class LawProblem(NamedTuple):
     text: str
 
 
-def law_problem(A_rows, b_nm, apply_tick, n_state: int, b_dot_nm_s=None, state_tick: int = -1) -> LawProblem | None:
+def law_problem(A_rows, b_nm, apply_tick, n_state: int, b_dot_nm_s=None, state_tick: int = -1, base_quat=None,
+                b_no_imu_nm=None) -> LawProblem | None:  # fmt: skip
     """None when the firmware can apply the law as given, else what is wrong with it.
 
-    b_dot_nm_s None is no time term. A time term needs the state tick it counts from (>= 0).
+    b_dot_nm_s None is no time term. A time term needs the state tick it counts from (>= 0). base_quat and
+    b_no_imu_nm, a floating robot's law's attitude and b for a stale IMU, are checked when given.
     """
+    if base_quat is not None or b_no_imu_nm is not None:
+        try:
+            quat = np.asarray(base_quat, dtype=float)
+            b_no_imu = np.asarray(b_no_imu_nm, dtype=float)
+        except (ValueError, TypeError) as exc:
+            return LawProblem(LIMIT_SHAPE, f"base_quat/b_no_imu are not numeric arrays: {exc}")
+        if quat.shape != (4,) or b_no_imu.shape != (2,):
+            return LawProblem(LIMIT_SHAPE, f"expected base_quat (4,) and b_no_imu (2,), got {quat.shape} and "
+                                           f"{b_no_imu.shape}")  # fmt: skip
+        if not (np.all(np.isfinite(quat)) and np.all(np.isfinite(b_no_imu))):
+            return LawProblem(LIMIT_NON_FINITE, "base_quat or b_no_imu holds NaN or inf")
+        if abs(float(np.linalg.norm(quat)) - 1.0) > QUAT_NORM_TOLERANCE:
+            return LawProblem(LIMIT_SHAPE, f"base_quat must be a unit quaternion, its norm is {np.linalg.norm(quat):.6g}")
     try:
         A_rows = np.asarray(A_rows)
         b_nm = np.asarray(b_nm)

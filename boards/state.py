@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from vhfi.boards.config import SAFE_ZERO, FirmwareConfig
+from vhfi.boards.config import IMU_STALE_JOINT_ONLY, SAFE_ZERO, FirmwareConfig
 from vhfi.schema.modes import (
     MODE_ARMED,
     MODE_IDLE,
@@ -21,6 +21,7 @@ from vhfi.schema.modes import (
     SAFE_LAW_TIMEOUT,
     SAFE_LIMIT,
     SAFE_NONE,
+    SAFE_STALE_IMU,
     SAFE_STALE_PEER,
 )
 
@@ -37,10 +38,10 @@ IDLE, ARMED, SAFE = 0, 1, 2
 MODE_NAMES = _names_by_code({IDLE: MODE_IDLE, ARMED: MODE_ARMED, SAFE: MODE_SAFE})
 
 # Why a board is not applying its law.
-REASON_NONE, REASON_LAW_TIMEOUT, REASON_STALE_PEER, REASON_LIMIT, REASON_DISARMED = range(5)
+REASON_NONE, REASON_LAW_TIMEOUT, REASON_STALE_PEER, REASON_LIMIT, REASON_DISARMED, REASON_STALE_IMU = range(6)
 REASON_NAMES = _names_by_code({
     REASON_NONE: SAFE_NONE, REASON_LAW_TIMEOUT: SAFE_LAW_TIMEOUT, REASON_STALE_PEER: SAFE_STALE_PEER,
-    REASON_LIMIT: SAFE_LIMIT, REASON_DISARMED: SAFE_DISARMED,
+    REASON_LIMIT: SAFE_LIMIT, REASON_DISARMED: SAFE_DISARMED, REASON_STALE_IMU: SAFE_STALE_IMU,
 })  # fmt: skip
 
 # Pending arm requests.
@@ -67,12 +68,33 @@ ARM_NONE, ARM_ARM, ARM_DISARM = 0, 1, 2
     F_PEND_STATE_TICK,
     F_LAST_TICK,
     F_ARM_TICK,
-) = range(19)
-N_FIELDS = 19
+    F_N_IMU_FALLBACK,  # law evaluations without the IMU's columns, the IMU being stale (imu_stale_action)
+) = range(20)
+N_FIELDS = 20
+
+# The IMU's status row (a floating robot's ring member after the boards).
+(
+    FI_LAST_STAMP,  # tick of the newest sample taken, -1 before any
+    FI_N_ACCEPTED,
+    FI_N_INVALID,  # a sample with NaN or inf, or a quaternion far from unit norm
+    FI_N_OUT_OF_ORDER,  # a sample not newer than the last one taken
+    FI_N_STALE,  # a sample older than the staleness bound when it arrived
+    FI_PEND_VALID,
+    FI_PEND_STAMP,  # the pending sample's instant [tick]
+    FI_PEND_AVAIL,  # the tick it reaches the ring member
+    FI_N_SUPERSEDED,  # a pending sample replaced before it arrived
+    FI_PUB_TICK,
+    FI_LAST_TICK,
+) = range(11)
+N_IMU_FIELDS = 11
+IMU_SAMPLE = 7  # a sample: attitude quaternion (w, x, y, z), then the gyroscope's ω (3) [rad/s]
+IMU_QUAT_NORM_TOLERANCE = 1e-3  # a sample's quaternion may be off unit norm by this (float32 transport)
 
 # Integer parameters handed to the compiled tick.
-P_N_BOARDS, P_HOP, P_DECIMATION, P_PUBLISH, P_LAW_TIMEOUT, P_PEER_STALE, P_SAFE_ZERO = range(7)
-N_INT_PARAMS = 7
+(P_N_BOARDS, P_HOP, P_DECIMATION, P_PUBLISH, P_LAW_TIMEOUT, P_PEER_STALE, P_SAFE_ZERO, P_N_MEMBERS, P_N_BASE,
+ P_IMU_STALE, P_IMU_FALLBACK) = range(11)  # fmt: skip
+N_INT_PARAMS = 11
+MEMBER_COLUMNS = 6  # the most columns of x a ring member owns: a board's 4 (q, v of 2 joints), the IMU's 6
 # Float parameters.
 P_DT, P_ALPHA, P_TAU_MAX, P_SAFE_KD, P_V_LIMIT = range(5)
 N_FLOAT_PARAMS = 5
@@ -83,6 +105,22 @@ def ring_slots(hop_ticks: int) -> int:
     return hop_ticks + 2
 
 
+def member_columns(cfg: FirmwareConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(M, MEMBER_COLUMNS) the columns of x each ring member measures (-1 padded), and (M,) how many.
+
+    Board b owns its two joints' q and v; a floating robot's IMU, the last member, owns θ and ω."""
+    cols = np.full((cfg.n_members, MEMBER_COLUMNS), -1, dtype=np.int64)
+    count = np.zeros(cfg.n_members, dtype=np.int64)
+    layout = cfg.layout
+    for b, (j0, j1) in enumerate(cfg.joint_index):
+        own = [layout.q_column(j0), layout.q_column(j1), layout.v_column(j0), layout.v_column(j1)]
+        cols[b, :4], count[b] = own, 4
+    if cfg.imu:
+        cols[cfg.imu_member, :] = layout.imu_columns()
+        count[cfg.imu_member] = 6
+    return cols, count
+
+
 class RingLink(NamedTuple):
     """One board's outgoing ring link to its successor, S = H + 2 slots.
 
@@ -91,16 +129,16 @@ class RingLink(NamedTuple):
     must survive one more write than in lockstep order.
     """
 
-    x: np.ndarray  # (S, 2n) float64: the newest full state the sender knew
-    tick: np.ndarray  # (S, B) int64: stamps of the frame's per-board state
+    x: np.ndarray  # (S, n_state) float64: the newest full state the sender knew
+    tick: np.ndarray  # (S, M) int64: stamps of the frame's per-member state
     sent: np.ndarray  # (S,) int64: tick each frame was sent, -1 if none or while written
 
 
 class FirmwareMemory(NamedTuple):
-    """All boards' firmware state; row b belongs to board b.
+    """All ring members' firmware state; row b belongs to board b, and a floating robot's IMU is member M − 1 = B.
 
-    ``link_*[b]`` is board b's outgoing RingLink (in-process; a fleet board's
-    links are in shared memory instead).
+    ``link_*[m]`` is member m's outgoing RingLink (in-process; a fleet board's links are in shared memory
+    instead). x has n_state = 2n columns on a stand, 2n + 6 on the ground (dynamics/state_layout.py).
     """
 
     int_params: np.ndarray  # (N_INT_PARAMS,) int64, indexed by P_*
@@ -109,23 +147,33 @@ class FirmwareMemory(NamedTuple):
     status: np.ndarray  # (B, N_FIELDS) int64, indexed by F_*
     q_prev_rad: np.ndarray  # (B, 2) last encoder sample
     v_est_rad_s: np.ndarray  # (B, 2) velocity estimate
-    known_x: np.ndarray  # (B, 2n) each board's assembled full state
-    known_tick: np.ndarray  # (B, B) tick stamp of each board's part of known_x
+    known_x: np.ndarray  # (M, S) each member's assembled full state; θ in the chart at the identity
+    known_tick: np.ndarray  # (M, M) tick stamp of each member's part of known_x
+    member_cols: np.ndarray  # (M, MEMBER_COLUMNS) the columns each member measures, -1 padded
+    member_ncols: np.ndarray  # (M,)
     tau_cmd_nm: np.ndarray  # (B, 2) held motor torque
-    law_A: np.ndarray  # (B, 2, 2n) active law rows
+    law_A: np.ndarray  # (B, 2, S) active law rows
     law_b: np.ndarray  # (B, 2)
     law_b_dot: np.ndarray  # (B, 2) [Nm/s] the law's time term ḃ, applied as ḃ (k − state tick) dt
-    pend_A: np.ndarray  # (B, 2, 2n) the other buffer
+    law_quat: np.ndarray  # (B, 4) a floating robot's law: its linearization attitude q_k (w, x, y, z)
+    law_b_no_imu: np.ndarray  # (B, 2) its b with the IMU's columns frozen at x_k: the law on a stale IMU
+    pend_A: np.ndarray  # (B, 2, S) the other buffer
     pend_b: np.ndarray  # (B, 2)
     pend_b_dot: np.ndarray  # (B, 2)
-    link_x: np.ndarray  # (B, H+2, 2n)
-    link_tick: np.ndarray  # (B, H+2, B)
-    link_sent: np.ndarray  # (B, H+2)
+    pend_quat: np.ndarray  # (B, 4)
+    pend_b_no_imu: np.ndarray  # (B, 2)
+    law_x: np.ndarray  # (B, S) the state as the active law reads it (θ in its chart); scratch of the tick
+    link_x: np.ndarray  # (M, H+2, S)
+    link_tick: np.ndarray  # (M, H+2, M)
+    link_sent: np.ndarray  # (M, H+2)
     pub_x: np.ndarray  # (B, 4): q0, q1, v0, v1 at the last publish tick
+    imu_status: np.ndarray  # (N_IMU_FIELDS,) int64, indexed by FI_*
+    imu_pend: np.ndarray  # (IMU_SAMPLE,) the sample on its way to the IMU member
+    imu_pub: np.ndarray  # (6,) θ (chart at the identity) and ω the IMU published at FI_PUB_TICK
 
     @classmethod
     def allocate(cls, cfg: FirmwareConfig) -> "FirmwareMemory":
-        B, S, H = cfg.n_boards, cfg.n_state, cfg.hop_ticks
+        B, M, S, H = cfg.n_boards, cfg.n_members, cfg.n_state, cfg.hop_ticks
         int_params = np.zeros(N_INT_PARAMS, dtype=np.int64)
         int_params[P_N_BOARDS] = B
         int_params[P_HOP] = H
@@ -134,6 +182,10 @@ class FirmwareMemory(NamedTuple):
         int_params[P_LAW_TIMEOUT] = cfg.law_timeout_ticks
         int_params[P_PEER_STALE] = cfg.peer_stale_ticks
         int_params[P_SAFE_ZERO] = 1 if cfg.safe_mode == SAFE_ZERO else 0
+        int_params[P_N_MEMBERS] = M
+        int_params[P_N_BASE] = cfg.n_base
+        int_params[P_IMU_STALE] = cfg.imu_stale_ticks
+        int_params[P_IMU_FALLBACK] = 1 if cfg.imu_stale_action == IMU_STALE_JOINT_ONLY else 0
         float_params = np.zeros(N_FLOAT_PARAMS)
         float_params[P_DT] = cfg.dt_s
         float_params[P_ALPHA] = cfg.velocity_alpha
@@ -147,6 +199,11 @@ class FirmwareMemory(NamedTuple):
         status[:, F_SAFE_TICK] = -1
         status[:, F_LAW_STATE_TICK] = -1
         status[:, F_LAST_TICK] = -1
+        imu_status = np.zeros(N_IMU_FIELDS, dtype=np.int64)
+        imu_status[[FI_LAST_STAMP, FI_PUB_TICK, FI_LAST_TICK]] = -1
+        cols, ncols = member_columns(cfg)
+        unit_quat = np.zeros((B, 4))
+        unit_quat[:, 0] = 1.0
         return cls(
             int_params=int_params,
             float_params=float_params,
@@ -154,19 +211,29 @@ class FirmwareMemory(NamedTuple):
             status=status,
             q_prev_rad=np.zeros((B, 2)),
             v_est_rad_s=np.zeros((B, 2)),
-            known_x=np.zeros((B, S)),
-            known_tick=np.full((B, B), -1, dtype=np.int64),
+            known_x=np.zeros((M, S)),
+            known_tick=np.full((M, M), -1, dtype=np.int64),
+            member_cols=cols,
+            member_ncols=ncols,
             tau_cmd_nm=np.zeros((B, 2)),
             law_A=np.zeros((B, 2, S)),
             law_b=np.zeros((B, 2)),
             law_b_dot=np.zeros((B, 2)),
+            law_quat=unit_quat.copy(),
+            law_b_no_imu=np.zeros((B, 2)),
             pend_A=np.zeros((B, 2, S)),
             pend_b=np.zeros((B, 2)),
             pend_b_dot=np.zeros((B, 2)),
-            link_x=np.zeros((B, ring_slots(H), S)),
-            link_tick=np.full((B, ring_slots(H), B), -1, dtype=np.int64),
-            link_sent=np.full((B, ring_slots(H)), -1, dtype=np.int64),
+            pend_quat=unit_quat,
+            pend_b_no_imu=np.zeros((B, 2)),
+            law_x=np.zeros((B, S)),
+            link_x=np.zeros((M, ring_slots(H), S)),
+            link_tick=np.full((M, ring_slots(H), M), -1, dtype=np.int64),
+            link_sent=np.full((M, ring_slots(H)), -1, dtype=np.int64),
             pub_x=np.zeros((B, 4)),
+            imu_status=imu_status,
+            imu_pend=np.zeros(IMU_SAMPLE),
+            imu_pub=np.zeros(6),
         )
 
     def link(self, board_id: int) -> RingLink:

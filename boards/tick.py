@@ -11,13 +11,23 @@ Written once and called by every executor. Per board and per tick (DESIGN.md,
    SAFE law), clamp to the current limit and hold it. The executor applies it
    one tick later. ḃ is the law's time term, zero unless the run asks for it;
    t_k is the tick of the state the law was built from.
+
+A floating robot's ring has one more member, the IMU (``imu_tick``): it takes the
+samples that reach it, checks them, and puts the base attitude θ and angular
+velocity ω into the frames it forwards. A board reads θ in its law's own chart,
+θ = Log(q_kᵀ ⊗ Exp(θ_ring)) (boards/so3.py). When the IMU's part is older than
+the staleness bound, a board latches SAFE, or (imu_stale_action "joint_only")
+evaluates its law without the IMU's columns, which are then frozen at x_k.
 """
 
 from __future__ import annotations
 
+import math
+
 import numba
 
 from vhfi.boards.jit_cache import BOARDS_FOLDER, flush_stale_caches
+from vhfi.boards.so3 import quat_log, relative_rotation_vector
 from vhfi.boards.state import (
     ARM_ARM,
     ARM_DISARM,
@@ -32,6 +42,7 @@ from vhfi.boards.state import (
     F_LAW_SEQ,
     F_LAW_STATE_TICK,
     F_MODE,
+    F_N_IMU_FALLBACK,
     F_N_LATCH,
     F_N_SATURATED,
     F_N_SWAPS,
@@ -42,13 +53,28 @@ from vhfi.boards.state import (
     F_PUB_TICK,
     F_REASON,
     F_SAFE_TICK,
+    FI_LAST_STAMP,
+    FI_LAST_TICK,
+    FI_N_ACCEPTED,
+    FI_N_INVALID,
+    FI_N_OUT_OF_ORDER,
+    FI_N_STALE,
+    FI_PEND_AVAIL,
+    FI_PEND_STAMP,
+    FI_PEND_VALID,
+    FI_PUB_TICK,
     IDLE,
+    IMU_QUAT_NORM_TOLERANCE,
     P_ALPHA,
     P_DECIMATION,
     P_DT,
     P_HOP,
+    P_IMU_FALLBACK,
+    P_IMU_STALE,
     P_LAW_TIMEOUT,
+    P_N_BASE,
     P_N_BOARDS,
+    P_N_MEMBERS,
     P_PEER_STALE,
     P_PUBLISH,
     P_SAFE_KD,
@@ -59,10 +85,43 @@ from vhfi.boards.state import (
     REASON_LAW_TIMEOUT,
     REASON_LIMIT,
     REASON_NONE,
+    REASON_STALE_IMU,
     REASON_STALE_PEER,
     SAFE,
     RingLink,
 )
+
+
+@numba.njit(cache=True, inline="always")
+def merge_frame(me, k, mem, inl):
+    """Ring step, receiving: take the predecessor's frame sent at k − H, keeping each member's newer part."""
+    known_x, known_tick, cols, ncols = mem.known_x, mem.known_tick, mem.member_cols, mem.member_ncols
+    in_x, in_tick, in_sent = inl.x, inl.tick, inl.sent
+    hop = mem.int_params[P_HOP]
+    n_slots = in_sent.shape[0]
+    slot_r = (k - hop) % n_slots
+    if in_sent[slot_r] == k - hop:
+        for src in range(mem.int_params[P_N_MEMBERS]):
+            stamp = in_tick[slot_r, src]
+            if src != me and stamp > known_tick[me, src]:
+                for c in range(ncols[src]):
+                    col = cols[src, c]
+                    known_x[me, col] = in_x[slot_r, col]
+                known_tick[me, src] = stamp
+
+
+@numba.njit(cache=True, inline="always")
+def send_frame(me, k, mem, outl):
+    """Ring step, sending: what this member now knows, stamped last (a reader that sees sent == k sees it all)."""
+    known_x, known_tick = mem.known_x, mem.known_tick
+    out_x, out_tick, out_sent = outl.x, outl.tick, outl.sent
+    slot_w = k % out_sent.shape[0]
+    out_sent[slot_w] = -1
+    for s in range(known_x.shape[1]):
+        out_x[slot_w, s] = known_x[me, s]
+    for src in range(mem.int_params[P_N_MEMBERS]):
+        out_tick[slot_w, src] = known_tick[me, src]
+    out_sent[slot_w] = k
 
 
 @numba.njit(cache=True)
@@ -75,12 +134,12 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
     ip, fp, jidx, st = mem.int_params, mem.float_params, mem.joint_index, mem.status
     q_prev, v_est, known_x, known_tick = mem.q_prev_rad, mem.v_est_rad_s, mem.known_x, mem.known_tick
     tau_cmd, law_A, law_b, pend_A, pend_b, pub_x = mem.tau_cmd_nm, mem.law_A, mem.law_b, mem.pend_A, mem.pend_b, mem.pub_x
-    law_b_dot, pend_b_dot = mem.law_b_dot, mem.pend_b_dot
-    in_x, in_tick, in_sent = inl.x, inl.tick, inl.sent
-    out_x, out_tick, out_sent = outl.x, outl.tick, outl.sent
+    law_b_dot, pend_b_dot, law_x = mem.law_b_dot, mem.pend_b_dot, mem.law_x
     n_boards = ip[P_N_BOARDS]
-    hop = ip[P_HOP]
-    n = known_x.shape[1] // 2
+    n_members = ip[P_N_MEMBERS]
+    n_base = ip[P_N_BASE]
+    n_state = known_x.shape[1]
+    n_pos = n_state // 2
     j0 = jidx[b, 0]
     j1 = jidx[b, 1]
 
@@ -97,35 +156,16 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
     v_est[b, 1] += alpha * ((qb - q_prev[b, 1]) * inv_dt - v_est[b, 1])
     q_prev[b, 0] = qa
     q_prev[b, 1] = qb
-    known_x[b, j0] = qa
-    known_x[b, j1] = qb
-    known_x[b, n + j0] = v_est[b, 0]
-    known_x[b, n + j1] = v_est[b, 1]
+    known_x[b, n_base + j0] = qa
+    known_x[b, n_base + j1] = qb
+    known_x[b, n_pos + n_base + j0] = v_est[b, 0]
+    known_x[b, n_pos + n_base + j1] = v_est[b, 1]
     known_tick[b, b] = k
 
     # 2. Ring: merge the predecessor's frame sent at k - H, then send ours.
-    if n_boards > 1:
-        n_slots = in_sent.shape[0]
-        slot_r = (k - hop) % n_slots
-        if in_sent[slot_r] == k - hop:
-            for src in range(n_boards):
-                stamp = in_tick[slot_r, src]
-                if src != b and stamp > known_tick[b, src]:
-                    s0 = jidx[src, 0]
-                    s1 = jidx[src, 1]
-                    known_x[b, s0] = in_x[slot_r, s0]
-                    known_x[b, s1] = in_x[slot_r, s1]
-                    known_x[b, n + s0] = in_x[slot_r, n + s0]
-                    known_x[b, n + s1] = in_x[slot_r, n + s1]
-                    known_tick[b, src] = stamp
-        slot_w = k % n_slots
-        # Stamp last: a reader that sees out_sent == k sees the whole frame.
-        out_sent[slot_w] = -1
-        for s in range(2 * n):
-            out_x[slot_w, s] = known_x[b, s]
-        for src in range(n_boards):
-            out_tick[slot_w, src] = known_tick[b, src]
-        out_sent[slot_w] = k
+    if n_members > 1:
+        merge_frame(b, k, mem, inl)
+        send_frame(b, k, mem, outl)
 
     if k % ip[P_PUBLISH] == 0:
         pub_x[b, 0] = qa
@@ -158,8 +198,11 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
         for r in range(2):
             law_b[b, r] = pend_b[b, r]
             law_b_dot[b, r] = pend_b_dot[b, r]
-            for s in range(2 * n):
+            mem.law_b_no_imu[b, r] = mem.pend_b_no_imu[b, r]
+            for s in range(n_state):
                 law_A[b, r, s] = pend_A[b, r, s]
+        for c in range(4):
+            mem.law_quat[b, c] = mem.pend_quat[b, c]
         st[b, F_PEND_VALID] = 0
         st[b, F_LAW_ACTIVE] = 1
         st[b, F_LAST_SWAP] = k
@@ -168,6 +211,10 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
         st[b, F_N_SWAPS] += 1
         # The new law is first evaluated on the decimation grid, like any other.
 
+    # A floating robot's IMU part: fresh, or stale past the bound (then SAFE, or the law without it).
+    imu_fresh = True
+    if n_base > 0 and k - known_tick[b, n_boards] > ip[P_IMU_STALE]:
+        imu_fresh = False
     if st[b, F_MODE] == ARMED:
         reason = REASON_NONE
         if k - st[b, F_LAST_SWAP] > ip[P_LAW_TIMEOUT]:
@@ -176,6 +223,8 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
             for src in range(n_boards):
                 if src != b and k - known_tick[b, src] > ip[P_PEER_STALE]:
                     reason = REASON_STALE_PEER
+        if reason == REASON_NONE and not imu_fresh and ip[P_IMU_FALLBACK] == 0:
+            reason = REASON_STALE_IMU
         if reason == REASON_NONE:
             v_lim = fp[P_V_LIMIT]
             if abs(v_est[b, 0]) > v_lim or abs(v_est[b, 1]) > v_lim:
@@ -190,13 +239,29 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
     # 4. Torque, every D ticks, or at once when the mode just changed.
     if changed or k % ip[P_DECIMATION] == 0:
         if st[b, F_MODE] == ARMED and st[b, F_LAW_ACTIVE] == 1:
+            # The state as this law reads it: on a stand, known_x itself; on the ground, θ in the law's chart,
+            # or, on a stale IMU, θ and ω frozen at the law's point (θ = 0 there; ω's term is in b_no_imu).
+            for s in range(n_state):
+                law_x[b, s] = known_x[b, s]
+            t0 = law_b[b, 0]
+            t1 = law_b[b, 1]
+            if n_base > 0:
+                if imu_fresh:
+                    relative_rotation_vector(mem.law_quat[b], known_x[b, 0:3], law_x[b, 0:3])
+                else:
+                    for c in range(n_base):
+                        law_x[b, c] = 0.0
+                        law_x[b, n_pos + c] = 0.0
+                    t0 = mem.law_b_no_imu[b, 0]
+                    t1 = mem.law_b_no_imu[b, 1]
+                    st[b, F_N_IMU_FALLBACK] += 1
             # b + ḃ (t − t_k): with no time term ḃ = 0 and this is b, bit for bit.
             since_s = (k - st[b, F_LAW_STATE_TICK]) * fp[P_DT]
-            t0 = law_b[b, 0] + law_b_dot[b, 0] * since_s
-            t1 = law_b[b, 1] + law_b_dot[b, 1] * since_s
-            for s in range(2 * n):
-                t0 += law_A[b, 0, s] * known_x[b, s]
-                t1 += law_A[b, 1, s] * known_x[b, s]
+            t0 += law_b_dot[b, 0] * since_s
+            t1 += law_b_dot[b, 1] * since_s
+            for s in range(n_state):
+                t0 += law_A[b, 0, s] * law_x[b, s]
+                t1 += law_A[b, 1, s] * law_x[b, s]
         elif ip[P_SAFE_ZERO] == 1:
             t0 = 0.0
             t1 = 0.0
@@ -212,21 +277,71 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
 
 
 @numba.njit(cache=True)
-def boards_tick(local, k, enc_rad, tau_out, mem):
-    """Tick every board listed in ``local`` and write their torques into tau_out (per joint).
+def imu_tick(k, mem, inl, outl):
+    """Advance a floating robot's IMU member through tick k: take a due sample if it is good, then the ring.
 
-    Every link lives in mem.link_* here; row b is board b's outgoing link.
+    A sample (mem.imu_pend: quaternion, gyroscope) arrives at its FI_PEND_AVAIL tick. It is refused, counted by
+    reason and never used, when it holds NaN or inf or a quaternion off unit norm, when it is not newer than the
+    last one taken, or when it is already older than the staleness bound. A sample taken sets θ = Log(q) and ω,
+    stamped with the sample's own instant, so that boards judge its age from when it was measured.
     """
-    n_boards = mem.int_params[P_N_BOARDS]
+    ist, ip = mem.imu_status, mem.int_params
+    me = ip[P_N_BOARDS]
+    n_pos = mem.known_x.shape[1] // 2
+    if ist[FI_PEND_VALID] == 1 and k >= ist[FI_PEND_AVAIL]:
+        sample = mem.imu_pend
+        stamp = ist[FI_PEND_STAMP]
+        finite = True
+        for c in range(sample.shape[0]):
+            if not math.isfinite(sample[c]):
+                finite = False
+        norm = math.sqrt(sample[0] ** 2 + sample[1] ** 2 + sample[2] ** 2 + sample[3] ** 2)
+        if not finite or abs(norm - 1.0) > IMU_QUAT_NORM_TOLERANCE:
+            ist[FI_N_INVALID] += 1
+        elif stamp <= ist[FI_LAST_STAMP]:
+            ist[FI_N_OUT_OF_ORDER] += 1
+        elif k - stamp > ip[P_IMU_STALE]:
+            ist[FI_N_STALE] += 1
+        else:
+            quat_log(sample[0:4], mem.known_x[me, 0:3])
+            for c in range(3):
+                mem.known_x[me, n_pos + c] = sample[4 + c]
+            mem.known_tick[me, me] = stamp
+            ist[FI_LAST_STAMP] = stamp
+            ist[FI_N_ACCEPTED] += 1
+        ist[FI_PEND_VALID] = 0
+    merge_frame(me, k, mem, inl)
+    send_frame(me, k, mem, outl)
+    if k % ip[P_PUBLISH] == 0:
+        for c in range(3):
+            mem.imu_pub[c] = mem.known_x[me, c]
+            mem.imu_pub[3 + c] = mem.known_x[me, n_pos + c]
+        ist[FI_PUB_TICK] = k
+    ist[FI_LAST_TICK] = k
+
+
+@numba.njit(cache=True)
+def boards_tick(local, k, enc_rad, tau_out, mem):
+    """Tick every board listed in ``local`` and write their torques into tau_out (per joint); then a floating
+    robot's IMU member, which in-process ticks with the boards.
+
+    Every link lives in mem.link_* here; row m is member m's outgoing link.
+    """
+    n_members = mem.int_params[P_N_MEMBERS]
     jidx = mem.joint_index
     for i in range(local.shape[0]):
         b = local[i]
-        pred = (b - 1 + n_boards) % n_boards
+        pred = (b - 1 + n_members) % n_members
         inl = RingLink(x=mem.link_x[pred], tick=mem.link_tick[pred], sent=mem.link_sent[pred])
         outl = RingLink(x=mem.link_x[b], tick=mem.link_tick[b], sent=mem.link_sent[b])
         board_tick(b, k, enc_rad, mem, inl, outl)
         tau_out[jidx[b, 0]] = mem.tau_cmd_nm[b, 0]
         tau_out[jidx[b, 1]] = mem.tau_cmd_nm[b, 1]
+    if n_members > mem.int_params[P_N_BOARDS]:  # a floating robot's IMU, the ring's last member
+        me = n_members - 1
+        inl = RingLink(x=mem.link_x[me - 1], tick=mem.link_tick[me - 1], sent=mem.link_sent[me - 1])
+        outl = RingLink(x=mem.link_x[me], tick=mem.link_tick[me], sent=mem.link_sent[me])
+        imu_tick(k, mem, inl, outl)
 
 
 flush_stale_caches(globals(), (BOARDS_FOLDER,))

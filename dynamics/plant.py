@@ -18,7 +18,8 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-from vhfi.dynamics.plant_model import PlantProfile, build_model, home_qpos, motor_side_joint_slice
+from vhfi.dynamics.plant_model import (ACCEL_SENSOR, GYRO_SENSOR, PlantProfile, base_qpos, base_qvel, build_model,
+                                       home_qpos, motor_side_joint_slice)
 from vhfi.dynamics.robot import BOLT
 from vhfi.dynamics.robot_file import RobotFile
 
@@ -48,16 +49,30 @@ class Plant:
         n = self.robot.n_joints
         self.model = build_model(self.profile, urdf_path, robot=self.robot, payload_kg=payload_kg)
         self.data = mujoco.MjData(self.model)
-        motor = motor_side_joint_slice(self.profile, n)
+        b_q, b_v = base_qpos(self.robot), base_qvel(self.robot)
+        motor = motor_side_joint_slice(self.profile, n, first=b_q)
         self.encoder_first = motor.start
         self.encoder_res_rad = self.profile.actuator.encoder_rad_per_count
         self.quantize = self.profile.quantized_encoders
         # Views into MjData stay valid for its lifetime: no per-tick allocation.
         self.qpos = self.data.qpos
         self.ctrl = self.data.ctrl
-        self.q_link_rad = self.data.qpos[:n]
-        self.v_link_rad_s = self.data.qvel[:n]
+        self.q_link_rad = self.data.qpos[b_q:b_q + n]
+        self.v_link_rad_s = self.data.qvel[b_v:b_v + n]
+        if self.robot.floating:
+            self.base_position_m = self.data.qpos[0:3]  # world frame
+            self.base_quat_wxyz = self.data.qpos[3:7]  # world from base
+            self.base_omega_rad_s = self.data.qvel[3:6]  # base frame
+            self.gyro_rad_s = self._sensor(GYRO_SENSOR)  # base frame, true (the IMU adds noise and bias)
+            self.accel_m_s2 = self._sensor(ACCEL_SENSOR)  # specific force, base frame, true
+            self.foot_geoms = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"{f}_ball")
+                                        for f in self.robot.ground.contact_frames])  # fmt: skip
         self.reset()
+
+    def _sensor(self, name: str) -> np.ndarray:
+        sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SENSOR, name)
+        adr, dim = self.model.sensor_adr[sid], self.model.sensor_dim[sid]
+        return self.data.sensordata[adr:adr + dim]
 
     @classmethod
     def of_run(cls, cfg) -> "Plant":
@@ -67,8 +82,32 @@ class Plant:
     def reset(self, q_rad: np.ndarray | None = None) -> None:
         """Links at q_rad (the robot's home posture when None), rotors aligned, at rest."""
         mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[:] = home_qpos(self.profile, np.array(self.robot.home_rad) if q_rad is None else q_rad)
+        q = np.array(self.robot.home_rad) if q_rad is None else q_rad
+        if not self.robot.floating:
+            self.data.qpos[:] = home_qpos(self.profile, q)
+        else:
+            # Level, with the lowest foot ball just touching the ground: the robot then settles on its feet.
+            self.data.qpos[:] = home_qpos(self.profile, q, np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+            mujoco.mj_kinematics(self.model, self.data)
+            lowest = np.min(self.data.geom_xpos[self.foot_geoms, 2]) - self.robot.ground.foot_radius_m.value
+            self.data.qpos[2] = -lowest
         mujoco.mj_forward(self.model, self.data)
+
+    def foot_positions_m(self) -> np.ndarray:
+        """(feet, 3) the contact balls' centres in the world [m] (a floating robot's)."""
+        return self.data.geom_xpos[self.foot_geoms].copy()
+
+    def foot_normal_forces_n(self) -> np.ndarray:
+        """(feet,) the ground's normal force on each contact ball [N], 0 for a foot in the air."""
+        forces = np.zeros(self.foot_geoms.size)
+        wrench = np.zeros(6)
+        for i in range(self.data.ncon):
+            contact = self.data.contact[i]
+            hit = np.flatnonzero((self.foot_geoms == contact.geom1) | (self.foot_geoms == contact.geom2))
+            if hit.size:
+                mujoco.mj_contactForce(self.model, self.data, i, wrench)
+                forces[hit[0]] += wrench[0]
+        return forces
 
     def sense(self, enc_out_rad: np.ndarray) -> None:
         sense_encoders(self.qpos, self.encoder_first, self.encoder_res_rad, self.quantize, enc_out_rad)

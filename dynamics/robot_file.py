@@ -34,7 +34,13 @@ PARAMETERS: dict[str, dict[str, bool]] = {
     "safety": {"safe_damping_nms_per_rad": False, "joint_velocity_limit_rad_s": True},
 }  # fmt: skip
 INTEGER_PARAMETERS = frozenset({"encoder_counts_per_motor_turn"})
-TOP_KEYS = frozenset({"name", "urdf", "joints", "home_rad", "boards", "stand", "frames", "per_joint", *PARAMETERS})
+TOP_KEYS = frozenset({"name", "urdf", "joints", "home_rad", "boards", "stand", "ground", "imu", "frames", "per_joint",
+                      *PARAMETERS})
+# A floating robot's [ground] and [imu] values: each { value = X, source | estimate }, all > 0 unless listed.
+GROUND_VALUES = ("foot_radius_m", "friction_coefficient")
+IMU_VALUES = ("sample_rate_hz", "attitude_rate_hz", "latency_s", "gyro_noise_rad_s", "gyro_bias_rad_s",
+              "accel_noise_m_s2", "accel_bias_m_s2", "filter_gain_rad_s")
+IMU_MAY_BE_ZERO = frozenset({"latency_s", "gyro_noise_rad_s", "gyro_bias_rad_s", "accel_noise_m_s2", "accel_bias_m_s2"})
 
 
 class RobotFileError(ConfigError):
@@ -62,6 +68,33 @@ class Stand:
 
 
 @dataclasses.dataclass(frozen=True)
+class Ground:
+    """A floating robot on a ground plane: its free base, the frames that touch the ground, their contact."""
+
+    base_frame: str  # the floating base link (its free joint, and the IMU's mount)
+    contact_frames: tuple[str, ...]  # feet that stand on the ground, each a ball of foot_radius_m
+    foot_radius_m: Sourced
+    friction_coefficient: Sourced  # Coulomb, foot on ground
+
+
+@dataclasses.dataclass(frozen=True)
+class ImuSpec:
+    """The IMU on the master board: rates, latency, noise and bias (one value each, every axis alike)."""
+
+    sample_rate_hz: Sourced  # gyroscope and accelerometer
+    attitude_rate_hz: Sourced  # the attitude estimate
+    latency_s: Sourced  # from a sample's instant to its arrival on the ring
+    gyro_noise_rad_s: Sourced  # white noise, standard deviation per sample
+    gyro_bias_rad_s: Sourced  # a constant bias per axis, its standard deviation (drawn once per run)
+    accel_noise_m_s2: Sourced
+    accel_bias_m_s2: Sourced
+    filter_gain_rad_s: Sourced  # the attitude filter's accelerometer correction gain
+
+    def value(self, name: str) -> float:
+        return getattr(self, name).value
+
+
+@dataclasses.dataclass(frozen=True)
 class RobotFile:
     """One robot, checked: joints in the joint vector's order, boards of two motors each (board 0 first)."""
 
@@ -72,11 +105,18 @@ class RobotFile:
     home_rad: tuple[float, ...]
     boards: tuple[tuple[str, str], ...]
     boards_provenance: Sourced  # value unused: where the wiring comes from
-    stand: Stand
+    stand: Stand | None  # None: a floating robot on the ground
     feet: tuple[str, ...]
     task_frames: tuple[str, ...]
     # group -> parameter -> one Sourced per joint, in joint order
     parameters: Mapping[str, Mapping[str, tuple[Sourced, ...]]]
+    ground: Ground | None = None  # a floating robot's ground, base and feet
+    imu: ImuSpec | None = None  # a floating robot's IMU
+
+    @property
+    def floating(self) -> bool:
+        """The base is free on the ground (its attitude from the IMU in x), not fixed on a stand."""
+        return self.ground is not None
 
     @property
     def n_joints(self) -> int:
@@ -161,7 +201,10 @@ def check_against_urdf(robot: RobotFile) -> None:
         raise RobotFileError(f"{robot.path}: joints: listed as {list(robot.joints)}, but the models built from "
                              f"{robot.urdf.name} order them {list(tree_order)}; list them in that order",
                              field="joints")  # fmt: skip
-    for field, names in (("frames.feet", robot.feet), ("frames.task", robot.task_frames)):
+    checked = [("frames.feet", robot.feet), ("frames.task", robot.task_frames)]
+    if robot.ground is not None:
+        checked += [("ground.base_frame", (robot.ground.base_frame,)), ("ground.contact_frames", robot.ground.contact_frames)]
+    for field, names in checked:
         for name in names:
             if name not in frames:
                 raise RobotFileError(f"{robot.path}: {field}: {name!r} is no link or joint of {robot.urdf.name}",
@@ -229,7 +272,7 @@ class _Reader:
             name=self._text("name"), path=self.path, urdf=self._urdf(), joints=joints, home_rad=home,
             boards=self._boards(joints), boards_provenance=self._provenance("boards", self._table("boards")),
             stand=self._stand(), feet=self._frames("feet"), task_frames=self._frames("task"),
-            parameters=self._parameters(joints),
+            parameters=self._parameters(joints), ground=self._ground(), imu=self._imu(),
         )  # fmt: skip
 
     def _require(self, key: str, table: dict | None = None, where: str = ""):
@@ -306,14 +349,20 @@ class _Reader:
         if unknown:
             raise self.fail(f"{key}.{unknown[0]}", f"unknown key; expected {', '.join(known)}")
 
-    def _stand(self) -> Stand:
+    def _stand(self) -> Stand | None:
+        if ("stand" in self.table) == ("ground" in self.table):
+            raise self.fail("stand", "expected exactly one of [stand] (fixed on a stand) or [ground] (floating on "
+                                     "a ground plane, with [imu])")  # fmt: skip
+        if "ground" in self.table:
+            return None
         stand = self._table("stand")
         self._known_keys("stand", stand, ("fixed_base", "height_m", "attitude_rpy_rad"))
         fixed = self._require("fixed_base", stand, "stand.")
         if not isinstance(fixed, bool):
             raise self.fail("stand.fixed_base", f"expected true or false, got {fixed!r}")
         if not fixed:
-            raise self.fail("stand.fixed_base", "a floating base is not supported yet: every robot hangs on a stand")
+            raise self.fail("stand.fixed_base", "a robot on a stand has a fixed base; a floating robot has a [ground] "
+                                                "table (and [imu]) instead of [stand]")  # fmt: skip
         height = self._require("height_m", stand, "stand.")
         if not _finite(height):
             raise self.fail("stand.height_m", f"expected a finite number, got {height!r}")
@@ -323,6 +372,37 @@ class _Reader:
             raise self.fail("stand.attitude_rpy_rad", f"a tilted stand is not modelled yet; expected [0, 0, 0], "
                                                       f"got {list(rpy)}")  # fmt: skip
         return Stand(fixed_base=fixed, height_m=float(height), attitude_rpy_rad=(rpy[0], rpy[1], rpy[2]))
+
+    def _ground(self) -> Ground | None:
+        if "ground" not in self.table:
+            if "imu" in self.table:
+                raise self.fail("imu", "an IMU is read for a floating robot only: add [ground], or remove [imu]")
+            return None
+        ground = self._table("ground")
+        self._known_keys("ground", ground, ("base_frame", "contact_frames", *GROUND_VALUES))
+        base = self._require("base_frame", ground, "ground.")
+        if not isinstance(base, str) or not base:
+            raise self.fail("ground.base_frame", f"expected the floating base link's name, got {base!r}")
+        contacts = self._names("ground.contact_frames", self._require("contact_frames", ground, "ground."))
+        values = {name: self._sourced(f"ground.{name}", self._require(name, ground, "ground."), name, True)
+                  for name in GROUND_VALUES}  # fmt: skip
+        return Ground(base_frame=base, contact_frames=contacts, **values)
+
+    def _imu(self) -> ImuSpec | None:
+        if "ground" not in self.table:
+            return None
+        if "imu" not in self.table:
+            raise self.fail("imu", "missing: a floating robot's base attitude comes from its IMU")
+        imu = self._table("imu")
+        self._known_keys("imu", imu, IMU_VALUES)
+        values = {name: self._sourced(f"imu.{name}", self._require(name, imu, "imu."), name,
+                                      name not in IMU_MAY_BE_ZERO) for name in IMU_VALUES}  # fmt: skip
+        spec = ImuSpec(**values)
+        sample, attitude = spec.value("sample_rate_hz"), spec.value("attitude_rate_hz")
+        if attitude > sample or abs(sample / attitude - round(sample / attitude)) > 1e-9:
+            raise self.fail("imu.attitude_rate_hz", f"expected a whole divisor of sample_rate_hz = {sample:g} Hz, "
+                                                    f"got {attitude:g} Hz")  # fmt: skip
+        return spec
 
     def _frames(self, key: str) -> tuple[str, ...]:
         frames = self._table("frames")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from vhfi.boards.bank import UNIT_QUAT
 from vhfi.boards.config import FirmwareConfig
 from vhfi.boards.ring import ring_stale_ticks
 from vhfi.boards.stage import stage_arm, stage_law
@@ -97,7 +98,7 @@ def test_a_stalled_peer_is_counted_stale_and_latches_safe_at_the_threshold(board
     H = boards.cfg.hop_ticks
     for b in range(B):
         stage_arm(boards.mem[b], b, ARM_ARM, 0)
-        stage_law(boards.mem[b], b, np.zeros((2, 2 * N_JOINTS)), np.zeros(2), np.zeros(2), 0, 0, -1)
+        stage_law(boards.mem[b], b, np.zeros((2, 2 * N_JOINTS)), np.zeros(2), np.zeros(2), 0, 0, -1, UNIT_QUAT, np.zeros(2))
     stall = 30
     for k in range(stall):
         boards.tick(0, k)

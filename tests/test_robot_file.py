@@ -111,7 +111,7 @@ BAD_EDITS = {  # case: (old text, replaced everywhere by new text, the field nam
                              r"friction\.stiction_nm", "unknown parameter"),
     "a home posture of the wrong length": ("home_rad = [0.0, 0.8, -1.6, 0.0, 0.8, -1.6]", "home_rad = [0.0, 0.8]",
                                            "home_rad", "expected 6 finite numbers"),
-    "a floating base": ("fixed_base = true", "fixed_base = false", r"stand\.fixed_base", "not supported yet"),
+    "a floating base on a stand": ("fixed_base = true", "fixed_base = false", r"stand\.fixed_base", "instead of \\[stand\\]"),
     "an unknown top-level key": ('name = "bolt"', 'name = "bolt"\ncolour = "red"', "colour", "unknown key"),
     "a typo in the stand": ("height_m = 0.0", "heigth_m = 0.0", r"stand\.heigth_m", "unknown key"),
     "a foot listed twice": ('feet = ["FL_FOOT", "FR_FOOT"]', 'feet = ["FR_FOOT", "FR_FOOT"]', r"frames\.feet",

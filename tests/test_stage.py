@@ -8,6 +8,7 @@ import re
 import numpy as np
 import pytest
 
+from vhfi.boards.bank import UNIT_QUAT
 from vhfi.boards.config import FirmwareConfig
 from vhfi.boards.stage import law_pending, stage_arm, stage_law
 from vhfi.boards.state import (
@@ -62,7 +63,7 @@ def tick(mem: FirmwareMemory, ticks: range) -> None:
 def test_a_staged_law_waits_in_the_pending_buffer_and_swaps_in_at_its_apply_tick():
     mem = memory()
     A, b = rows(0.5)
-    assert stage_law(mem, 1, A, b, np.zeros(2), 20, 7, 12) is False  # nothing was pending
+    assert stage_law(mem, 1, A, b, np.zeros(2), 20, 7, 12, UNIT_QUAT, b) is False  # nothing was pending
     st = mem.status[1]
     assert (st[F_PEND_VALID], st[F_PEND_APPLY], st[F_PEND_SEQ], st[F_PEND_STATE_TICK]) == (1, 20, 7, 12)
     assert np.array_equal(mem.pend_A[1], A) and np.array_equal(mem.pend_b[1], b)
@@ -83,9 +84,9 @@ def test_a_staged_law_waits_in_the_pending_buffer_and_swaps_in_at_its_apply_tick
 
 def test_staging_over_an_unapplied_law_replaces_it_and_says_so():
     mem = memory()
-    stage_law(mem, 0, *rows(0.1), np.zeros(2), 50, 1, 10)
+    stage_law(mem, 0, *rows(0.1), np.zeros(2), 50, 1, 10, UNIT_QUAT, np.zeros(2))
     A, b = rows(0.2)
-    assert stage_law(mem, 0, A, b, np.zeros(2), 60, 2, 20) is True
+    assert stage_law(mem, 0, A, b, np.zeros(2), 60, 2, 20, UNIT_QUAT, b) is True
     st = mem.status[0]
     assert (st[F_PEND_APPLY], st[F_PEND_SEQ], st[F_PEND_STATE_TICK]) == (60, 2, 20)
     assert np.array_equal(mem.pend_A[0], A) and np.array_equal(mem.pend_b[0], b)

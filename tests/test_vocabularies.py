@@ -28,8 +28,8 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 # The strings on the wire and in every recording made so far, in firmware-code order. A change here is
 # a schema change: old recordings and the monitor's styles read these exact strings.
 WIRE_BOARD_MODES = ("idle", "armed", "safe")
-WIRE_SAFE_REASONS = ("", "law_timeout", "stale_peer", "limit", "disarmed")
-WIRE_LAW_MODES = ("interp", "zoh", "diag", "riccati", "local", "withheld")
+WIRE_SAFE_REASONS = ("", "law_timeout", "stale_peer", "limit", "disarmed", "stale_imu")
+WIRE_LAW_MODES = ("interp", "zoh", "diag", "riccati", "local", "interp-no-imu", "withheld")
 WIRE_HEALTH_STATUSES = ("starting", "ok", "degraded", "safe", "stopping", "fault")
 
 

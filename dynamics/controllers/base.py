@@ -51,24 +51,24 @@ def central_difference_in_time(torque, t_s: float, step_s: float) -> np.ndarray:
 def finite_difference_jacobian(
     controller: TorqueController, t_s: float, x: np.ndarray, eps: float = 1e-6
 ) -> np.ndarray:
-    """A = ∂τ/∂x by central differences of τ (2·2n evaluations for n joints).
+    """A = ∂τ/∂x by central differences of τ (2·n_state evaluations).
 
-    Uses ``controller.torque(t_s, x)`` when the controller has it (τ without A), else ``evaluate``.
+    Uses ``controller.torque(t_s, x)`` when the controller has it (τ without A), else ``evaluate``. A floating
+    robot's controller names its ``state_layout`` (dynamics/state_layout.py): its θ columns are then moved in
+    the attitude's own chart, so that they are ∂τ/∂θ about the attitude of x.
     """
+    from vhfi.boards.state_layout import layout_of
+
     if not (np.isfinite(eps) and eps > 0):
         raise ConfigError(f"eps must be a finite number > 0, got {eps!r}")
     x = np.array(x, dtype=float)
-    if x.ndim != 1 or x.size == 0 or x.size % 2:
+    if x.ndim != 1 or x.size == 0:
         raise ConfigError(f"x must have shape (2n,) = (q, v) for n joints, got {x.shape}")
-    n_state = x.size
+    layout = layout_of(controller, x.size)
     torque = torque_of(controller)
-    A = np.empty((n_state // 2, n_state))
-    x_probe = x.copy()
-    for j in range(n_state):
-        x_probe[j] = x[j] + eps
-        tau_plus = np.array(torque(t_s, x_probe), dtype=float)  # copies: a law may hand back its own buffer
-        x_probe[j] = x[j] - eps
-        tau_minus = np.array(torque(t_s, x_probe), dtype=float)
-        x_probe[j] = x[j]
+    A = np.empty((layout.n_joints, x.size))
+    for j in range(x.size):
+        tau_plus = np.array(torque(t_s, layout.perturbed(x, j, eps)), dtype=float)  # copies: a law may hand back its own buffer
+        tau_minus = np.array(torque(t_s, layout.perturbed(x, j, -eps)), dtype=float)
         A[:, j] = (tau_plus - tau_minus) / (2.0 * eps)
     return A

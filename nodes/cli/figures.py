@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 MODE_STYLE = {"zoh": ("tab:red", "o"), "interp": ("tab:blue", "s"), "diag": ("tab:green", "^"),
-              "riccati": ("tab:purple", "D"), "local": ("tab:orange", "v")}
+              "riccati": ("tab:purple", "D"), "local": ("tab:orange", "v"), "interp-no-imu": ("tab:cyan", "P")}
 CONTROLLER_LINE = {"mpc": "-", "id": "--", "rl": ":"}
 
 

@@ -254,8 +254,10 @@ def take_laws(b, k, realtime, mb, fw):
             break
         i = n % LAW_SLOTS
         apply_tick = k if realtime else mb.law_meta[i, META_APPLY_TICK]
+        # A fleet board is on a stand (the fleet refuses a floating robot so far): its law carries no attitude,
+        # so the staged one (the identity) stays, and b is also its b on a stale IMU.
         if stage_law(fw, b, mb.law_A[i], mb.law_b[i], mb.law_b_dot[i], apply_tick, mb.law_meta[i, META_SEQ],
-                     mb.law_meta[i, META_STATE_TICK]):  # fmt: skip
+                     mb.law_meta[i, META_STATE_TICK], fw.pend_quat[b], mb.law_b[i]):  # fmt: skip
             ctr[LAWS_SUPERSEDED] += 1
         n += 1
     if n != n0:
