@@ -10,7 +10,14 @@
   board could run from its own encoders alone, without the ring's state of the others;
 - ``riccati``: A = −K₀, the Riccati gain of an MPC's solver (controllers/mpc.py), so that
   τ = u₀ − K₀ (x − x₀). The controller gives it as its A, so here it passes like interp's;
-  RunConfig allows the mode only with the mpc controller.
+  RunConfig allows the mode only with the mpc controller;
+- ``interp-no-imu``: a floating robot's interp with the IMU's θ and ω columns zeroed, so the boards feed
+  back the joints only (their ω term frozen at ω_k into b).
+
+A floating robot's x = (θ, q, ω, v) (boards/state_layout.py): a law is expanded in the chart of its own
+attitude R_k, where θ_k = 0, so b = τ_k − A x_k is taken with θ_k = 0, and the law carries R_k (base_quat)
+for the firmware to read θ in that chart. It also carries b_no_imu = b + A_ω ω_k: what b becomes with the
+IMU's columns frozen at x_k, the law a board runs on a stale IMU when told to (imu_stale_action).
 
 With ``time_term`` (RunConfig.time_term; any mode) the law also expands in time: τ(x, t) ≈ τ_k + A (x − x_k)
 + ḃ (t − t_k), with ḃ = ∂τ/∂t at (x_k, t_k) from the controller (controllers/jacobian.py, torque_rate). The
@@ -47,13 +54,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from vhfi.boards import so3
+from vhfi.boards.state_layout import StateLayout
 from vhfi.dynamics.errors import ConfigError, RejectedData
 from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS
 from vhfi.schema.messages import FeedbackLaw
-from vhfi.schema.modes import (LAW_INTERP, LAW_LOCAL, LAW_RICCATI, LAW_WITHHELD, LAW_ZOH, LINEARIZER_MODES,
-                               SAFE_LAW_TIMEOUT)
+from vhfi.schema.modes import (LAW_INTERP, LAW_INTERP_NO_IMU, LAW_LOCAL, LAW_RICCATI, LAW_WITHHELD, LAW_ZOH,
+                               LINEARIZER_MODES, SAFE_LAW_TIMEOUT)
 
-MODES = LINEARIZER_MODES  # interp, zoh, diag, riccati, local
+MODES = LINEARIZER_MODES  # interp, zoh, diag, riccati, local, interp-no-imu
+FLOATING_ONLY_MODES = (LAW_INTERP_NO_IMU,)
+STAND_MODES = tuple(m for m in MODES if m not in FLOATING_ONLY_MODES)  # the modes of a robot on a stand
 REJECTED_OUTPUT = "controller_output"  # not what the wire can carry (shape, NaN): refused before the wire
 REJECTED_GAIN = "max_gain"  # |A| above the linearizer's sanity bound
 REARM_REASONS = (SAFE_LAW_TIMEOUT,)  # only a lapse of laws is the linearizer's to repair
@@ -71,6 +82,8 @@ class BoardLaw:
     state_tick: int
     mode: str  # one of MODES, or LAW_WITHHELD: no law for this apply tick
     b_dot_nm_s: np.ndarray | None = None  # (k,) [Nm/s] the time term ḃ, read-only; None: none
+    base_quat: np.ndarray | None = None  # (4,) a floating robot's law: its attitude R_k (w, x, y, z); None on a stand
+    b_no_imu_nm: np.ndarray | None = None  # (k,) [Nm] its b with the IMU's columns frozen at x_k
 
 
 def feedback_law(law: BoardLaw, *, sender: str, seq: int) -> FeedbackLaw:
@@ -115,8 +128,9 @@ def rejection_text(state_tick: int, problem: str) -> str:
     return f"linearization at tick {state_tick} rejected: {problem}"
 
 
-def output_problem(x_k, tau_k, A_full, n_joints: int, tau_dot=None) -> str | None:
-    """Why a controller output is not (x (2n,), τ (n,), A (n, 2n)[, ∂τ/∂t (n,)]) of finite numbers, or None.
+def output_problem(x_k, tau_k, A_full, n_joints: int, tau_dot=None, n_state: int | None = None) -> str | None:
+    """Why a controller output is not (x (S,), τ (n,), A (n, S)[, ∂τ/∂t (n,)]) of finite numbers, or None; S is
+    n_state, 2n by default (2n + 6 for a floating robot).
 
     This is what the wire can carry (step 1 of the route): the fleet's controller node asks before it sends,
     the in-process executor in place of the wire. tau_dot None: a law without a time term.
@@ -127,8 +141,9 @@ def output_problem(x_k, tau_k, A_full, n_joints: int, tau_dot=None) -> str | Non
     except (TypeError, ValueError) as exc:
         return f"controller output is not numeric arrays: {exc}"
     n = n_joints
-    if x_k.shape != (2 * n,) or tau_k.shape != (n,) or A_full.shape != (n, 2 * n):
-        return f"expected x ({2 * n},), tau ({n},), A ({n}, {2 * n}); got {x_k.shape}, {tau_k.shape}, {A_full.shape}"
+    S = 2 * n if n_state is None else n_state
+    if x_k.shape != (S,) or tau_k.shape != (n,) or A_full.shape != (n, S):
+        return f"expected x ({S},), tau ({n},), A ({n}, {S}); got {x_k.shape}, {tau_k.shape}, {A_full.shape}"
     if tau_dot is not None and tau_dot.shape != (n,):
         return f"expected dtau/dt ({n},), got {tau_dot.shape}"
     if not (np.all(np.isfinite(x_k)) and np.all(np.isfinite(tau_k)) and np.all(np.isfinite(A_full))):
@@ -160,9 +175,12 @@ class Linearizer:
     """Builds and splits laws; the only component allowed to command boards."""
 
     def __init__(self, joint_index, mode: str = LAW_INTERP, latency_ticks: int = HOST_LINK_LATENCY_TICKS,
-                 max_gain: float = 1e6, time_term: bool = False):  # fmt: skip
+                 max_gain: float = 1e6, time_term: bool = False, floating: bool = False):  # fmt: skip
+        """floating: a floating robot's x = (θ, q, ω, v), with its IMU's columns."""
         if mode not in MODES:
             raise ConfigError(f"unknown linearizer mode {mode!r}; valid modes: {', '.join(MODES)}")
+        if mode in FLOATING_ONLY_MODES and not floating:
+            raise ConfigError(f"mode {mode!r} zeroes the IMU's columns, which only a floating robot's law has")
         if isinstance(latency_ticks, bool) or not isinstance(latency_ticks, (int, np.integer)) or latency_ticks < 1:
             raise ConfigError(f"host-link latency L must be an integer >= 1 tick, got {latency_ticks!r}")
         if isinstance(max_gain, bool) or not isinstance(max_gain, (int, float)) or not (math.isfinite(max_gain) and max_gain > 0):
@@ -176,8 +194,9 @@ class Linearizer:
         # Board b's joints, in board-map order: its law's rows.
         self.board_rows = tuple(np.asarray(rows, dtype=np.int64) for rows in joint_index)
         self.n_joints = int(sum(rows.size for rows in self.board_rows))
-        self._diag_mask = self._make_diag_mask(self.n_joints)
-        self._local_mask = self._make_local_mask(self.board_rows, self.n_joints)
+        self.layout = StateLayout(self.n_joints, floating=bool(floating))
+        self._diag_mask = self._make_diag_mask(self.layout)
+        self._local_mask = self._make_local_mask(self.board_rows, self.layout)
         self.rejections = RejectionRecord()
 
     @property
@@ -186,17 +205,18 @@ class Linearizer:
         return self.rejections.count
 
     @staticmethod
-    def _make_diag_mask(n: int) -> np.ndarray:
-        mask = np.zeros((n, 2 * n), dtype=bool)
-        mask[np.arange(n), np.arange(n)] = True
-        mask[np.arange(n), n + np.arange(n)] = True
+    def _make_diag_mask(layout: StateLayout) -> np.ndarray:
+        n, joints = layout.n_joints, np.arange(layout.n_joints)
+        mask = np.zeros((n, layout.n_state), dtype=bool)
+        mask[joints, layout.q_column(joints)] = True
+        mask[joints, layout.v_column(joints)] = True
         return mask
 
     @staticmethod
-    def _make_local_mask(board_rows, n: int) -> np.ndarray:
-        mask = np.zeros((n, 2 * n), dtype=bool)
+    def _make_local_mask(board_rows, layout: StateLayout) -> np.ndarray:
+        mask = np.zeros((layout.n_joints, layout.n_state), dtype=bool)
         for rows in board_rows:
-            own = np.concatenate([rows, n + rows])  # the board's joints' q and v columns
+            own = np.concatenate([layout.q_column(rows), layout.v_column(rows)])  # the board's joints' q and v
             mask[np.ix_(rows, own)] = True
         return mask
 
@@ -208,6 +228,10 @@ class Linearizer:
             return np.zeros_like(A_full)
         if self.mode == LAW_LOCAL:
             return np.where(self._local_mask, A_full, 0.0)
+        if self.mode == LAW_INTERP_NO_IMU:
+            A = A_full.copy()
+            A[:, self.layout.imu_columns()] = 0.0
+            return A
         return np.where(self._diag_mask, A_full, 0.0)
 
     def reject(self, state_tick: int, problem: str, **fields) -> LinearizationRejected:
@@ -232,30 +256,41 @@ class Linearizer:
             problem = f"|A| reaches {gain:.3g}, above the sanity bound {self.max_gain:.3g}"
             raise self.reject(state_tick, problem, reason=REJECTED_GAIN, value=float(gain), bound=self.max_gain)
         A = self.feedback_matrix(A_full)
-        b = tau_k - A @ x_k  # b = τ_k − A·x_k
+        layout = self.layout
+        b = tau_k - A @ layout.in_law_chart(x_k)  # b = τ_k − A·x_k, θ_k = 0 in the law's own chart
+        quat = b_no_imu = None
+        if layout.floating:
+            quat = so3.exp(x_k[layout.theta])
+            b_no_imu = b + A[:, layout.omega] @ x_k[layout.omega]  # θ's term is 0 at x_k
         apply_tick = int(state_tick) + self.latency_ticks
         return [self._board_law(board_id, A[rows], b[rows], apply_tick, state_tick, self.mode,
-                                None if b_dot is None else b_dot[rows])
+                                None if b_dot is None else b_dot[rows], quat,
+                                None if b_no_imu is None else b_no_imu[rows])
                 for board_id, rows in enumerate(self.board_rows)]  # fmt: skip
 
     def withheld_laws(self, state_tick: int) -> list[BoardLaw]:
         """No law for this state's apply tick, per board (A_rows = 0, b = 0): what the fleet sends on a rejection."""
         apply_tick = int(state_tick) + self.latency_ticks
-        n_state = 2 * self.n_joints
+        n_state = self.layout.n_state
         return [self._board_law(board_id, np.zeros((rows.size, n_state)), np.zeros(rows.size), apply_tick,
                                 state_tick, LAW_WITHHELD)
                 for board_id, rows in enumerate(self.board_rows)]  # fmt: skip
 
     @staticmethod
     def _board_law(board_id: int, A_rows, b_nm, apply_tick: int, state_tick: int, mode: str,
-                   b_dot_nm_s=None) -> BoardLaw:  # fmt: skip
-        A_rows, b_nm = A_rows.copy(), b_nm.copy()
-        A_rows.setflags(write=False)
-        b_nm.setflags(write=False)
-        if b_dot_nm_s is not None:
-            b_dot_nm_s = np.array(b_dot_nm_s, dtype=float)
-            b_dot_nm_s.setflags(write=False)
-        return BoardLaw(board_id, A_rows, b_nm, apply_tick, int(state_tick), mode, b_dot_nm_s)
+                   b_dot_nm_s=None, base_quat=None, b_no_imu_nm=None) -> BoardLaw:  # fmt: skip
+        A_rows, b_nm = _read_only(A_rows), _read_only(b_nm)
+        return BoardLaw(board_id, A_rows, b_nm, apply_tick, int(state_tick), mode, _read_only(b_dot_nm_s),
+                        _read_only(base_quat), _read_only(b_no_imu_nm))  # fmt: skip
+
+
+def _read_only(array) -> np.ndarray | None:
+    """A read-only float copy (a law's parts are shared with the wire and the boards), None as it is."""
+    if array is None:
+        return None
+    copy = np.array(array, dtype=float)
+    copy.setflags(write=False)
+    return copy
 
 
 @dataclasses.dataclass(frozen=True)

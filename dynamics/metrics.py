@@ -85,12 +85,14 @@ PUSH_BASELINE_S = 0.5  # [s] before a push: the error it is measured against
 RECOVERY_HOLD_S = 0.1  # [s] recovered: back within the baseline's p95 for this long
 
 
-def push_response(t_s: np.ndarray, pos_err_m: np.ndarray, start_s: float, end_s: float) -> dict:
+def push_response(t_s: np.ndarray, pos_err_m: np.ndarray, start_s: float, end_s: float, scale: float = 1e3,
+                  unit: str = "mm") -> dict:  # fmt: skip
     """How a push moved the task frame and how long it took to come back.
 
     push_baseline_p95_mm: the error's p95 over the PUSH_BASELINE_S before the push; push_peak_err_mm: its
     largest from the push's start to the run's end; push_recovery_s: from the push's end until the error is
-    back within the baseline p95 for RECOVERY_HOLD_S (None: never, within the run).
+    back within the baseline p95 for RECOVERY_HOLD_S (None: never, within the run). Another error (a base
+    attitude's [rad]) is reported times scale in its unit: push_peak_err_deg.
     """
     before = pos_err_m[(t_s >= start_s - PUSH_BASELINE_S) & (t_s < start_s)]
     baseline_m = float(np.percentile(before, 95)) if before.size else float("nan")
@@ -103,7 +105,8 @@ def push_response(t_s: np.ndarray, pos_err_m: np.ndarray, start_s: float, end_s:
         if i + hold <= inside.size and inside[i:i + hold].all():
             recovery_s = float(t_s[i] - end_s)
             break
-    return {"push_baseline_p95_mm": baseline_m * 1e3, "push_peak_err_mm": peak_m * 1e3, "push_recovery_s": recovery_s}
+    return {f"push_baseline_p95_{unit}": baseline_m * scale, f"push_peak_err_{unit}": peak_m * scale,
+            "push_recovery_s": recovery_s}  # fmt: skip
 
 
 def percentiles(values: np.ndarray) -> dict[str, float]:

@@ -14,6 +14,9 @@ import math
 from vhfi.boards.config import (
     CURRENT_LIMIT_A,
     GEAR_RATIO,
+    IMU_STALE_ACTIONS,
+    IMU_STALE_S,
+    IMU_STALE_SAFE,
     KT_NM_PER_A,
     LAW_TIMEOUT_S,
     SAFE_DAMPING,
@@ -103,6 +106,9 @@ class SafetyParams:
     safe_mode: str = SAFE_DAMPING  # one of boards.config.SAFE_MODES
     # None: the robot file's [safety] value (Bolt's JOINT_VELOCITY_LIMIT_RAD_S), set by RunConfig.
     joint_velocity_limit_rad_s: float | None = None
+    # A floating robot's IMU: how old its part of the state may grow, and what a board then does (boards/config.py).
+    imu_stale_s: float = IMU_STALE_S
+    imu_stale_action: str = IMU_STALE_SAFE  # one of boards.config.IMU_STALE_ACTIONS
 
     def __post_init__(self) -> None:
         if self.law_timeout_s is not None:
@@ -115,6 +121,10 @@ class SafetyParams:
             _require_non_negative(self, "safe_damping_nms_per_rad")
         if self.safe_mode not in SAFE_MODES:
             raise ConfigError(f"safe_mode must be one of {', '.join(SAFE_MODES)}, got {self.safe_mode!r}")
+        _require_positive(self, "imu_stale_s")
+        if self.imu_stale_action not in IMU_STALE_ACTIONS:
+            raise ConfigError(f"imu_stale_action must be one of {', '.join(IMU_STALE_ACTIONS)}, got "
+                              f"{self.imu_stale_action!r}")  # fmt: skip
 
 
 def default_law_timeout_s(controller_rate_hz: float) -> float:

@@ -19,13 +19,17 @@ from vhfi.dynamics.plant_profile import PlantProfile
 from vhfi.dynamics.robot import BOLT, BoardMap, robot_of
 from vhfi.dynamics.robot_file import RobotFile, find_urdf, is_built_in_robot, robot_path
 from vhfi.schema.rules import is_finite_non_negative, is_finite_positive, is_int_at_least
+from vhfi.dynamics.attitude_reference import AttitudeReference
 from vhfi.dynamics.disturbance import PushParams
+from vhfi.dynamics.imu import ImuRunParams
+from vhfi.dynamics.linearizer import FLOATING_ONLY_MODES
 from vhfi.dynamics.mpc_params import MpcParams
-from vhfi.dynamics.run_options import (ControllerParams, board_map_from, controller_params_from, kwargs_from_table,
-                                       mpc_from, option, push_from, safety_from, show_board_map, show_controller_params,
-                                       show_changed, show_safety)
+from vhfi.dynamics.run_options import (ControllerParams, attitude_from, board_map_from, controller_params_from,
+                                       imu_from, kwargs_from_table, mpc_from, option, push_from, safety_from,
+                                       show_board_map, show_controller_params, show_changed, show_safety)
 
-CONTROLLERS = ("id", "rl", "mpc")
+CONTROLLERS = ("id", "rl", "mpc", "stand")
+FIXED_BASE_CONTROLLERS = ("id", "rl", "mpc")  # they track feet on a stand; "stand" stands a floating robot
 RL_PREFIX = "rl:"  # controller = "rl:<policy folder>": the rl controller with that policy
 KD_RULES = ("paper", "critical")
 # SafetyParams fields a robot file gives when the run does not: [safety] in dynamics/robots/<name>.toml.
@@ -52,8 +56,8 @@ class RunConfig:
 
     robot: str = option("bolt", "the robot: a built-in robot's name (bolt, solo12) or the path of a robot file "
                               "(docs/architecture.md, \"Robot files\")")  # fmt: skip
-    controller: str = option("id", "id, rl, rl:<policy folder>, mpc, or a user controller 'package.module:Class' "
-                                   "(controllers/plugin.py)")  # fmt: skip
+    controller: str = option("id", "id, rl, rl:<policy folder>, mpc, stand (a floating robot), or a user controller "
+                                   "'package.module:Class' (controllers/plugin.py)")  # fmt: skip
     controller_params: ControllerParams = option((), "a user controller's parameters, KEY=VALUE items "
                                                  "([run.controller_params]; read with RunConfig.param)",
                                                  parse=controller_params_from, show=show_controller_params,
@@ -86,6 +90,13 @@ class RunConfig:
     radius_m: float = option(0.04, "circle radius", unit="m", flag="--radius")
     frequency_hz: float = option(1.0, "circle frequency", unit="Hz", flag="--frequency")
     plane: str = option("xz", "circle plane: xz, yz or xy")
+    attitude: AttitudeReference = option(AttitudeReference(), "controller stand: the base attitude reference, "
+                                         "KEY=VALUE items ([run.attitude]): axis (roll or pitch), amplitude_rad, "
+                                         "frequency_hz", parse=attitude_from, show=show_changed,
+                                         default_text="roll, 10 degrees, 0.5 Hz")  # fmt: skip
+    imu: ImuRunParams = option(ImuRunParams(), "a floating robot's IMU, KEY=VALUE items ([run.imu]): seed, "
+                               "dropout_start_s, dropout_s (a window without samples)", parse=imu_from,
+                               show=show_changed, default_text="seed 0, no dropout")  # fmt: skip
     payload_kg: float = option(0.0, "a point mass at the first task frame, in the plant only: the controller does "
                                     "not know of it", unit="kg")  # fmt: skip
     push: PushParams = option(PushParams(), "a force on a body for a while, KEY=VALUE items ([run.push]; "
@@ -182,6 +193,7 @@ class RunConfig:
                             f"multiple of the {publish}-tick state publication (e.g. 1000, 500, 250, 200 Hz)")  # fmt: skip
         find_urdf(self.robot_file, self.urdf_path)  # a missing URDF fails here, not mid-run
         robot = self.robot_file
+        self._check_floating(robot)
         if self.controller == "rl" and not drives_bolt(robot):
             raise self._bad("controller", "id or a user controller on this robot",
                             f"controller 'rl' drives Bolt only (its policy observes Bolt's 6 joints and right foot); "
@@ -193,6 +205,34 @@ class RunConfig:
                 raise self._bad("policy_path", "a folder written by `vhfi train rl`",
                                 "controller 'rl' needs policy_path: a folder written by `vhfi train rl`")  # fmt: skip
             load_policy(self.policy_path)  # a missing, corrupt or misfit policy fails here, not at the first tick
+
+    def _check_floating(self, robot: RobotFile) -> None:
+        """A floating robot stands with 'stand' (or a user's controller); a robot on a stand takes no stand options."""
+        if not isinstance(self.attitude, AttitudeReference):
+            raise self._bad("attitude", "KEY=VALUE items or an AttitudeReference",
+                            f"attitude must be an AttitudeReference, got {type(self.attitude).__name__}")  # fmt: skip
+        if not isinstance(self.imu, ImuRunParams):
+            raise self._bad("imu", "KEY=VALUE items or an ImuRunParams",
+                            f"imu must be an ImuRunParams, got {type(self.imu).__name__}")  # fmt: skip
+        if robot.floating and self.controller in FIXED_BASE_CONTROLLERS:
+            raise self._bad("controller", "stand or a user controller on a floating robot",
+                            f"controller {self.controller!r} tracks feet on a stand; robot {robot.name!r} stands on the "
+                            "ground: use controller 'stand', or a user controller")  # fmt: skip
+        if not robot.floating:
+            if self.controller == "stand":
+                raise self._bad("controller", "a floating robot (a robot file with [ground]) for 'stand'",
+                                f"controller 'stand' stands a floating robot on the ground; robot {robot.name!r} is on "
+                                "a stand (try robot solo12-ground)")  # fmt: skip
+            if self.mode in FLOATING_ONLY_MODES:
+                raise self._bad("mode", "a mode of a robot on a stand",
+                                f"mode {self.mode!r} zeroes the IMU's columns; robot {robot.name!r} has none")  # fmt: skip
+            if self.imu != ImuRunParams():
+                raise self._bad("imu", "the defaults on a robot without an IMU",
+                                f"[run.imu] ({show_changed(self.imu)}) is for a floating robot; {robot.name!r} has no IMU")  # fmt: skip
+        if self.attitude != AttitudeReference() and self.controller != "stand":
+            raise self._bad("attitude", "the defaults unless the controller is stand",
+                            f"an attitude reference ({show_changed(self.attitude)}) is for controller 'stand', not "
+                            f"{self.controller!r}")  # fmt: skip
 
     def _resolve_robot(self) -> None:
         """The robot's parts of the config: its profile parameters, safe damping and board map, when not given."""
@@ -259,11 +299,15 @@ class RunConfig:
             velocity_cutoff_hz=self.velocity_cutoff_hz,
             torque_limit_nm=self.profile.actuator.torque_limit_nm,
             law_timeout_ticks=max(1, int(round(self.law_timeout_s * TICK_HZ))),
-            peer_stale_ticks=(default_peer_stale_ticks(self.hop_ticks, self.board_map.n_boards, PEER_STALE_TICKS)
+            peer_stale_ticks=(default_peer_stale_ticks(self.hop_ticks, self.board_map.n_boards + self.robot_file.floating,
+                                                       PEER_STALE_TICKS)
                               if s.peer_stale_s is None else max(1, int(round(s.peer_stale_s * TICK_HZ)))),
             safe_mode=s.safe_mode,
             safe_damping_nms_per_rad=s.safe_damping_nms_per_rad,
             joint_velocity_limit_rad_s=s.joint_velocity_limit_rad_s,
+            imu=self.robot_file.floating,
+            imu_stale_ticks=max(1, int(round(s.imu_stale_s * TICK_HZ))),
+            imu_stale_action=s.imu_stale_action,
         )
 
     @property

@@ -9,7 +9,9 @@ from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 from vhfi.dynamics.errors import ConfigError, UnknownKeysError
+from vhfi.dynamics.attitude_reference import AttitudeReference
 from vhfi.dynamics.disturbance import PushParams
+from vhfi.dynamics.imu import ImuRunParams
 from vhfi.dynamics.mpc_params import MpcParams
 from vhfi.dynamics.parameters import SafetyParams
 from vhfi.dynamics.robot import BoardMap
@@ -113,6 +115,16 @@ def push_from(value: Mapping | str) -> PushParams:
     return _params_from(PushParams, value, "push", "fz_n=20,start_s=1,duration_s=0.01")
 
 
+def imu_from(value: Mapping | str) -> ImuRunParams:
+    """[run.imu] = {seed = 3}, or the flag's 'seed=3,dropout_start_s=1,dropout_s=0.05'."""
+    return _params_from(ImuRunParams, value, "imu", "seed=3,dropout_start_s=1,dropout_s=0.05")
+
+
+def attitude_from(value: Mapping | str) -> AttitudeReference:
+    """[run.attitude] = {axis = "pitch"}, or the flag's 'axis=pitch,amplitude_rad=0.17,frequency_hz=0.5'."""
+    return _params_from(AttitudeReference, value, "attitude", "axis=pitch,amplitude_rad=0.17,frequency_hz=0.5")
+
+
 def show_changed(params) -> str:
     """Only what differs from the defaults (a CLI string that gives the same parameters)."""
     default = type(params)()
@@ -149,8 +161,13 @@ def _params_from(cls, value: Mapping | str, name: str, example: str):
     return cls(**value)
 
 
+IMU_SAFETY = ("imu_stale_s", "imu_stale_action")  # shown only when changed: they matter to a floating robot only
+
+
 def show_safety(safety: SafetyParams) -> str:
-    return ",".join(f"{k}={v}" for k, v in dataclasses.asdict(safety).items() if v is not None)
+    default = SafetyParams()
+    return ",".join(f"{k}={v}" for k, v in dataclasses.asdict(safety).items()
+                    if v is not None and (k not in IMU_SAFETY or v != getattr(default, k)))  # fmt: skip
 
 
 def board_map_from(value: str | list) -> BoardMap:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from vhfi.boards.config import FirmwareConfig, FirmwareConfigError
-from vhfi.dynamics.linearizer import MODES, Linearizer, feedback_law
+from vhfi.dynamics.linearizer import STAND_MODES, Linearizer, feedback_law
 from vhfi.dynamics.robot import BoardMap
 from vhfi.dynamics.run_config import RunConfig
 from vhfi.schema import ArmCommand, FeedbackLaw, Inbox, Linearization, decode, encode
@@ -64,7 +64,7 @@ def assert_rows_of_the_full_law(board_map, mode: str, seed: int) -> None:
         assert law.A_rows.shape == (len(rows), 2 * N) and law.b_nm.shape == (len(rows),)
 
 
-@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("mode", STAND_MODES)
 def test_each_board_gets_exactly_its_joints_rows_for_every_permuted_map(mode):
     assert len(set(PERMUTED_MAPS)) == 720
     for i, board_map in enumerate(PERMUTED_MAPS):
@@ -73,7 +73,7 @@ def test_each_board_gets_exactly_its_joints_rows_for_every_permuted_map(mode):
 
 
 @pytest.mark.parametrize("board_map", UNEVEN_MAPS)
-@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("mode", STAND_MODES)
 def test_uneven_maps_split_the_same_way_though_the_firmware_refuses_them(board_map, mode):
     with pytest.raises(FirmwareConfigError, match="must give each board 2 joints"):
         FirmwareConfig(joint_index=board_map)
@@ -88,7 +88,7 @@ def through_the_wire(payload: bytes, board_id: int) -> FeedbackLaw:
     return msg
 
 
-@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("mode", STAND_MODES)
 def test_the_one_conversion_round_trips_through_the_wire_bit_for_bit(mode):
     x, tau, A_full = controller_output(3)
     x[0], A_full[1, 1] = 5e-324, -0.0  # a subnormal and a negative zero keep their bits too

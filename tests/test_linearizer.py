@@ -8,7 +8,7 @@ import pytest
 
 from vhfi.dynamics.errors import ConfigError, RejectedData
 from vhfi.dynamics.linearizer import (
-    MODES,
+    STAND_MODES,
     REJECTED_GAIN,
     REJECTED_OUTPUT,
     ArmOrder,
@@ -45,7 +45,7 @@ def assemble(laws) -> tuple[np.ndarray, np.ndarray]:
     return A, b
 
 
-@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("mode", STAND_MODES)
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_law_reproduces_tau_at_the_expansion_state(mode, seed):
     x, tau, A_full = controller_output(seed)
@@ -82,7 +82,7 @@ def test_diag_keeps_exactly_each_joints_own_terms():
     np.testing.assert_allclose(b, tau - A @ x, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("mode", STAND_MODES)
 def test_each_board_gets_exactly_the_rows_of_its_joints(mode):
     x, tau, A_full = controller_output(3)
     lin = Linearizer(BOARD_MAP, mode, 40)
@@ -124,7 +124,7 @@ def test_bound_applies_to_the_controllers_A_whatever_the_mode():
     # A zoh or diag law would not carry the huge off-diagonal term, but the controller that produced it is broken.
     x, tau, A = controller_output()
     A[0, 1] = 2.5e6
-    for mode in MODES:
+    for mode in STAND_MODES:
         with pytest.raises(LinearizationRejected, match="above the sanity bound 1e\\+06"):
             Linearizer(BOARD_MAP, mode, 40).build(x, tau, A, 0)
 

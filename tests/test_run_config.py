@@ -13,7 +13,7 @@ from vhfi.dynamics.errors import ConfigError, UnknownKeysError
 from vhfi.dynamics.robot import find_bolt_urdf
 from vhfi.dynamics.run_config import RunConfig, default_settle_s
 from vhfi.dynamics.run_options import run_options
-from vhfi.nodes.cli.main import ID_FIXED, MPC_FIXED, build_parser
+from vhfi.nodes.cli.main import ID_FIXED, MPC_FIXED, STAND_ONLY, build_parser
 from vhfi.nodes.cli.run_flags import SWEEP_DEFAULTS, add_run_flags, run_config_from_args
 from vhfi.nodes.context import run_config_from_table
 from vhfi.nodes.fleet.spec import load_fleet, thaw
@@ -57,6 +57,11 @@ SAMPLE_FLAGS = {**{k: str(v).lower() if isinstance(v, bool) else str(v) for k, v
 SAMPLE_MPC_TABLE = {"controller": "mpc", "mode": "riccati",
                     "mpc": {"horizon_nodes": 10, "frame_weight": 2000.0, "armature": False}}
 SAMPLE_MPC_FLAGS = {"controller": "mpc", "mode": "riccati", "mpc": "horizon_nodes=10,frame_weight=2000,armature=false"}
+# A floating robot's options go with it (and the attitude with its controller, stand).
+SAMPLE_STAND_TABLE = {"robot": "solo12-ground", "controller": "stand", "mode": "interp-no-imu",
+                      "attitude": {"axis": "pitch", "amplitude_rad": 0.1}, "imu": {"seed": 4, "dropout_s": 0.01}}
+SAMPLE_STAND_FLAGS = {"robot": "solo12-ground", "controller": "stand", "mode": "interp-no-imu",
+                      "attitude": "axis=pitch,amplitude_rad=0.1", "imu": "seed=4,dropout_s=0.01"}
 DURATION_S = 1.5
 
 
@@ -72,7 +77,8 @@ def experiment_parser(command: str) -> argparse.ArgumentParser:
 def test_every_field_is_declared_as_an_option_with_a_flag_and_a_run_key():
     assert [o.name for o in OPTIONS] == [f.name for f in dataclasses.fields(RunConfig)]
     # Each command has a flag for every field but those it fixes; the command itself names the controller.
-    fixed = {"id": set(ID_FIXED), "sensitivity": set(ID_FIXED), "rl": {"controller", "controller_params", "mpc"},
+    fixed = {"id": set(ID_FIXED), "sensitivity": set(ID_FIXED),
+             "rl": {"controller", "controller_params", "mpc", *STAND_ONLY},
              "run": set(), "mpc": set(MPC_FIXED)}  # fmt: skip
     for command, fixed_here in fixed.items():
         flags = {a.dest: a.option_strings for a in experiment_parser(command)._actions}
@@ -83,7 +89,7 @@ def test_every_field_is_declared_as_an_option_with_a_flag_and_a_run_key():
                 assert flags.get(opt.name) == [opt.flag], f"`vhfi experiment {command}` has no flag {opt.flag} for {opt.name}"
     assert {o.name for o in OPTIONS if not o.spec.run_key} == NOT_RUN_KEYS
     # Every field a [run] key may set has a sample, so a new field cannot slip past the next test.
-    assert set(SAMPLE_TABLE) | set(SAMPLE_MPC_TABLE) == {o.name for o in OPTIONS} - NOT_RUN_KEYS
+    assert set(SAMPLE_TABLE) | set(SAMPLE_MPC_TABLE) | set(SAMPLE_STAND_TABLE) == {o.name for o in OPTIONS} - NOT_RUN_KEYS
 
 
 def test_each_run_key_and_each_flag_sets_its_field_and_both_agree():
@@ -104,17 +110,21 @@ def test_each_run_key_and_each_flag_sets_its_field_and_both_agree():
     assert from_table.safety.law_timeout_s == 0.02 and from_table.profile.name == "nominal"
 
 
-def test_the_mpc_run_keys_and_flags_set_its_fields_and_agree():
-    from_table = RunConfig.from_table(SAMPLE_MPC_TABLE, DURATION_S)
-    assert from_table.mpc != RunConfig().mpc and from_table.mode == "riccati"
+@pytest.mark.parametrize("table, flags", [(SAMPLE_MPC_TABLE, SAMPLE_MPC_FLAGS), (SAMPLE_STAND_TABLE, SAMPLE_STAND_FLAGS)],
+                         ids=["mpc", "stand"])  # fmt: skip
+def test_a_controllers_own_run_keys_and_flags_set_its_fields_and_agree(table, flags):
+    from_table = RunConfig.from_table(table, DURATION_S)
+    default = RunConfig(duration_s=DURATION_S)
+    for name in table:
+        assert getattr(from_table, name) != getattr(default, name), f"[run] {name} did not set the field"
     argv = ["--duration", str(DURATION_S)]
     opts = {o.name: o for o in OPTIONS}
-    for name, text in SAMPLE_MPC_FLAGS.items():
+    for name, text in flags.items():
         argv += [opts[name].flag, text]
     parser = argparse.ArgumentParser()
     add_run_flags(parser)
     args = parser.parse_args(argv)
-    assert run_config_from_args(args, mode="riccati") == from_table
+    assert run_config_from_args(args, mode=table["mode"]) == from_table
 
 
 @pytest.mark.parametrize("command, own", [("id", {}), ("rl", {"controller": "rl", "controller_rate_hz": 200.0}),

@@ -30,6 +30,16 @@ def make_controller(cfg: RunConfig) -> TorqueController:
         armature_kgm2 = PlantProfile.for_robot(robot, "nominal").actuator.reflected_inertia_kgm2
         return MpcController(cfg.mpc, references, model, robot, rate_hz=cfg.controller_rate_hz,
                              armature_kgm2=armature_kgm2, jacobian=jacobian_for_mode(cfg.mode))  # fmt: skip
+    if cfg.controller == "stand":
+        from vhfi.dynamics.controllers.jacobian import with_jacobian
+        from vhfi.dynamics.controllers.stand import StandingController, floating_model
+
+        robot = cfg.robot_file
+        armature_kgm2 = PlantProfile.for_robot(robot, "nominal").actuator.reflected_inertia_kgm2
+        model = floating_model(robot, cfg.urdf_path, armature_kgm2=armature_kgm2)
+        # τ only: A by the controller API's fallback, finite differences with θ on SO(3) (controllers/jacobian.py).
+        return with_jacobian(StandingController(robot, cfg.kp, cfg.kd_rule, cfg.attitude, cfg.controller_rate_hz,
+                                                model=model))  # fmt: skip
     if cfg.controller == "rl":
         from vhfi.dynamics.controllers.policy import PolicyController, load_policy
 

@@ -93,6 +93,8 @@ class FiniteDifferenceJacobian:
         self.rate_hz = law.rate_hz
         if getattr(law, "state_layout", None) is not None:
             self.state_layout = law.state_layout  # a floating robot's: θ is differenced on SO(3)
+        if callable(getattr(law, "result", None)):
+            self.result = law.result  # what the law reports of its own work (controller_result)
         if callable(getattr(law, "torque_rate", None)):
             self.torque_rate = law.torque_rate  # the user's own ∂τ/∂t, not finite differences
 

@@ -3,6 +3,10 @@
 Virtual time, like the fleet's lockstep mode: the boards publish every 40
 ticks, the controller runs on the newest published full state at its own
 rate, and its law swaps in L ticks later. Deterministic by construction.
+
+A floating robot's IMU is one more ring member (boards/tick.py, imu_tick): its
+emulator (dynamics/imu.py) samples the plant between the 1 ms chunks, and each
+sample reaches the member its latency later, inside a chunk, as a law does.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from vhfi.dynamics.controllers.base import TorqueController
 from vhfi.dynamics.controllers.factory import make_controller
 from vhfi.dynamics.controllers.jacobian import torque_rate, with_jacobian
 from vhfi.dynamics.disturbance import Pusher
+from vhfi.dynamics.imu import ImuEmulator, ImuSample
 from vhfi.dynamics.errors import ConfigError, ControllerStepFailed, PhysicsError
 from vhfi.dynamics.inprocess.fused import FusedLoop
 from vhfi.dynamics.linearizer import (
@@ -56,13 +61,30 @@ class Trajectory:
     laws_applied: int
     controller_evaluations: int
     rejections: RejectionRecord  # linearizations the linearizer refused: no law was sent for them
+    base: "BaseLog | None" = None  # a floating robot's base, feet and IMU; None on a stand
+    counts: dict = dataclasses.field(default_factory=dict)  # a floating robot's IMU counters, and the boards' fallbacks
 
     def sha256(self) -> str:
-        """Fingerprint of the joint-state log, for bit-identity checks across executors."""
+        """Fingerprint of the joint-state log (and a floating robot's base attitude), for bit-identity checks
+        across executors."""
         h = hashlib.sha256()
         h.update(np.ascontiguousarray(self.q_rad).tobytes())
         h.update(np.ascontiguousarray(self.v_rad_s).tobytes())
+        if self.base is not None:
+            h.update(np.ascontiguousarray(self.base.quat_wxyz).tobytes())
         return h.hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class BaseLog:
+    """A floating robot's 1 kHz log beside the joints': the true base, the feet, and what the IMU published."""
+
+    quat_wxyz: np.ndarray  # (T, 4) world from base, true
+    omega_rad_s: np.ndarray  # (T, 3) base frame, true
+    position_m: np.ndarray  # (T, 3) world, true (not measured: no motion capture)
+    foot_m: np.ndarray  # (T, feet, 3) the contact balls' centres, world
+    foot_force_n: np.ndarray  # (T, feet) the ground's normal force on each
+    imu_theta_rad: np.ndarray  # (T, 3) the IMU's published attitude (chart at the identity)
 
 
 class LawsInFlight(NamedTuple):
@@ -88,7 +110,10 @@ class InProcessExecutor:
         if abs(period - round(period)) > 1e-9:
             raise ConfigError(f"controller rate {self.controller.rate_hz} Hz must divide the {TICK_HZ} Hz tick")
         self.controller_period_ticks = int(round(period))
-        self.linearizer = Linearizer(self.fw.joint_index, cfg.mode, cfg.latency_ticks, time_term=cfg.time_term)
+        self.floating = cfg.robot_file.floating
+        self.linearizer = Linearizer(self.fw.joint_index, cfg.mode, cfg.latency_ticks, time_term=cfg.time_term,
+                                     floating=self.floating)  # fmt: skip
+        self.layout = self.fw.layout
         self.arm_policy = ArmPolicy(self.fw.n_boards)
         self._seq = 0
         self._rejection_logged_tick: int | None = None
@@ -97,15 +122,42 @@ class InProcessExecutor:
         # Laws on the host link: they reach the boards' pending buffer when
         # due, so a law in flight never overwrites one about to swap in.
         self.in_flight: collections.deque[LawsInFlight] = collections.deque()
+        self.imu: ImuEmulator | None = None
+        self.imu_in_flight: collections.deque[ImuSample] = collections.deque()
+        if self.floating:
+            self.imu = ImuEmulator(cfg.robot_file.imu, cfg.imu.seed, self.plant.base_quat_wxyz.copy())
+            # The IMU ran before the run started: its first sample is on the ring at tick 0.
+            first = self.imu.sample(0, self.plant.gyro_rad_s, self.plant.accel_m_s2)
+            self.bank.deliver_imu_sample(first.quat_wxyz, first.gyro_rad_s, 0, 0)
+
+    def sample_imu(self, k: int) -> None:
+        """A floating robot's IMU at tick k (the plant's sensors of tick k): measure when a sample is due, then hand
+        the ring member what arrives before tick k + publish (one chunk)."""
+        if self.imu is None:
+            return
+        if k % self.imu.timing.sample_every_ticks == 0 and k > 0:
+            sample = self.imu.sample(k, self.plant.gyro_rad_s, self.plant.accel_m_s2)  # a dropout loses the link only
+            if self.cfg.imu.sends_at(k * TICK_S):
+                self.imu_in_flight.append(sample)
+        chunk_end = k + self.fw.publish_every_ticks
+        while self.imu_in_flight and self.imu_in_flight[0].arrival_tick <= chunk_end:
+            s = self.imu_in_flight.popleft()
+            self.bank.deliver_imu_sample(s.quat_wxyz, s.gyro_rad_s, s.stamp_tick, s.arrival_tick)
 
     def assemble_published_state(self) -> int:
         """x from the boards' last publications; returns their common tick."""
         ticks = set()
+        layout = self.layout
         for b in range(self.fw.n_boards):
             tick, q, v = self.bank.published(b)
             rows = self.fw.joint_index[b]
-            self.x_published[list(rows)] = q
-            self.x_published[[self.fw.n_joints + r for r in rows]] = v
+            self.x_published[[layout.q_column(r) for r in rows]] = q
+            self.x_published[[layout.v_column(r) for r in rows]] = v
+            ticks.add(tick)
+        if self.floating:
+            tick, theta, omega = self.bank.published_imu()
+            self.x_published[layout.theta] = theta
+            self.x_published[layout.omega] = omega
             ticks.add(tick)
         if len(ticks) != 1:
             raise PhysicsError(f"boards published at different ticks {sorted(ticks)}")
@@ -126,7 +178,7 @@ class InProcessExecutor:
             except ControllerStepFailed as exc:  # e.g. an MPC solve that failed: no law, as for a bad output
                 raise self.linearizer.reject(state_tick, str(exc)) from None
             # What the fleet's controller node refuses to send (there is no wire here), then the linearizer's bound.
-            problem = output_problem(self.x_published, tau_k, A, self.linearizer.n_joints, tau_dot)
+            problem = output_problem(self.x_published, tau_k, A, self.linearizer.n_joints, tau_dot, self.layout.n_state)
             if problem is not None:
                 raise self.linearizer.reject(state_tick, problem)
             laws = self.linearizer.build(self.x_published, tau_k, A, state_tick, tau_dot)
@@ -155,7 +207,7 @@ class InProcessExecutor:
                 self.bank.request_arm(order.board_id, at_tick=order.at_tick)
             for law in laws:
                 self.bank.install_law(law.board_id, law.A_rows, law.b_nm, law.apply_tick, seq, law.state_tick,
-                                      law.b_dot_nm_s)  # fmt: skip
+                                      law.b_dot_nm_s, law.base_quat, law.b_no_imu_nm)  # fmt: skip
 
     def run(self, progress=None) -> Trajectory:
         """Run cfg.duration_s; ``progress(done_ticks, total_ticks)`` is called now and then."""
@@ -169,6 +221,7 @@ class InProcessExecutor:
         v = np.zeros((n_log, n))
         tau = np.zeros((n_log, n))
         modes = np.zeros((n_log, fw.n_boards), dtype=np.int8)
+        base = _BaseRecorder(self.plant, self.bank, n_log) if self.floating else None
         status = self.bank.mem.status
         aborted, reason, abort_time = False, "", None
         evaluations = 0
@@ -182,6 +235,8 @@ class InProcessExecutor:
             v[i] = self.plant.v_link_rad_s
             tau[i] = self.loop.tau_hold_nm
             modes[i] = status[:, F_MODE]
+            if base is not None:
+                base.record(i)
             i += 1
             if np.any(status[:, F_MODE] == SAFE):
                 aborted, abort_time = True, k * TICK_S
@@ -195,6 +250,7 @@ class InProcessExecutor:
             if k + publish > n_total:
                 break
             self.deliver_laws(k + publish)
+            self.sample_imu(k)
             self.pusher.before_chunk(k + 1)
             self.loop.run(k + 1, publish)
             k += publish
@@ -217,4 +273,32 @@ class InProcessExecutor:
             laws_applied=int(sum(self.bank.status(b).laws_applied for b in range(fw.n_boards))),
             controller_evaluations=evaluations,
             rejections=self.linearizer.rejections,
+            base=None if base is None else base.log(i),
+            counts=self.floating_counts() if self.floating else {},
         )
+
+    def floating_counts(self) -> dict:
+        """The IMU member's counters and the boards' evaluations without the IMU (a floating robot's run)."""
+        fallbacks = sum(self.bank.status(b).imu_fallback_evaluations for b in range(self.fw.n_boards))
+        return {**self.bank.imu_counts(), "imu_fallback_evaluations": int(fallbacks)}
+
+
+class _BaseRecorder:
+    """A floating robot's base, feet and IMU at each 1 kHz log sample."""
+
+    def __init__(self, plant: Plant, bank, n_log: int):
+        self.plant, self.bank = plant, bank
+        feet = plant.foot_geoms.size
+        self.quat, self.omega, self.pos = np.zeros((n_log, 4)), np.zeros((n_log, 3)), np.zeros((n_log, 3))
+        self.foot, self.force = np.zeros((n_log, feet, 3)), np.zeros((n_log, feet))
+        self.imu_theta = np.zeros((n_log, 3))
+
+    def record(self, i: int) -> None:
+        p = self.plant
+        self.quat[i], self.omega[i], self.pos[i] = p.base_quat_wxyz, p.base_omega_rad_s, p.base_position_m
+        self.foot[i], self.force[i] = p.foot_positions_m(), p.foot_normal_forces_n()
+        self.imu_theta[i] = self.bank.mem.imu_pub[:3]
+
+    def log(self, n: int) -> BaseLog:
+        return BaseLog(quat_wxyz=self.quat[:n], omega_rad_s=self.omega[:n], position_m=self.pos[:n],
+                       foot_m=self.foot[:n], foot_force_n=self.force[:n], imu_theta_rad=self.imu_theta[:n])  # fmt: skip

@@ -14,6 +14,7 @@ from vhfi.dynamics.controllers.jacobian import (SOURCE_CONTROLLER, controller_re
 from vhfi.dynamics.inprocess.executor import InProcessExecutor, Trajectory
 from vhfi.dynamics.metrics import percentiles, push_response, run_track, vibration_rms
 from vhfi.dynamics.run_config import RunConfig
+from vhfi.dynamics.stand_metrics import attitude_error_rad, stand_record
 
 LOG_HZ = PUBLISH_HZ  # the trajectory is logged at each state publication
 
@@ -28,19 +29,69 @@ class RunResult:
     vel_err_m_s: np.ndarray
     foot_speed_m_s: np.ndarray
     trajectory: Trajectory  # the 1 kHz log, for the per-run figures (run_plots)
+    att_err_rad: np.ndarray | None = None  # a floating robot's base attitude error (its feet track nothing)
 
 
 def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str = SOURCE_CONTROLLER,
                  controller_stats: dict | None = None) -> RunResult:  # fmt: skip
     """The run's record and curves; jacobian: where the controller's A came from (controllers/jacobian.py);
     controller_stats: what the controller reports of its own work (controller_result: an MPC's solves)."""
+    if cfg.robot_file.floating:
+        return _evaluate_standing(cfg, traj, wall_s, jacobian, controller_stats)
     track = run_track(cfg, traj.t_s, traj.q_rad, traj.v_rad_s)
-    window = traj.t_s >= cfg.settle_window_s
-    if traj.aborted and not window.any():
-        # Aborted before settling: judge what ran rather than report nothing.
-        window = np.ones_like(window)
-    simulated_s = float(traj.t_s[-1]) if len(traj.t_s) else 0.0
+    window = _window(cfg, traj)
     record = {
+        **_common_record(cfg, traj, wall_s, jacobian, window),
+        "pos_err_mm": percentiles(track.pos_err_m[window] * 1000.0),
+        "vel_err": percentiles(track.vel_err_m_s[window]),
+        "vel_err_unit": "m/s (foot)",
+        **(controller_stats or {}),
+        **({"push": dataclasses.asdict(cfg.push),
+            **push_response(traj.t_s, track.pos_err_m, cfg.push.start_tick / TICK_HZ, cfg.push.end_tick / TICK_HZ)}
+           if cfg.push.active else {}),
+    }
+    return RunResult(
+        record=record,
+        t_s=traj.t_s,
+        pos_err_m=track.pos_err_m,
+        vel_err_m_s=track.vel_err_m_s,
+        foot_speed_m_s=track.speed_m_s,
+        trajectory=traj,
+    )
+
+
+def _window(cfg: RunConfig, traj: Trajectory) -> np.ndarray:
+    """The samples the metrics judge: after the settle time, or all of a run aborted before it (judge what ran
+    rather than report nothing)."""
+    window = traj.t_s >= cfg.settle_window_s
+    return np.ones_like(window) if traj.aborted and not window.any() else window
+
+
+def _evaluate_standing(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str,
+                       controller_stats: dict | None) -> RunResult:  # fmt: skip
+    """A floating robot's record: its base attitude against the reference, its feet, its IMU (stand_metrics)."""
+    window = _window(cfg, traj)
+    err = attitude_error_rad(traj.t_s, traj.base.quat_wxyz, cfg.attitude)
+    record = {
+        **_common_record(cfg, traj, wall_s, jacobian, window),
+        "attitude": dataclasses.asdict(cfg.attitude),
+        **stand_record(traj.t_s, traj.base, cfg.attitude, window, cfg.controller_period_ticks, cfg.latency_ticks),
+        **traj.counts,
+        **(controller_stats or {}),
+        **({"push": dataclasses.asdict(cfg.push),
+            **push_response(traj.t_s, err, cfg.push.start_tick / TICK_HZ, cfg.push.end_tick / TICK_HZ,
+                            scale=180.0 / np.pi, unit="deg")}
+           if cfg.push.active else {}),
+    }
+    empty = np.zeros(0)
+    return RunResult(record=record, t_s=traj.t_s, pos_err_m=empty, vel_err_m_s=empty, foot_speed_m_s=empty,
+                     trajectory=traj, att_err_rad=err)  # fmt: skip
+
+
+def _common_record(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str, window: np.ndarray) -> dict:
+    """What every run's record says, whatever its task."""
+    simulated_s = float(traj.t_s[-1]) if len(traj.t_s) else 0.0
+    return {
         "robot": cfg.robot_file.name,
         "controller": cfg.controller,
         "jacobian_source": jacobian,
@@ -51,9 +102,6 @@ def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str 
         "mode": cfg.mode,
         "time_term": cfg.time_term,
         "profile": cfg.profile.name,
-        "pos_err_mm": percentiles(track.pos_err_m[window] * 1000.0),
-        "vel_err": percentiles(track.vel_err_m_s[window]),
-        "vel_err_unit": "m/s (foot)",
         "vibration": vibration_rms(traj.v_rad_s[window], LOG_HZ),
         "vibration_unit": "rad/s RMS over joints of the joint velocity through a 4th-order 20 Hz Butterworth high-pass",
         "metrics_window_s": [float(traj.t_s[window][0]), float(traj.t_s[window][-1])] if window.any() else None,
@@ -69,19 +117,7 @@ def evaluate_run(cfg: RunConfig, traj: Trajectory, wall_s: float, jacobian: str 
         "latency_ticks": cfg.latency_ticks,
         "decimation": cfg.decimation,
         "controller_rate_hz": cfg.controller_rate_hz,
-        **(controller_stats or {}),
-        **({"push": dataclasses.asdict(cfg.push),
-            **push_response(traj.t_s, track.pos_err_m, cfg.push.start_tick / TICK_HZ, cfg.push.end_tick / TICK_HZ)}
-           if cfg.push.active else {}),
     }
-    return RunResult(
-        record=record,
-        t_s=traj.t_s,
-        pos_err_m=track.pos_err_m,
-        vel_err_m_s=track.vel_err_m_s,
-        foot_speed_m_s=track.speed_m_s,
-        trajectory=traj,
-    )
 
 
 def board_safe_reasons(abort_reason: str) -> dict[int, str]:

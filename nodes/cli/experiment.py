@@ -54,7 +54,12 @@ def _progress() -> Progress:
 
 
 def _last_run(rec: dict) -> str:
-    status = "ABORT" if rec["aborted"] else f"{rec['pos_err_mm']['p50']:.2f} mm"
+    if rec["aborted"]:
+        status = "ABORT"
+    elif "att_err_deg" in rec:
+        status = f"{rec['att_err_deg']['p50']:.3f} deg"
+    else:
+        status = f"{rec['pos_err_mm']['p50']:.2f} mm"
     what = f"Kp={rec['kp']:g}" if rec["controller"] == "id" else f"{rec['controller']} {rec['controller_rate_hz']:g} Hz"
     return f"last: {what} {rec['mode']} {status}"
 
@@ -97,6 +102,8 @@ def records_with_progress(configs: list[RunConfig], workers: int | None, label: 
 
 
 def print_table(records: list[dict], title: str, extra_cols: tuple[str, ...] = ()) -> None:
+    if records and all("att_err_deg" in r for r in records):
+        return print_stand_table(records, title, extra_cols)
     table = Table(title=title)
     for col in ("Kp", "mode", *extra_cols, "pos p50 [mm]", "pos p5–p95 [mm]", "vel p5–p95 [m/s]", "vib [rad/s]", "aborted"):
         table.add_column(col, justify="right", no_wrap=True)
@@ -114,6 +121,26 @@ def print_table(records: list[dict], title: str, extra_cols: tuple[str, ...] = (
     out = Console()
     if not out.is_terminal:
         out = Console(width=140)  # a log file should not wrap the table
+    out.print(table)
+
+
+def print_stand_table(records: list[dict], title: str, extra_cols: tuple[str, ...] = ()) -> None:
+    """A floating robot's runs: base attitude error, the IMU's own error, feet, contact changes under a law."""
+    table = Table(title=title)
+    for col in ("Kp", "rate [Hz]", "mode", *extra_cols, "att p50 [deg]", "att p5–p95 [deg]", "IMU err p50 [deg]",
+                "feet lifted / slipped", "laws, contact changed", "vib [rad/s]", "aborted"):
+        table.add_column(col, justify="right", no_wrap=True)
+    for rec in records:
+        att = rec["att_err_deg"]
+        aborted = f"at {rec['abort_time_s']:.2f} s ({rec['abort_reason'].split(': ')[-1]})" if rec["aborted"] else "no"
+        table.add_row(f"{rec['kp']:g}", f"{rec['controller_rate_hz']:g}", rec["mode"],
+                      *[str(rec.get(c, "")) for c in extra_cols],
+                      f"{att['p50']:.3f}", f"{att['p5']:.3f}–{att['p95']:.3f}", f"{rec['imu_att_err_deg']['p50']:.3f}",
+                      f"{rec['feet_lifted']} / {rec['feet_slipped']}",
+                      f"{rec['laws_contact_changed']} of {rec['laws_judged']}", f"{rec['vibration']:.2g}", aborted)  # fmt: skip
+    out = Console()
+    if not out.is_terminal:
+        out = Console(width=160)
     out.print(table)
 
 

@@ -26,9 +26,11 @@ class _FilledOnUse(argparse.ArgumentParser):
 
 # The ID experiments run the inverse-dynamics controller: a controller or policy flag there would run
 # another one under the ID experiment's name.
-ID_FIXED = ("controller", "controller_params", "policy_path", "mpc")
+# A floating robot's options: `experiment run` has them (controller stand); the foot experiments do not.
+STAND_ONLY = ("attitude", "imu")
+ID_FIXED = ("controller", "controller_params", "policy_path", "mpc", *STAND_ONLY)
 # `experiment mpc` names its controllers itself and sweeps the rate; Kp is its ID comparison's (--id-kp).
-MPC_FIXED = ("controller", "controller_params", "policy_path", "controller_rate_hz", "kp")
+MPC_FIXED = ("controller", "controller_params", "policy_path", "controller_rate_hz", "kp", *STAND_ONLY)
 
 
 def _experiment_options(*extra: tuple[tuple, dict], **run_flags):
@@ -61,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp_sub.add_parser("rl", help="learned torque policy, zoh against interp (paper Fig. 4)",
                        fill=_experiment_options((("--out",), {"default": "out/experiment-rl",
                                                               "help": "folder for the figures"}),
-                                                exclude=("controller", "controller_params", "mpc"), required=("policy_path",),
+                                                exclude=("controller", "controller_params", "mpc", *STAND_ONLY),
+                                                required=("policy_path",),
                                                 defaults={"controller_rate_hz": 200.0}))  # the paper's policy rate  # fmt: skip
     exp_sub.add_parser("mpc", help="MPC at several rates, zoh / riccati / interp, beside ID and RL",
                        fill=_experiment_options((("--out",), {"default": "out/experiment-mpc",

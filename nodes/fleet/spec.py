@@ -243,6 +243,10 @@ def _robot(given: str, run: dict, base: Path, where: str) -> tuple[str, dict]:
         name = check_name(robot.name, "robot")
     except (ConfigError, KeyExprError) as exc:
         raise FleetSpecError(where, f"field 'robot': {exc}") from exc
+    if robot.floating:
+        raise FleetSpecError(where, f"field 'robot': {robot.name} stands on the ground (a floating base with an IMU "
+                                    "on the ring), which the fleet does not run yet: run it in-process, with "
+                                    "`vhfi experiment run --robot " + robot.name + " --controller stand`")  # fmt: skip
     return name, {**run, "robot": spec}
 
 
