@@ -69,7 +69,7 @@ class FirmwareConfig:
     ``joint_index[b]`` lists the robot joints (indices into the 6-joint vector)
     that board ``b`` drives; the full state x = (q, v) has 2 * n_joints entries.
     With ``imu`` (a floating robot) the ring has one more member after the boards, the IMU, and
-    x = (θ, q, ω, v) has 2 * n_joints + 6 (dynamics/state_layout.py).
+    x = (θ, q, ω, v) has 2 * n_joints + 6 (boards/state_layout.py).
     The defaults are this module's constants, each with its source;
     RunConfig.firmware_config() passes them explicitly.
     """

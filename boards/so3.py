@@ -98,6 +98,17 @@ def retract(r, theta) -> np.ndarray:
     return log(compose(exp(r), exp(theta)))
 
 
+def right_jacobian_inverse(r) -> np.ndarray:
+    """J_r⁻¹(r) (3, 3): Log(Exp(r) Exp(δ)) ≈ r + J_r⁻¹(r) δ, so ∂f/∂δ = ∂f/∂r · J_r⁻¹(r) for a function of r."""
+    r = np.asarray(r, dtype=float)
+    angle = float(np.linalg.norm(r))
+    hat = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+    if angle < 1e-6:
+        return np.eye(3) + 0.5 * hat + hat @ hat / 12.0
+    coefficient = 1.0 / angle**2 - (1.0 + math.cos(angle)) / (2.0 * angle * math.sin(angle))
+    return np.eye(3) + 0.5 * hat + coefficient * hat @ hat
+
+
 def matrix(q) -> np.ndarray:
     """The rotation matrix (world from body) of the unit quaternion q (w, x, y, z)."""
     w, x, y, z = (float(v) for v in q)

@@ -76,7 +76,7 @@ N_FIELDS = 20
 (
     FI_LAST_STAMP,  # tick of the newest sample taken, -1 before any
     FI_N_ACCEPTED,
-    FI_N_INVALID,  # a sample with NaN or inf, or a quaternion far from unit norm
+    FI_N_INVALID,  # a sample with NaN or inf, a quaternion far from unit norm, or stamped after it arrived
     FI_N_OUT_OF_ORDER,  # a sample not newer than the last one taken
     FI_N_STALE,  # a sample older than the staleness bound when it arrived
     FI_PEND_VALID,
@@ -138,7 +138,7 @@ class FirmwareMemory(NamedTuple):
     """All ring members' firmware state; row b belongs to board b, and a floating robot's IMU is member M − 1 = B.
 
     ``link_*[m]`` is member m's outgoing RingLink (in-process; a fleet board's links are in shared memory
-    instead). x has n_state = 2n columns on a stand, 2n + 6 on the ground (dynamics/state_layout.py).
+    instead). x has n_state = 2n columns on a stand, 2n + 6 on the ground (boards/state_layout.py).
     """
 
     int_params: np.ndarray  # (N_INT_PARAMS,) int64, indexed by P_*

@@ -211,9 +211,9 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
         st[b, F_N_SWAPS] += 1
         # The new law is first evaluated on the decimation grid, like any other.
 
-    # A floating robot's IMU part: fresh, or stale past the bound (then SAFE, or the law without it).
+    # A floating robot's IMU part: fresh, or stale past the bound or never heard (then SAFE, or the law without it).
     imu_fresh = True
-    if n_base > 0 and k - known_tick[b, n_boards] > ip[P_IMU_STALE]:
+    if n_base > 0 and (known_tick[b, n_boards] < 0 or k - known_tick[b, n_boards] > ip[P_IMU_STALE]):
         imu_fresh = False
     if st[b, F_MODE] == ARMED:
         reason = REASON_NONE
@@ -281,8 +281,9 @@ def imu_tick(k, mem, inl, outl):
     """Advance a floating robot's IMU member through tick k: take a due sample if it is good, then the ring.
 
     A sample (mem.imu_pend: quaternion, gyroscope) arrives at its FI_PEND_AVAIL tick. It is refused, counted by
-    reason and never used, when it holds NaN or inf or a quaternion off unit norm, when it is not newer than the
-    last one taken, or when it is already older than the staleness bound. A sample taken sets θ = Log(q) and ω,
+    reason and never used, when it holds NaN or inf or a quaternion off unit norm or is stamped after it arrived
+    (invalid), when it is not newer than the last one taken, or when it is already older than the staleness
+    bound. A sample taken sets θ = Log(q) and ω,
     stamped with the sample's own instant, so that boards judge its age from when it was measured.
     """
     ist, ip = mem.imu_status, mem.int_params
@@ -296,8 +297,8 @@ def imu_tick(k, mem, inl, outl):
             if not math.isfinite(sample[c]):
                 finite = False
         norm = math.sqrt(sample[0] ** 2 + sample[1] ** 2 + sample[2] ** 2 + sample[3] ** 2)
-        if not finite or abs(norm - 1.0) > IMU_QUAT_NORM_TOLERANCE:
-            ist[FI_N_INVALID] += 1
+        if not finite or abs(norm - 1.0) > IMU_QUAT_NORM_TOLERANCE or stamp > k:
+            ist[FI_N_INVALID] += 1  # (a stamp after its arrival would look fresh for ever: refused as invalid)
         elif stamp <= ist[FI_LAST_STAMP]:
             ist[FI_N_OUT_OF_ORDER] += 1
         elif k - stamp > ip[P_IMU_STALE]:

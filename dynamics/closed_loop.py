@@ -53,6 +53,9 @@ class LinearPlant:
 
 def linear_plant(cfg: RunConfig) -> LinearPlant:
     """The run's plant at home, at rest, its link gravity held by the motors, without Coulomb friction."""
+    if cfg.robot_file.floating:
+        raise ConfigError(f"the closed-loop model is of a robot on a stand; {cfg.robot_file.name} stands on the ground "
+                          "(its contacts and IMU are not modelled): simulate it instead (vhfi experiment stand)")  # fmt: skip
     plant = Plant.of_run(cfg)
     m, d = plant.model, plant.data
     m.dof_frictionloss[:] = 0.0  # this Plant is ours alone

@@ -4,7 +4,7 @@ Every sample period (1 kHz on Solo-12) it reads the plant's true angular velocit
 IMU site (MuJoCo's gyro and accelerometer sensors), adds a constant bias drawn once per run and white noise,
 and integrates the gyroscope into an attitude estimate. Every few samples (500 Hz) it corrects the estimate's
 roll and pitch toward the accelerometer's gravity direction (a Mahony complementary filter, proportional
-gain only) and publishes it. Yaw is not observable from gravity: it drifts with the gyroscope's bias, as it
+gain only, while the accelerometer reads about g) and publishes the estimate of that instant. Yaw is not observable from gravity: it drifts with the gyroscope's bias, as it
 does on the robot.
 
 A sample, measured at tick k, reaches the ring's IMU member latency later (ImuSample.arrival_tick). The
@@ -20,11 +20,15 @@ import math
 import numpy as np
 
 from vhfi.boards import so3
-from vhfi.boards.config import TICK_HZ
+from vhfi.boards.config import PUBLISH_EVERY_TICKS, PUBLISH_HZ, TICK_HZ
 from vhfi.dynamics.errors import ConfigError
 from vhfi.dynamics.robot_file import ImuSpec
 
 GRAVITY_UP = np.array([0.0, 0.0, 1.0])  # the accelerometer at rest reads +g along the world's up
+GRAVITY_M_S2 = 9.81
+# The filter trusts the accelerometer's direction only while its magnitude is within this of g: in free fall or
+# under an impact the specific force is not gravity (estimate; a usual gate of Mahony-type filters).
+GRAVITY_GATE_M_S2 = 0.1 * GRAVITY_M_S2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,8 +77,10 @@ class ImuTiming:
     @classmethod
     def of(cls, spec: ImuSpec) -> "ImuTiming":
         period = TICK_HZ / spec.value("sample_rate_hz")
-        if abs(period - round(period)) > 1e-9:
-            raise ConfigError(f"the IMU's sample rate {spec.value('sample_rate_hz'):g} Hz must divide the {TICK_HZ} Hz tick")
+        if abs(period - round(period)) > 1e-9 or round(period) % PUBLISH_EVERY_TICKS:
+            # The executors sample the IMU between their 1 ms chunks (the state publications).
+            raise ConfigError(f"the IMU's sample rate {spec.value('sample_rate_hz'):g} Hz must divide {PUBLISH_HZ:g} Hz: "
+                              "it is sampled between the 1 ms chunks of the state publications")  # fmt: skip
         every = spec.value("sample_rate_hz") / spec.value("attitude_rate_hz")
         return cls(int(round(period)), int(round(every)), int(round(spec.value("latency_s") * TICK_HZ)))
 
@@ -101,17 +107,17 @@ class ImuEmulator:
         gyro = gyro_true_rad_s + self.gyro_bias_rad_s + spec.value("gyro_noise_rad_s") * self._rng.standard_normal(3)
         accel = accel_true_m_s2 + self.accel_bias_m_s2 + spec.value("accel_noise_m_s2") * self._rng.standard_normal(3)
         self._samples += 1
-        omega = gyro
-        # The correction runs at the attitude rate, weighted by the samples it stands for: a gain per second.
         correct = self._samples % self.timing.attitude_every_samples == 0
+        if correct:
+            self._published = self._estimate.copy()  # the estimate at this sample's instant, before it integrates on
+        omega = gyro
         norm = float(np.linalg.norm(accel))
-        if correct and norm > 0.0:
-            # The gravity direction the estimate expects in the base frame, against the one measured.
+        if correct and abs(norm - GRAVITY_M_S2) < GRAVITY_GATE_M_S2:
+            # The gravity direction the estimate expects in the base frame, against the one measured; the
+            # correction runs at the attitude rate, weighted by the samples it stands for: a gain per second.
             expected_up = so3.matrix(self._estimate).T @ GRAVITY_UP
             error = np.cross(accel / norm, expected_up)
             omega = gyro + spec.value("filter_gain_rad_s") * self.timing.attitude_every_samples * error
         self._estimate = so3.compose(self._estimate, so3.exp(omega * self._dt_s))
         self._estimate /= math.sqrt(float(self._estimate @ self._estimate))
-        if correct:
-            self._published = self._estimate.copy()
         return ImuSample(int(tick), int(tick) + self.timing.latency_ticks, self._published.copy(), gyro)

@@ -54,7 +54,7 @@ class RunConfig:
     flags and a fleet file's [run] keys are generated from them.
     """
 
-    robot: str = option("bolt", "the robot: a built-in robot's name (bolt, solo12) or the path of a robot file "
+    robot: str = option("bolt", "the robot: a built-in robot's name (bolt, solo12, solo12-ground) or the path of a robot file "
                               "(docs/architecture.md, \"Robot files\")")  # fmt: skip
     controller: str = option("id", "id, rl, rl:<policy folder>, mpc, stand (a floating robot), or a user controller "
                                    "'package.module:Class' (controllers/plugin.py)")  # fmt: skip
@@ -214,6 +214,8 @@ class RunConfig:
         if not isinstance(self.imu, ImuRunParams):
             raise self._bad("imu", "KEY=VALUE items or an ImuRunParams",
                             f"imu must be an ImuRunParams, got {type(self.imu).__name__}")  # fmt: skip
+        if robot.floating:
+            self._check_imu_timing(robot)
         if robot.floating and self.controller in FIXED_BASE_CONTROLLERS:
             raise self._bad("controller", "stand or a user controller on a floating robot",
                             f"controller {self.controller!r} tracks feet on a stand; robot {robot.name!r} stands on the "
@@ -233,6 +235,20 @@ class RunConfig:
             raise self._bad("attitude", "the defaults unless the controller is stand",
                             f"an attitude reference ({show_changed(self.attitude)}) is for controller 'stand', not "
                             f"{self.controller!r}")  # fmt: skip
+
+    def _check_imu_timing(self, robot: RobotFile) -> None:
+        """The IMU's rate fits the executors, and its staleness bound is longer than its own healthy delay: a sample
+        period, its latency, and the ring's hops to the farthest board."""
+        from vhfi.dynamics.imu import ImuTiming
+
+        timing = ImuTiming.of(robot.imu)
+        healthy = timing.sample_every_ticks + timing.latency_ticks + self.hop_ticks * self.board_map.n_boards
+        stale = int(round(self.safety.imu_stale_s * TICK_HZ))
+        if stale <= healthy:
+            raise self._bad("safety", f"imu_stale_s above {healthy / TICK_HZ:g} s",
+                            f"[run.safety] imu_stale_s = {self.safety.imu_stale_s:g} s is not longer than the IMU's "
+                            f"own delay on a healthy ring ({healthy} ticks: a sample period, its latency and the "
+                            "ring's hops), so every board would find it stale")  # fmt: skip
 
     def _resolve_robot(self) -> None:
         """The robot's parts of the config: its profile parameters, safe damping and board map, when not given."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from vhfi.boards import so3
@@ -48,7 +49,12 @@ def test_rotations_round_trip_and_the_relative_vector_is_the_chart_at_the_law():
         out = np.zeros(3)
         so3.relative_rotation_vector(q_k, so3.retract(r, delta), out)
         assert np.allclose(out, delta, atol=1e-12)  # θ = Log(R_kᵀ R) undoes R = R_k Exp(θ)
-        assert np.allclose(so3.matrix(so3.exp(r)), so3.matrix(q_k) @ np.eye(3))
+        assert np.allclose(so3.matrix(q_k), pin.exp3(r), atol=1e-12)  # the same rotation as Pinocchio's
+        quat = pin.Quaternion(pin.exp3(r))
+        assert np.allclose(np.abs(q_k @ [quat.w, quat.x, quat.y, quat.z]), 1.0)  # w first, same sign convention
+        # J_r⁻¹: the body-chart step in the rotation vector, against finite differences of the retraction.
+        J = np.column_stack([(so3.retract(r, 1e-7 * e) - so3.retract(r, -1e-7 * e)) / 2e-7 for e in np.eye(3)])
+        assert np.allclose(so3.right_jacobian_inverse(r), J, atol=1e-6)
     assert np.allclose(so3.log([-1.0, 0.0, 0.0, 0.0]), 0.0)  # −q is q: the short way round
 
 
@@ -65,7 +71,8 @@ def test_the_imu_member_puts_its_sample_on_the_ring_and_every_board_learns_it():
     assert b.mem.known_tick[0, 2] == 0  # stamped with when it was measured, not when it arrived
 
 
-@pytest.mark.parametrize("bad", ["nan", "not a unit quaternion", "out of order", "stale on arrival"])
+@pytest.mark.parametrize("bad", ["nan", "not a unit quaternion", "out of order", "stale on arrival",
+                                 "stamped in the future"])
 def test_a_bad_imu_sample_is_refused_counted_and_never_used(bad):
     b = bank()
     good = so3.exp([0.1, 0.0, 0.0])
@@ -79,15 +86,27 @@ def test_a_bad_imu_sample_is_refused_counted_and_never_used(bad):
         quat = 1.1 * quat
     elif bad == "out of order":
         stamp = 40  # not newer than the sample taken
+    elif bad == "stamped in the future":
+        stamp = 1_000_000  # would look fresh for ever, and shut out every later sample
     else:
         stamp, arrival = 100, 320  # newer than the last, but 220 ticks old when it arrives: past the 200-tick bound
     b.deliver_imu_sample(quat, gyro, stamp, arrival)
     run(b, range(60, 400))
     counts = b.imu_counts()
     key = {"nan": "imu_rejected_invalid", "not a unit quaternion": "imu_rejected_invalid",
-           "out of order": "imu_rejected_out_of_order", "stale on arrival": "imu_rejected_stale"}[bad]  # fmt: skip
+           "out of order": "imu_rejected_out_of_order", "stale on arrival": "imu_rejected_stale",
+           "stamped in the future": "imu_rejected_invalid"}[bad]  # fmt: skip
     assert counts[key] == 1 and sum(v for k, v in counts.items() if k.startswith("imu_rejected")) == 1
     assert np.array_equal(imu_part(b, 2), before)  # nothing of it reached the ring
+
+
+def test_a_board_that_never_heard_the_imu_does_not_trust_its_zeros():
+    b = bank()  # no sample at all
+    A, b_nm = law(c0=10.0)
+    b.request_arm(0, at_tick=0)
+    b.install_law(0, A, b_nm, 2, 1, 0, base_quat=so3.exp([0.3, 0.0, 0.0]), b_no_imu_nm=b_nm)
+    run(b, range(0, 10))
+    assert b.status(0).safe_reason == "stale_imu"  # not θ = Log(q_k⁻¹) taken for a measurement
 
 
 def law(b_nm=(0.5, -0.5), **cols) -> tuple[np.ndarray, np.ndarray]:
@@ -104,10 +123,10 @@ def test_a_board_reads_the_attitude_in_its_laws_own_chart():
     delta = np.array([0.02, 0.01, -0.03])
     b.deliver_imu_sample(so3.exp(so3.retract(r_k, delta)), np.zeros(3), 0, 0)
     A, b_nm = law(c0=10.0, c1=-20.0, c2=5.0)
-    for board in (0, 1):
-        b.request_arm(board, at_tick=0)
-        b.install_law(board, A, b_nm, 2, 1, 0, base_quat=so3.exp(r_k), b_no_imu_nm=b_nm)
-    tau = run(b, range(0, 10))
+    for board in (0, 1):  # armed once the ring has carried the sample to both boards (a few hops)
+        b.request_arm(board, at_tick=10)
+        b.install_law(board, A, b_nm, 10, 1, 0, base_quat=so3.exp(r_k), b_no_imu_nm=b_nm)
+    tau = run(b, range(0, 20))
     assert tau[0] == pytest.approx(0.5 + 10 * delta[0] - 20 * delta[1] + 5 * delta[2], abs=1e-12)
 
 
@@ -127,8 +146,8 @@ def test_a_stale_imu_latches_safe_or_falls_back_to_the_joint_only_law(action):
     A, b_nm = law(b_nm=(0.5, 0.0), c0=10.0, c3=2.0, c7=0.3)
     b_no_imu = b_nm + np.array([0.3 * 0.5, 0.0])
     for board in (0, 1):
-        b.request_arm(board, at_tick=0)
-        b.install_law(board, A, b_nm, 1, 1, 0, base_quat=so3.exp([0.02, 0.0, 0.0]), b_no_imu_nm=b_no_imu)
+        b.request_arm(board, at_tick=10)
+        b.install_law(board, A, b_nm, 10, 1, 0, base_quat=so3.exp([0.02, 0.0, 0.0]), b_no_imu_nm=b_no_imu)
     enc = np.array([0.1, 0.0, 0.0, 0.0])
     fresh = run(b, range(0, 150), enc)
     assert fresh[0] == pytest.approx(0.5 + 10.0 * 0.03 + 2.0 * 0.1 + 0.3 * 1.0, abs=1e-9)
@@ -185,3 +204,39 @@ def test_finite_differences_move_the_attitude_on_so3():
     x[:3] = r0
     A = finite_difference_jacobian(_AttitudeLaw(r0), 0.0, x)
     assert np.allclose(A[0, :3], [1.0, 0.0, 0.0], atol=1e-6)
+
+
+class _NoLayoutLaw:
+    """A user's torque-only controller that does not say its state is a floating robot's."""
+
+    name, rate_hz = "no_layout", 500.0
+
+    def __init__(self, r0):
+        self.inner = _AttitudeLaw(r0)
+
+    def torque(self, t_s, x):
+        return self.inner.torque(t_s, x)
+
+
+def test_a_user_controller_gets_the_runs_layout_and_torch_moves_its_theta_columns_into_the_body_chart():
+    import torch
+
+    from vhfi.dynamics.controllers.jacobian import with_jacobian
+
+    r0 = np.array([0.9, -0.6, 0.4])
+    x = np.zeros(8)
+    x[:3] = r0
+    _, A = with_jacobian(_NoLayoutLaw(r0), _AttitudeLaw.state_layout).evaluate(0.0, x)
+    assert np.allclose(A[0, :3], [1.0, 0.0, 0.0], atol=1e-6)  # the run's layout, not (q, v) of 4 "joints"
+
+    class Linear(torch.nn.Module):  # τ = c · r, additive in x's rotation vector: ∂τ/∂θ (body) = c J_r⁻¹(r)
+        name, rate_hz = "linear", 500.0
+
+        def forward(self, t_s, x):
+            return x[:1] * 2.0 + x[1:2] * 0.5
+
+    _, A_torch = with_jacobian(Linear(), _AttitudeLaw.state_layout).evaluate(0.0, x)
+    fd = finite_difference_jacobian(type("L", (), {"name": "l", "rate_hz": 500.0, "state_layout": _AttitudeLaw.state_layout,
+                                                   "torque": lambda self, t, xx: xx[:1] * 2.0 + xx[1:2] * 0.5})(), 0.0, x)
+    assert np.allclose(A_torch, fd, atol=1e-6)
+    assert not np.allclose(A_torch[0, :3], [2.0, 0.5, 0.0], atol=1e-3)  # the additive derivative would be wrong

@@ -64,11 +64,15 @@ def test_a_bad_ground_robot_file_is_one_error_naming_its_field(case, tmp_path):
     ({"robot": "bolt", "mode": "interp-no-imu"}, "mode", "has none"),
     ({"robot": "bolt", "imu": "seed=3"}, "imu", "for a floating robot"),
     ({"robot": "solo12", "attitude": "axis=pitch"}, "attitude", "for controller 'stand'"),
+    ({"robot": "solo12-ground", "controller": "stand", "safety": "imu_stale_s=0.001"}, "safety", "own delay"),
 ])  # fmt: skip
 def test_a_config_refuses_what_a_floating_or_standing_robot_cannot_take(changes, field, words):
     from vhfi.dynamics.run_options import attitude_from, imu_from
 
-    parsed = {k: attitude_from(v) if k == "attitude" else imu_from(v) if k == "imu" else v for k, v in changes.items()}
+    from vhfi.dynamics.run_options import safety_from
+
+    parse = {"attitude": attitude_from, "imu": imu_from, "safety": safety_from}
+    parsed = {k: parse[k](v) if k in parse else v for k, v in changes.items()}
     with pytest.raises(ConfigError) as exc:
         RunConfig(**parsed)
     assert exc.value.field == field and words in str(exc.value)
@@ -82,7 +86,7 @@ def test_solo12_stands_and_tracks_a_roll_with_the_imu_in_its_law():
     assert rec["att_err_deg"]["p95"] < 2.0  # ±10° of roll at 0.5 Hz, tracked within two degrees
     assert rec["feet_lifted"] == 0 and rec["feet_slipped"] == 0
     assert rec["imu_samples_accepted"] == 200 and rec["imu_fallback_evaluations"] == 0  # 1 kHz for 0.2 s
-    assert 0.0 < rec["imu_att_err_deg"]["p50"] < 1.0  # the estimate lags and is noisy, but not by much
+    assert 0.0 < rec["imu_att_err_deg"]["p50"] < 1.0  # the estimate is late (latency, 500 Hz) and noisy, not by much
     assert rec["stand_cone_violations"] == 0
     base = result.trajectory.base
     roll = np.array([so3.roll_pitch_yaw(q)[0] for q in base.quat_wxyz])

@@ -54,7 +54,7 @@ def finite_difference_jacobian(
     """A = ∂τ/∂x by central differences of τ (2·n_state evaluations).
 
     Uses ``controller.torque(t_s, x)`` when the controller has it (τ without A), else ``evaluate``. A floating
-    robot's controller names its ``state_layout`` (dynamics/state_layout.py): its θ columns are then moved in
+    robot's controller names its ``state_layout`` (boards/state_layout.py): its θ columns are then moved in
     the attitude's own chart, so that they are ∂τ/∂θ about the attitude of x.
     """
     from vhfi.boards.state_layout import layout_of

@@ -25,6 +25,8 @@ import time
 
 import numpy as np
 
+from vhfi.boards import so3
+from vhfi.boards.state_layout import StateLayout
 from vhfi.dynamics.controllers.base import (TorqueController, central_difference_in_time, finite_difference_jacobian,
                                             torque_of)  # fmt: skip
 from vhfi.dynamics.errors import ConfigError, RejectedData
@@ -60,18 +62,25 @@ def controller_result(controller) -> dict:
     return dict(result()) if callable(result) else {}
 
 
-def with_jacobian(controller) -> TorqueController:
-    """The controller as a TorqueController, its A's source decided once here.
+def with_jacobian(controller, layout: StateLayout | None = None) -> TorqueController:
+    """The controller as a TorqueController, its A's source decided once here; layout: the run's state layout
+    (a floating robot's x = (θ, q, ω, v)), None for (q, v).
 
-    evaluate(t_s, x) -> (τ, A): taken as it is. Else a torch.nn.Module that overrides forward(t_s, x): A by
-    torch.func. Else torque(t_s, x) -> τ: A by finite differences. Anything else is a ConfigError.
+    evaluate(t_s, x) -> (τ, A): taken as it is; on a floating robot its A's θ columns must already be ∂τ/∂θ in
+    the body chart at x's attitude, R = R(x) Exp(θ) (boards/state_layout.py). Else a torch.nn.Module that
+    overrides forward(t_s, x): A by torch.func, its θ columns moved into that chart. Else torque(t_s, x) -> τ: A
+    by finite differences, θ moved on SO(3). Anything else is a ConfigError.
     """
     if callable(getattr(controller, "evaluate", None)):
         return controller
+    own = getattr(controller, "state_layout", None)
+    if layout is not None and own is not None and own != layout:
+        raise ConfigError(f"{type(controller).__name__}.state_layout is {own}, but the run's state is {layout}")
+    layout = own or layout
     if _overrides_torch_forward(controller):
-        return TorchJacobian(controller)
+        return TorchJacobian(controller, layout)
     if callable(getattr(controller, "torque", None)):
-        return FiniteDifferenceJacobian(controller)
+        return FiniteDifferenceJacobian(controller, layout)
     raise ConfigError(f"{type(controller).__name__} gives neither evaluate(t_s, x) -> (tau, A), nor torque(t_s, x) "
                       "-> tau, nor (a torch.nn.Module) forward(t_s, x) -> tau")  # fmt: skip
 
@@ -87,12 +96,12 @@ class FiniteDifferenceJacobian:
 
     jacobian_source = SOURCE_FINITE_DIFFERENCES
 
-    def __init__(self, law):
+    def __init__(self, law, layout: StateLayout | None = None):
         self.law = law
         self.name = law.name
         self.rate_hz = law.rate_hz
-        if getattr(law, "state_layout", None) is not None:
-            self.state_layout = law.state_layout  # a floating robot's: θ is differenced on SO(3)
+        if layout is not None:
+            self.state_layout = layout  # a floating robot's: θ is differenced on SO(3)
         if callable(getattr(law, "result", None)):
             self.result = law.result  # what the law reports of its own work (controller_result)
         if callable(getattr(law, "torque_rate", None)):
@@ -111,10 +120,11 @@ class TorchJacobian:
 
     jacobian_source = SOURCE_TORCH
 
-    def __init__(self, module):
+    def __init__(self, module, layout: StateLayout | None = None):
         import torch
 
         self._torch = torch
+        self.state_layout = layout
         self.module = module.double().eval()
         self.name = module.name
         self.rate_hz = module.rate_hz
@@ -132,7 +142,12 @@ class TorchJacobian:
             return tau, tau.detach()  # the output, and τ itself as jacrev's aux: one forward pass for both
 
         A, tau = self._torch.func.jacrev(tau_twice, has_aux=True)(self._torch.as_tensor(np.asarray(x, dtype=float)))
-        return tau.numpy().astype(float, copy=True), A.detach().numpy().astype(float, copy=True)
+        A = A.detach().numpy().astype(float, copy=True)
+        layout = self.state_layout
+        if layout is not None and layout.floating:
+            # jacrev differentiates in x's own θ, Log(R); the law's θ is the body chart at R: ∂τ/∂r · J_r⁻¹(r).
+            A[:, layout.theta] = A[:, layout.theta] @ so3.right_jacobian_inverse(np.asarray(x, dtype=float)[layout.theta])
+        return tau.numpy().astype(float, copy=True), A
 
 
 def evaluation_cost_us(controller: TorqueController, x: np.ndarray, samples: int = 20, time_term: bool = False) -> float:

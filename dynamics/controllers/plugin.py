@@ -65,26 +65,29 @@ def make_user_controller(cfg) -> TorqueController:
         # The fleet schedules evaluations from the RunConfig, the in-process executor from the controller.
         raise ConfigError(f"controller {cfg.controller!r}: rate_hz is {controller.rate_hz!r} but the run's "
                           f"controller_rate_hz is {cfg.controller_rate_hz!r}; they must be equal")  # fmt: skip
+    layout = cfg.firmware_config().layout
     try:
-        wrapped = with_jacobian(controller)
+        wrapped = with_jacobian(controller, layout)
     except ConfigError as exc:
         raise ConfigError(f"controller {cfg.controller!r}: {exc}; it needs {API}") from None
-    _try_once(cfg.controller, wrapped, np.array(cfg.robot_file.home_rad))
+    _try_once(cfg.controller, wrapped, np.array(cfg.robot_file.home_rad), layout)
     return wrapped
 
 
-def _try_once(name: str, controller: TorqueController, q_home_rad: np.ndarray) -> None:
-    """One evaluation at the robot's home posture, at rest, before any tick: a controller that raises, or gives
-    a wrong shape or NaN there, is a ConfigError now rather than a rejected law at run time."""
-    n = len(q_home_rad)
-    x = np.concatenate([q_home_rad, np.zeros(n)])
+def _try_once(name: str, controller: TorqueController, q_home_rad: np.ndarray, layout) -> None:
+    """One evaluation at the robot's home posture, at rest (level, on a floating robot), before any tick: a
+    controller that raises, or gives a wrong shape or NaN there, is a ConfigError now rather than a rejected law
+    at run time."""
+    n, n_state = len(q_home_rad), layout.n_state
+    x = np.zeros(n_state)
+    x[layout.q] = q_home_rad
     try:
         tau, A = controller.evaluate(0.0, x.copy())
     except Exception as exc:  # noqa: BLE001 - any failure of the user's code, named with it
         raise ConfigError(f"controller {name!r}: evaluate(0, home posture) raised {type(exc).__name__}: {exc}") from exc
     tau, A = np.asarray(tau), np.asarray(A)
-    if tau.shape != (n,) or A.shape != (n, 2 * n):
+    if tau.shape != (n,) or A.shape != (n, n_state):
         raise ConfigError(f"controller {name!r}: at the home posture it gave tau of shape {tau.shape} and A of shape "
-                          f"{A.shape}; expected ({n},) and ({n}, {2 * n})")  # fmt: skip
+                          f"{A.shape}; expected ({n},) and ({n}, {n_state})")  # fmt: skip
     if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(A))):
         raise ConfigError(f"controller {name!r}: at the home posture its tau or A holds NaN or inf")

@@ -1,6 +1,6 @@
 """Standing on four feet: whole-body inverse dynamics tracking a base attitude, the feet held in contact.
 
-The state is a floating robot's x = (θ, q, ω, v) (dynamics/state_layout.py): the IMU's attitude and angular
+The state is a floating robot's x = (θ, q, ω, v) (boards/state_layout.py): the IMU's attitude and angular
 velocity, and the joints. The base position and linear velocity are not measured; they are estimated the way
 a robot without motion capture does, from the legs, assuming that the feet stay where they stood (leg
 odometry): the base position makes the feet's positions match their standing ones best (least squares), and
@@ -14,6 +14,11 @@ Then one solve of the free-floating dynamics M ν̇ + h = Sᵀ τ + J_cᵀ f, wi
 3. the contact forces f from the six unactuated rows, the least-norm solution of J_c,baseᵀ f = M_b ν̇ + h_b;
    forces outside a friction cone (or pulling) are counted in `result()`, not corrected;
 4. τ from the twelve actuated rows.
+
+The attitude PD tracks yaw too, against the IMU's yaw, which drifts with its gyroscope's bias (about
+0.2°/s with solo12-ground's estimates): over a run of seconds the base follows that drift a little, held by the
+feet. A robot without a yaw reference would track roll and pitch only; this one keeps the full attitude so
+that the feed-forward of any reference axis is exact.
 
 The controller gives τ only: A = ∂τ/∂x comes from the controller API's fallback (central differences, θ moved
 on SO(3)), which the run's JSON names as its jacobian_source.
@@ -175,8 +180,9 @@ class StandingController:
         self._cone_violations += int(np.any(outside))
 
     def result(self) -> dict:
-        """The share of evaluations whose contact forces left a friction cone (or pulled on the ground)."""
-        return {"stand_evaluations": self._evaluations, "stand_cone_violations": self._cone_violations}
+        """How many τ it evaluated (the Jacobian's finite-difference probes included: 61 per linearization) and
+        in how many the contact forces left a friction cone or pulled on the ground."""
+        return {"stand_torque_evaluations": self._evaluations, "stand_cone_violations": self._cone_violations}
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -105,7 +105,7 @@ class InProcessExecutor:
         self.bank = BoardBank(self.fw)
         self.loop = FusedLoop(self.plant, self.bank, use_compiled=compiled)
         self.pusher = Pusher(cfg.push, self.plant.model, self.plant.data, cfg.robot_file.task_frames[0])
-        self.controller = with_jacobian(controller) if controller is not None else make_controller(cfg)
+        self.controller = with_jacobian(controller, self.fw.layout) if controller is not None else make_controller(cfg)
         period = TICK_HZ / self.controller.rate_hz
         if abs(period - round(period)) > 1e-9:
             raise ConfigError(f"controller rate {self.controller.rate_hz} Hz must divide the {TICK_HZ} Hz tick")
@@ -126,9 +126,10 @@ class InProcessExecutor:
         self.imu_in_flight: collections.deque[ImuSample] = collections.deque()
         if self.floating:
             self.imu = ImuEmulator(cfg.robot_file.imu, cfg.imu.seed, self.plant.base_quat_wxyz.copy())
-            # The IMU ran before the run started: its first sample is on the ring at tick 0.
+            # The IMU ran before the run started: its first sample is on the ring at tick 0 (unless the link is cut).
             first = self.imu.sample(0, self.plant.gyro_rad_s, self.plant.accel_m_s2)
-            self.bank.deliver_imu_sample(first.quat_wxyz, first.gyro_rad_s, 0, 0)
+            if cfg.imu.sends_at(0.0):
+                self.bank.deliver_imu_sample(first.quat_wxyz, first.gyro_rad_s, 0, 0)
 
     def sample_imu(self, k: int) -> None:
         """A floating robot's IMU at tick k (the plant's sensors of tick k): measure when a sample is due, then hand

@@ -260,6 +260,32 @@ def bench_solo12(args) -> dict:
     return out
 
 
+def bench_standing(duration_s: float, samples: int = 10) -> dict:
+    """Solo-12 on the ground (issue 17): the fused 40 kHz loop alone (plant with contacts, 6 boards, the IMU member),
+    a whole run with the standing controller at 500 Hz, and that controller's linearization (τ, and A by the
+    API's finite differences, 61 evaluations)."""
+    cfg = RunConfig(robot="solo12-ground", controller="stand", mode="interp", duration_s=duration_s)
+    executor = InProcessExecutor(cfg.replace(duration_s=0.01, settle_s=0.0))
+    executor.loop.run(0, 400)  # compile outside the timing; the robot, unarmed, is still on its feet after 10 ms
+    executor.assemble_published_state()
+    times = []
+    for i in range(samples):
+        t0 = time.perf_counter()
+        executor.controller.evaluate(i * 0.002, executor.x_published)
+        times.append(time.perf_counter() - t0)
+    n_ticks = int(round(duration_s * TICK_HZ))
+    start = time.perf_counter()
+    executor.loop.run(400, n_ticks)  # unarmed boards: it sinks onto its feet, contacts throughout
+    loop_s = time.perf_counter() - start
+    run_cfg = cfg.replace(duration_s=0.2, settle_s=0.05)
+    start = time.perf_counter()
+    traj = InProcessExecutor(run_cfg).run()
+    run_s = time.perf_counter() - start
+    return {"standing_fused_loop_rtf": duration_s / loop_s, "standing_fused_tick_us": loop_s / n_ticks * 1e6,
+            "standing_run_rtf": float(traj.t_s[-1]) / run_s, "standing_run_aborted": traj.aborted,
+            "standing_linearize_ms_p50": float(np.median(times)) * 1e3}  # fmt: skip
+
+
 def machine() -> dict:
     return {"host": platform.node(), "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
             "python": platform.python_version(), "mujoco": mujoco.__version__, "numba": numba.__version__}  # fmt: skip
@@ -278,6 +304,7 @@ def cmd_bench(args) -> int:
         result.update(bench_rl(args.samples))
     result.update(bench_mpc(max(50, args.samples // 10)))
     result["solo12"] = solo = bench_solo12(args)
+    result.update(bench_standing(args.duration))
     if not args.skip_fleet:
         from vhfi.nodes.monitor.cost import monitor_cost_us
         from vhfi.nodes.transport.ping import round_trip_us
@@ -316,6 +343,12 @@ def cmd_bench(args) -> int:
                   f"{solo['fd_linearize_us_p50']:.1f} ({solo['fd_over_analytic']:.1f}x)")
     if "fleet_rtf_lockstep" in solo:
         table.add_row("solo12: fleet_rtf_lockstep (6 board processes)", f"{solo['fleet_rtf_lockstep']:.3f}")
+    table.add_row("solo12-ground: fused loop RTF / tick [µs] (contacts, 6 boards, IMU)",
+                  f"{result['standing_fused_loop_rtf']:.2f} / {result['standing_fused_tick_us']:.1f}")
+    table.add_row("solo12-ground: run RTF (stand controller at 500 Hz, A by finite differences)",
+                  f"{result['standing_run_rtf']:.3f}")
+    table.add_row("solo12-ground: linearization [ms] (τ and the 12 x 30 A, 61 evaluations)",
+                  f"{result['standing_linearize_ms_p50']:.1f}")
     if "fleet_rtf_lockstep" in result:
         if result.get("fleet_startup_s") is not None:
             table.add_row("fleet_startup_s (spawn to go, warm cache)", f"{result['fleet_startup_s']:.2f}")

@@ -37,8 +37,9 @@ def parse_floats(text: str, what: str) -> list[float]:
 def parse_modes(text: str) -> list[str]:
     modes = [m.strip() for m in text.split(",") if m.strip()]
     if not modes:
-        raise ConfigError("--modes must name at least one of interp, zoh, diag, local, riccati", field="--modes",
-                          value=text, expected="at least one of interp, zoh, diag, local, riccati")  # fmt: skip
+        raise ConfigError("--modes must name at least one of interp, zoh, diag, local, riccati, interp-no-imu",
+                          field="--modes", value=text,
+                          expected="at least one of interp, zoh, diag, local, riccati, interp-no-imu")  # fmt: skip
     return modes
 
 

@@ -101,6 +101,23 @@ def build_parser() -> argparse.ArgumentParser:
                                             defaults={"duration_s": 2.0}))  # fmt: skip
     exp_sub.add_parser("run", help="any controller (id, rl, or 'package.module:Class'): Kp and mode sweep",
                        fill=_experiment_options())
+    exp_sub.add_parser("stand", help="a floating robot standing: base attitude per mode, Kp and rate, and a push",
+                       fill=_experiment_options((("--rate",), {"default": "200,500",
+                                                               "help": "comma-separated controller rates [Hz]"}),
+                                                (("--push",), {"dest": "push_test",
+                                                               "default": "fy_n=40,start_s=1,duration_s=0.02",
+                                                               "help": "the push experiment's push on the base, as "
+                                                                       "[run.push] items, held level at --push-kp and "
+                                                                       "the largest rate ('none': no push runs)"}),
+                                                (("--push-kp",), {"type": float, "default": 500.0,
+                                                                  "help": "the push experiment's Kp [1/s^2]"}),
+                                                (("--out",), {"default": "out/experiment-stand",
+                                                              "help": "folder for the figures"}),
+                                                exclude=("controller", "controller_params", "policy_path", "mpc",
+                                                         "controller_rate_hz", "push"),
+                                                defaults={"robot": "solo12-ground", "kp": "100,500,2000",
+                                                          "mode": "zoh,interp,interp-no-imu,diag",
+                                                          "duration_s": 2.0}))  # fmt: skip
     exp_sub.add_parser("sensitivity", help="sweep the estimated plant/firmware parameters",
                        fill=_experiment_options(exclude=ID_FIXED, defaults={"kp": "500,2000", "duration_s": 2.0}))
 
@@ -200,6 +217,7 @@ COMMANDS = {
     ("experiment", "id"): ("experiment", "cmd_experiment_id"),
     ("experiment", "rl"): ("experiment", "cmd_experiment_rl"),
     ("experiment", "run"): ("experiment", "cmd_experiment_run"),
+    ("experiment", "stand"): ("experiment_stand", "cmd_experiment_stand"),
     ("experiment", "mpc"): ("experiment_mpc", "cmd_experiment_mpc"),
     ("experiment", "map"): ("experiment_map", "cmd_experiment_map"),
     ("experiment", "sensitivity"): ("experiment", "cmd_experiment_sensitivity"),

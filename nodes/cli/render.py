@@ -101,6 +101,10 @@ def _add_sphere(scene: mujoco.MjvScene, pos_m, radius_m: float, rgba) -> None:
 def render_runs(configs: list[RunConfig], path: pathlib.Path, *, slowdown: float = 20.0, fps: float = 25.0,
                 height: int = 360, width: int = 360, workers: int | None = None) -> dict:  # fmt: skip
     """Run each config in-process and write the GIF: one panel per run, left to right. Returns what was drawn."""
+    for cfg in configs:
+        if cfg.robot_file.floating:
+            raise ConfigError(f"vhfi render draws a robot on a stand; {cfg.robot_file.name} stands on the ground, whose "
+                              "base pose it does not draw yet")  # fmt: skip
     if not (slowdown > 0 and fps > 0 and height > 0 and width > 0):
         raise ConfigError(f"slowdown, fps and the panel size must be > 0, got {slowdown!r}, {fps!r}, {height}x{width}")
     runs = [(cfg, r.trajectory) for cfg, r in zip(configs, run_many(configs, workers=workers))]

@@ -18,7 +18,8 @@ from vhfi.dynamics.run_options import RunOption, run_options
 # defaults are the sweep's, not one run's; the commands parse them (experiment.parse_floats, parse_modes) and
 # set the fields one run at a time (inprocess.experiment.sweep_configs). Every other flag is one field's value.
 SWEEP_DEFAULTS = {"kp": "100,200,500,1000,2000,5000", "mode": "zoh,interp"}
-SWEEP_HELP = {"kp": "comma-separated Kp values [1/s^2]", "mode": "comma-separated linearizer modes: interp, zoh, diag, local, riccati (mpc only)"}
+SWEEP_HELP = {"kp": "comma-separated Kp values [1/s^2]", "mode": "comma-separated linearizer modes: interp, zoh, diag, local, riccati (mpc only), "
+                                 "interp-no-imu (a floating robot only)"}
 
 
 def add_run_flags(parser: argparse.ArgumentParser, *, exclude: Iterable[str] = (), required: Iterable[str] = (),
