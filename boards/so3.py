@@ -54,13 +54,19 @@ def quat_log(q, out):
     out[0], out[1], out[2] = _log(q[0], q[1], q[2], q[3])
 
 
-@numba.njit(cache=True, nogil=True)
-def relative_rotation_vector(q_k, r, out):
-    """out = θ = Log(q_k⁻¹ ⊗ Exp(r)): the attitude r (a rotation vector) in the chart at q_k, body frame."""
+@numba.njit(cache=True, nogil=True, inline="always")
+def relative_rotation(q_k, r):
+    """θ = Log(q_k⁻¹ ⊗ Exp(r)) as three scalars: the attitude r (a rotation vector) in the chart at q_k, body frame."""
     bw, bx, by, bz = _exp(r[0], r[1], r[2])
     aw, ax, ay, az = q_k[0], -q_k[1], -q_k[2], -q_k[3]  # q_k⁻¹ of a unit quaternion
-    out[0], out[1], out[2] = _log(aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                                  aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)  # fmt: skip
+    return _log(aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def relative_rotation_vector(q_k, r, out):
+    """out = relative_rotation(q_k, r)."""
+    out[0], out[1], out[2] = relative_rotation(q_k, r)
 
 
 @numba.njit(cache=True, nogil=True)

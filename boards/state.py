@@ -94,7 +94,7 @@ IMU_QUAT_NORM_TOLERANCE = 1e-3  # a sample's quaternion may be off unit norm by 
 (P_N_BOARDS, P_HOP, P_DECIMATION, P_PUBLISH, P_LAW_TIMEOUT, P_PEER_STALE, P_SAFE_ZERO, P_N_MEMBERS, P_N_BASE,
  P_IMU_STALE, P_IMU_FALLBACK) = range(11)  # fmt: skip
 N_INT_PARAMS = 11
-MEMBER_COLUMNS = 6  # the most columns of x a ring member owns: a board's 4 (q, v of 2 joints), the IMU's 6
+
 # Float parameters.
 P_DT, P_ALPHA, P_TAU_MAX, P_SAFE_KD, P_V_LIMIT = range(5)
 N_FLOAT_PARAMS = 5
@@ -103,22 +103,6 @@ N_FLOAT_PARAMS = 5
 def ring_slots(hop_ticks: int) -> int:
     """Slots per ring link."""
     return hop_ticks + 2
-
-
-def member_columns(cfg: FirmwareConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(M, MEMBER_COLUMNS) the columns of x each ring member measures (-1 padded), and (M,) how many.
-
-    Board b owns its two joints' q and v; a floating robot's IMU, the last member, owns θ and ω."""
-    cols = np.full((cfg.n_members, MEMBER_COLUMNS), -1, dtype=np.int64)
-    count = np.zeros(cfg.n_members, dtype=np.int64)
-    layout = cfg.layout
-    for b, (j0, j1) in enumerate(cfg.joint_index):
-        own = [layout.q_column(j0), layout.q_column(j1), layout.v_column(j0), layout.v_column(j1)]
-        cols[b, :4], count[b] = own, 4
-    if cfg.imu:
-        cols[cfg.imu_member, :] = layout.imu_columns()
-        count[cfg.imu_member] = 6
-    return cols, count
 
 
 class RingLink(NamedTuple):
@@ -149,8 +133,6 @@ class FirmwareMemory(NamedTuple):
     v_est_rad_s: np.ndarray  # (B, 2) velocity estimate
     known_x: np.ndarray  # (M, S) each member's assembled full state; θ in the chart at the identity
     known_tick: np.ndarray  # (M, M) tick stamp of each member's part of known_x
-    member_cols: np.ndarray  # (M, MEMBER_COLUMNS) the columns each member measures, -1 padded
-    member_ncols: np.ndarray  # (M,)
     tau_cmd_nm: np.ndarray  # (B, 2) held motor torque
     law_A: np.ndarray  # (B, 2, S) active law rows
     law_b: np.ndarray  # (B, 2)
@@ -162,7 +144,6 @@ class FirmwareMemory(NamedTuple):
     pend_b_dot: np.ndarray  # (B, 2)
     pend_quat: np.ndarray  # (B, 4)
     pend_b_no_imu: np.ndarray  # (B, 2)
-    law_x: np.ndarray  # (B, S) the state as the active law reads it (θ in its chart); scratch of the tick
     link_x: np.ndarray  # (M, H+2, S)
     link_tick: np.ndarray  # (M, H+2, M)
     link_sent: np.ndarray  # (M, H+2)
@@ -201,7 +182,6 @@ class FirmwareMemory(NamedTuple):
         status[:, F_LAST_TICK] = -1
         imu_status = np.zeros(N_IMU_FIELDS, dtype=np.int64)
         imu_status[[FI_LAST_STAMP, FI_PUB_TICK, FI_LAST_TICK]] = -1
-        cols, ncols = member_columns(cfg)
         unit_quat = np.zeros((B, 4))
         unit_quat[:, 0] = 1.0
         return cls(
@@ -213,8 +193,6 @@ class FirmwareMemory(NamedTuple):
             v_est_rad_s=np.zeros((B, 2)),
             known_x=np.zeros((M, S)),
             known_tick=np.full((M, M), -1, dtype=np.int64),
-            member_cols=cols,
-            member_ncols=ncols,
             tau_cmd_nm=np.zeros((B, 2)),
             law_A=np.zeros((B, 2, S)),
             law_b=np.zeros((B, 2)),
@@ -226,7 +204,6 @@ class FirmwareMemory(NamedTuple):
             pend_b_dot=np.zeros((B, 2)),
             pend_quat=unit_quat,
             pend_b_no_imu=np.zeros((B, 2)),
-            law_x=np.zeros((B, S)),
             link_x=np.zeros((M, ring_slots(H), S)),
             link_tick=np.full((M, ring_slots(H), M), -1, dtype=np.int64),
             link_sent=np.full((M, ring_slots(H)), -1, dtype=np.int64),

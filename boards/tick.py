@@ -27,7 +27,7 @@ import math
 import numba
 
 from vhfi.boards.jit_cache import BOARDS_FOLDER, flush_stale_caches
-from vhfi.boards.so3 import quat_log, relative_rotation_vector
+from vhfi.boards.so3 import quat_log, relative_rotation
 from vhfi.boards.state import (
     ARM_ARM,
     ARM_DISARM,
@@ -93,35 +93,86 @@ from vhfi.boards.state import (
 
 
 @numba.njit(cache=True, inline="always")
-def merge_frame(me, k, mem, inl):
-    """Ring step, receiving: take the predecessor's frame sent at k − H, keeping each member's newer part."""
-    known_x, known_tick, cols, ncols = mem.known_x, mem.known_tick, mem.member_cols, mem.member_ncols
+def merge_frame(me, k, hop, n_boards, n_members, known_x, known_tick, jidx, inl):
+    """Ring step, receiving: take the predecessor's frame sent at k − H, keeping each member's newer part: a
+    board's two joints' q and v, the IMU's θ and ω.
+
+    Arrays, not the whole FirmwareMemory: handed the memory, these two steps alone cost more than the whole
+    tick had before (docs/benchmarks.md)."""
     in_x, in_tick, in_sent = inl.x, inl.tick, inl.sent
-    hop = mem.int_params[P_HOP]
-    n_slots = in_sent.shape[0]
-    slot_r = (k - hop) % n_slots
+    n_pos = known_x.shape[1] // 2
+    n_base = n_pos - jidx.shape[0] * 2
+    slot_r = (k - hop) % in_sent.shape[0]
     if in_sent[slot_r] == k - hop:
-        for src in range(mem.int_params[P_N_MEMBERS]):
+        for src in range(n_boards):
             stamp = in_tick[slot_r, src]
             if src != me and stamp > known_tick[me, src]:
-                for c in range(ncols[src]):
-                    col = cols[src, c]
-                    known_x[me, col] = in_x[slot_r, col]
+                s0 = n_base + jidx[src, 0]
+                s1 = n_base + jidx[src, 1]
+                known_x[me, s0] = in_x[slot_r, s0]
+                known_x[me, s1] = in_x[slot_r, s1]
+                known_x[me, n_pos + s0] = in_x[slot_r, n_pos + s0]
+                known_x[me, n_pos + s1] = in_x[slot_r, n_pos + s1]
                 known_tick[me, src] = stamp
+        if n_members > n_boards:  # a floating robot's IMU, the last member
+            stamp = in_tick[slot_r, n_boards]
+            if me != n_boards and stamp > known_tick[me, n_boards]:
+                for c in range(n_base):
+                    known_x[me, c] = in_x[slot_r, c]
+                    known_x[me, n_pos + c] = in_x[slot_r, n_pos + c]
+                known_tick[me, n_boards] = stamp
 
 
 @numba.njit(cache=True, inline="always")
-def send_frame(me, k, mem, outl):
+def send_frame(me, k, n_members, known_x, known_tick, outl):
     """Ring step, sending: what this member now knows, stamped last (a reader that sees sent == k sees it all)."""
-    known_x, known_tick = mem.known_x, mem.known_tick
     out_x, out_tick, out_sent = outl.x, outl.tick, outl.sent
     slot_w = k % out_sent.shape[0]
     out_sent[slot_w] = -1
     for s in range(known_x.shape[1]):
         out_x[slot_w, s] = known_x[me, s]
-    for src in range(mem.int_params[P_N_MEMBERS]):
+    for src in range(n_members):
         out_tick[slot_w, src] = known_tick[me, src]
     out_sent[slot_w] = k
+
+
+@numba.njit(cache=True, inline="always")
+def floating_law_terms(b, imu_fresh, known_x, law_A, law_b, law_quat, law_b_no_imu):
+    """What a floating robot's law adds to A·known_x + b for board b: θ read in the law's own chart instead of
+    the ring's, or, on a stale IMU, θ and ω frozen at the law's point (θ = 0 there, ω's term in b_no_imu).
+
+    The main dot product stays on known_x, so that a robot on a stand computes its law as it did before the IMU,
+    bit for bit."""
+    n_pos = known_x.shape[1] // 2
+    d0 = 0.0
+    d1 = 0.0
+    if imu_fresh:
+        theta = relative_rotation(law_quat[b], known_x[b])  # θ from the first three entries of the ring's x
+        for c in range(3):
+            d0 += law_A[b, 0, c] * (theta[c] - known_x[b, c])
+            d1 += law_A[b, 1, c] * (theta[c] - known_x[b, c])
+        return d0, d1
+    d0 = law_b_no_imu[b, 0] - law_b[b, 0]
+    d1 = law_b_no_imu[b, 1] - law_b[b, 1]
+    for c in range(3):
+        d0 -= law_A[b, 0, c] * known_x[b, c] + law_A[b, 0, n_pos + c] * known_x[b, n_pos + c]
+        d1 -= law_A[b, 1, c] * known_x[b, c] + law_A[b, 1, n_pos + c] * known_x[b, n_pos + c]
+    return d0, d1
+
+
+@numba.njit(cache=True, inline="always")
+def imu_is_fresh(b, k, known_tick, imu_member, stale_ticks) -> bool:
+    """Whether board b's part of the IMU was heard and is at most stale_ticks old."""
+    return known_tick[b, imu_member] >= 0 and k - known_tick[b, imu_member] <= stale_ticks
+
+
+@numba.njit(cache=True, inline="always")
+def swap_floating(b, law_quat, pend_quat, law_b_no_imu, pend_b_no_imu) -> None:
+    """A floating robot's law's own parts, swapped in with the rest."""
+    for c in range(4):
+        law_quat[b, c] = pend_quat[b, c]
+    for r in range(2):
+        law_b_no_imu[b, r] = pend_b_no_imu[b, r]
 
 
 @numba.njit(cache=True)
@@ -134,7 +185,7 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
     ip, fp, jidx, st = mem.int_params, mem.float_params, mem.joint_index, mem.status
     q_prev, v_est, known_x, known_tick = mem.q_prev_rad, mem.v_est_rad_s, mem.known_x, mem.known_tick
     tau_cmd, law_A, law_b, pend_A, pend_b, pub_x = mem.tau_cmd_nm, mem.law_A, mem.law_b, mem.pend_A, mem.pend_b, mem.pub_x
-    law_b_dot, pend_b_dot, law_x = mem.law_b_dot, mem.pend_b_dot, mem.law_x
+    law_b_dot, pend_b_dot = mem.law_b_dot, mem.pend_b_dot
     n_boards = ip[P_N_BOARDS]
     n_members = ip[P_N_MEMBERS]
     n_base = ip[P_N_BASE]
@@ -164,8 +215,8 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
 
     # 2. Ring: merge the predecessor's frame sent at k - H, then send ours.
     if n_members > 1:
-        merge_frame(b, k, mem, inl)
-        send_frame(b, k, mem, outl)
+        merge_frame(b, k, ip[P_HOP], n_boards, n_members, known_x, known_tick, jidx, inl)
+        send_frame(b, k, n_members, known_x, known_tick, outl)
 
     if k % ip[P_PUBLISH] == 0:
         pub_x[b, 0] = qa
@@ -198,11 +249,10 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
         for r in range(2):
             law_b[b, r] = pend_b[b, r]
             law_b_dot[b, r] = pend_b_dot[b, r]
-            mem.law_b_no_imu[b, r] = mem.pend_b_no_imu[b, r]
             for s in range(n_state):
                 law_A[b, r, s] = pend_A[b, r, s]
-        for c in range(4):
-            mem.law_quat[b, c] = mem.pend_quat[b, c]
+        if n_base > 0:
+            swap_floating(b, mem.law_quat, mem.pend_quat, mem.law_b_no_imu, mem.pend_b_no_imu)
         st[b, F_PEND_VALID] = 0
         st[b, F_LAW_ACTIVE] = 1
         st[b, F_LAST_SWAP] = k
@@ -213,8 +263,8 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
 
     # A floating robot's IMU part: fresh, or stale past the bound or never heard (then SAFE, or the law without it).
     imu_fresh = True
-    if n_base > 0 and (known_tick[b, n_boards] < 0 or k - known_tick[b, n_boards] > ip[P_IMU_STALE]):
-        imu_fresh = False
+    if n_base > 0:
+        imu_fresh = imu_is_fresh(b, k, known_tick, n_boards, ip[P_IMU_STALE])
     if st[b, F_MODE] == ARMED:
         reason = REASON_NONE
         if k - st[b, F_LAST_SWAP] > ip[P_LAW_TIMEOUT]:
@@ -239,29 +289,19 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
     # 4. Torque, every D ticks, or at once when the mode just changed.
     if changed or k % ip[P_DECIMATION] == 0:
         if st[b, F_MODE] == ARMED and st[b, F_LAW_ACTIVE] == 1:
-            # The state as this law reads it: on a stand, known_x itself; on the ground, θ in the law's chart,
-            # or, on a stale IMU, θ and ω frozen at the law's point (θ = 0 there; ω's term is in b_no_imu).
-            for s in range(n_state):
-                law_x[b, s] = known_x[b, s]
-            t0 = law_b[b, 0]
-            t1 = law_b[b, 1]
-            if n_base > 0:
-                if imu_fresh:
-                    relative_rotation_vector(mem.law_quat[b], known_x[b, 0:3], law_x[b, 0:3])
-                else:
-                    for c in range(n_base):
-                        law_x[b, c] = 0.0
-                        law_x[b, n_pos + c] = 0.0
-                    t0 = mem.law_b_no_imu[b, 0]
-                    t1 = mem.law_b_no_imu[b, 1]
-                    st[b, F_N_IMU_FALLBACK] += 1
             # b + ḃ (t − t_k): with no time term ḃ = 0 and this is b, bit for bit.
             since_s = (k - st[b, F_LAW_STATE_TICK]) * fp[P_DT]
-            t0 += law_b_dot[b, 0] * since_s
-            t1 += law_b_dot[b, 1] * since_s
+            t0 = law_b[b, 0] + law_b_dot[b, 0] * since_s
+            t1 = law_b[b, 1] + law_b_dot[b, 1] * since_s
             for s in range(n_state):
-                t0 += law_A[b, 0, s] * law_x[b, s]
-                t1 += law_A[b, 1, s] * law_x[b, s]
+                t0 += law_A[b, 0, s] * known_x[b, s]
+                t1 += law_A[b, 1, s] * known_x[b, s]
+            if n_base > 0:  # a floating robot: θ in the law's chart, or the joint-only law on a stale IMU
+                d0, d1 = floating_law_terms(b, imu_fresh, known_x, law_A, law_b, mem.law_quat, mem.law_b_no_imu)
+                t0 += d0
+                t1 += d1
+                if not imu_fresh:
+                    st[b, F_N_IMU_FALLBACK] += 1
         elif ip[P_SAFE_ZERO] == 1:
             t0 = 0.0
             t1 = 0.0
@@ -311,8 +351,9 @@ def imu_tick(k, mem, inl, outl):
             ist[FI_LAST_STAMP] = stamp
             ist[FI_N_ACCEPTED] += 1
         ist[FI_PEND_VALID] = 0
-    merge_frame(me, k, mem, inl)
-    send_frame(me, k, mem, outl)
+    n_members = ip[P_N_MEMBERS]
+    merge_frame(me, k, ip[P_HOP], me, n_members, mem.known_x, mem.known_tick, mem.joint_index, inl)
+    send_frame(me, k, n_members, mem.known_x, mem.known_tick, outl)
     if k % ip[P_PUBLISH] == 0:
         for c in range(3):
             mem.imu_pub[c] = mem.known_x[me, c]
@@ -339,10 +380,15 @@ def boards_tick(local, k, enc_rad, tau_out, mem):
         tau_out[jidx[b, 0]] = mem.tau_cmd_nm[b, 0]
         tau_out[jidx[b, 1]] = mem.tau_cmd_nm[b, 1]
     if n_members > mem.int_params[P_N_BOARDS]:  # a floating robot's IMU, the ring's last member
-        me = n_members - 1
-        inl = RingLink(x=mem.link_x[me - 1], tick=mem.link_tick[me - 1], sent=mem.link_sent[me - 1])
-        outl = RingLink(x=mem.link_x[me], tick=mem.link_tick[me], sent=mem.link_sent[me])
-        imu_tick(k, mem, inl, outl)
+        tick_imu_member(k, mem)
 
+
+@numba.njit(cache=True)
+def tick_imu_member(k, mem):
+    """The IMU member's tick on its in-process links (row M − 1 its own, M − 2 its predecessor's)."""
+    me = mem.int_params[P_N_MEMBERS] - 1
+    inl = RingLink(x=mem.link_x[me - 1], tick=mem.link_tick[me - 1], sent=mem.link_sent[me - 1])
+    outl = RingLink(x=mem.link_x[me], tick=mem.link_tick[me], sent=mem.link_sent[me])
+    imu_tick(k, mem, inl, outl)
 
 flush_stale_caches(globals(), (BOARDS_FOLDER,))

@@ -26,8 +26,8 @@ def cmd_experiment_stand(args) -> int:
     push = None if args.push_test == "none" else push_from(args.push_test)
     push_configs = []
     if push is not None:
-        # The push alone: the base held level, pushed once, at the largest rate and the --push-kp gain.
-        still = base.replace(controller_rate_hz=max(rates), kp=args.push_kp,
+        # The push alone: the base held level, pushed once, at --push-rate and --push-kp.
+        still = base.replace(controller_rate_hz=args.push_rate, kp=args.push_kp,
                              attitude=dataclasses.replace(base.attitude, amplitude_rad=0.0), push=push)  # fmt: skip
         push_configs = [still.replace(mode=m) for m in modes]
     label = f"{base.robot_file.name} standing, {len(configs) + len(push_configs)} runs of {base.duration_s:g} s"
@@ -99,7 +99,7 @@ def push_response_figure(results, path: pathlib.Path) -> pathlib.Path:
                                f" (peak {rec['push_peak_err_deg']:.2f}°, back in {_seconds(rec['push_recovery_s'])})")
         ax.plot(r.t_s, np.degrees(r.att_err_rad), color=color, linewidth=0.9, label=label)
     ax.axvspan(push["start_s"], push["start_s"] + push["duration_s"], color="0.85", label="push")
-    ax.set_xlim(push["start_s"] - 0.2, min(results[0].t_s[-1], push["start_s"] + 0.8))
+    ax.set_xlim(push["start_s"] - 0.2, min(max(r.t_s[-1] for r in results), push["start_s"] + 0.8))
     ax.set_xlabel("t [s]")
     ax.set_ylabel("base attitude error [deg]")
     ax.set_title(f"A push on the base: ({push['fx_n']:g}, {push['fy_n']:g}, {push['fz_n']:g}) N for "

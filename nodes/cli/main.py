@@ -108,9 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
                                                                "default": "fy_n=40,start_s=1,duration_s=0.02",
                                                                "help": "the push experiment's push on the base, as "
                                                                        "[run.push] items, held level at --push-kp and "
-                                                                       "the largest rate ('none': no push runs)"}),
+                                                                       "--push-rate ('none': no push runs)"}),
                                                 (("--push-kp",), {"type": float, "default": 500.0,
                                                                   "help": "the push experiment's Kp [1/s^2]"}),
+                                                (("--push-rate",), {"type": float, "default": 500.0,
+                                                                    "help": "the push experiment's controller rate "
+                                                                            "[Hz]"}),
                                                 (("--out",), {"default": "out/experiment-stand",
                                                               "help": "folder for the figures"}),
                                                 exclude=("controller", "controller_params", "policy_path", "mpc",
