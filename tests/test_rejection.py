@@ -163,7 +163,7 @@ def test_a_user_controller_is_built_from_the_run_config():
          r"class NoEvaluate has no evaluate or torque method; a controller needs name \(str\), rate_hz"),
         ("tests.fakes:", r"a user controller is named 'package\.module:Class'"),
         ("a:b:c", r"a user controller is named 'package\.module:Class'"),
-        ("lqr", r"unknown controller 'lqr'; valid: id, rl, mpc, or a user controller 'package\.module:Class'"),
+        ("lqr", r"unknown controller 'lqr'; valid: id, rl, mpc, stand, or a user controller 'package\.module:Class'"),
     ],
 )
 def test_a_bad_controller_name_fails_when_the_run_config_is_built(controller, message):

@@ -64,7 +64,10 @@ def _law_mode_ties() -> list[str]:
     bad += _mismatch("dynamics.linearizer.MODES", tuple(linearizer.MODES), modes.LINEARIZER_MODES)
     for mode in modes.LINEARIZER_MODES:
         try:
-            RunConfig(mode=mode, duration_s=1.0, controller="mpc" if mode == modes.LAW_RICCATI else "id")
+            if mode == modes.LAW_INTERP_NO_IMU:  # the IMU's columns: a floating robot's, standing
+                RunConfig(mode=mode, duration_s=1.0, robot="solo12-ground", controller="stand")
+            else:
+                RunConfig(mode=mode, duration_s=1.0, controller="mpc" if mode == modes.LAW_RICCATI else "id")
         except ConfigError as exc:
             bad.append(f"RunConfig refuses linearizer mode {mode!r}: {exc}")
     try:
