@@ -64,12 +64,6 @@ def relative_rotation(q_k, r):
 
 
 @numba.njit(cache=True, nogil=True)
-def relative_rotation_vector(q_k, r, out):
-    """out = relative_rotation(q_k, r)."""
-    out[0], out[1], out[2] = relative_rotation(q_k, r)
-
-
-@numba.njit(cache=True, nogil=True)
 def quat_multiply(a, b, out):
     """out = a ⊗ b (Hamilton product, w first); out may not alias a or b."""
     out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
@@ -97,6 +91,16 @@ def compose(a, b) -> np.ndarray:
     out = np.empty(4)
     quat_multiply(np.asarray(a, dtype=float), np.asarray(b, dtype=float), out)
     return out
+
+
+def inverse(q) -> np.ndarray:
+    """q⁻¹ of a unit quaternion (its conjugate)."""
+    return np.asarray(q, dtype=float) * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def angle_between(a, b) -> float:
+    """The angle [rad] of the rotation from a to b, |Log(a⁻¹ ⊗ b)|."""
+    return float(np.linalg.norm(log(compose(inverse(a), b))))
 
 
 def retract(r, theta) -> np.ndarray:

@@ -80,9 +80,6 @@ class StateLayout:
         """The θ and ω columns (none on a stand)."""
         return np.r_[np.arange(self.theta.start, self.theta.stop), np.arange(self.omega.start, self.omega.stop)]
 
-    def joint_columns(self) -> np.ndarray:
-        return np.r_[np.arange(self.q.start, self.q.stop), np.arange(self.v.start, self.v.stop)]
-
     def in_law_chart(self, x: np.ndarray) -> np.ndarray:
         """x as a law at x reads it: θ = 0 (its own chart), the rest unchanged."""
         chart = np.array(x, dtype=float)

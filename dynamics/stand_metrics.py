@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from vhfi.boards import so3
-from vhfi.boards.config import PUBLISH_EVERY_TICKS, TICK_HZ
+from vhfi.boards.config import PUBLISH_EVERY_TICKS
 from vhfi.dynamics.attitude_reference import AttitudeReference
 from vhfi.dynamics.metrics import percentiles
 
@@ -18,12 +18,7 @@ CONTACT_N = 1e-6  # [N] a foot pressed by less has lifted
 
 def attitude_error_rad(t_s: np.ndarray, quat_wxyz: np.ndarray, reference: AttitudeReference) -> np.ndarray:
     """(T,) the angle of the rotation from the reference R*(t) to the true attitude [rad]."""
-    errors = np.empty(t_s.size)
-    for i, (t, q) in enumerate(zip(t_s, quat_wxyz)):
-        ref = reference.sample(float(t)).quat_wxyz
-        relative = so3.compose(ref * np.array([1.0, -1.0, -1.0, -1.0]), q)  # R*⁻¹ R
-        errors[i] = float(np.linalg.norm(so3.log(relative)))
-    return errors
+    return np.array([so3.angle_between(reference.sample(float(t)).quat_wxyz, q) for t, q in zip(t_s, quat_wxyz)])
 
 
 def contact_of(foot_force_n: np.ndarray) -> np.ndarray:
@@ -61,8 +56,7 @@ def stand_record(t_s: np.ndarray, base, reference: AttitudeReference, window: np
                  latency_ticks: int) -> dict:  # fmt: skip
     """The record's floating-robot part: attitude error [deg] percentiles, feet, contact changes, IMU error."""
     err = attitude_error_rad(t_s, base.quat_wxyz, reference)
-    imu_err = np.array([np.linalg.norm(so3.log(so3.compose(so3.exp(th) * np.array([1.0, -1.0, -1.0, -1.0]), q)))
-                        for th, q in zip(base.imu_theta_rad, base.quat_wxyz)])  # fmt: skip
+    imu_err = np.array([so3.angle_between(so3.exp(theta), q) for theta, q in zip(base.imu_theta_rad, base.quat_wxyz)])
     return {
         "att_err_deg": percentiles(np.degrees(err[window])),
         "imu_att_err_deg": percentiles(np.degrees(imu_err[window])),

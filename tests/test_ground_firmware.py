@@ -46,9 +46,7 @@ def test_rotations_round_trip_and_the_relative_vector_is_the_chart_at_the_law():
         delta = rng.uniform(-0.2, 0.2, 3)
         assert np.allclose(so3.log(so3.exp(r)), r, atol=1e-12)
         q_k = so3.exp(r)
-        out = np.zeros(3)
-        so3.relative_rotation_vector(q_k, so3.retract(r, delta), out)
-        assert np.allclose(out, delta, atol=1e-12)  # θ = Log(R_kᵀ R) undoes R = R_k Exp(θ)
+        assert np.allclose(so3.relative_rotation(q_k, so3.retract(r, delta)), delta, atol=1e-12)  # θ = Log(R_kᵀ R) undoes R = R_k Exp(θ)
         assert np.allclose(so3.matrix(q_k), pin.exp3(r), atol=1e-12)  # the same rotation as Pinocchio's
         quat = pin.Quaternion(pin.exp3(r))
         assert np.allclose(np.abs(q_k @ [quat.w, quat.x, quat.y, quat.z]), 1.0)  # w first, same sign convention
