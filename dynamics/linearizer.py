@@ -90,7 +90,7 @@ def feedback_law(law: BoardLaw, *, sender: str, seq: int) -> FeedbackLaw:
     """The one conversion of a board's law to its wire message; the header's tick is the law's state tick."""
     return FeedbackLaw(sender=sender, seq=seq, tick=law.state_tick, board_id=law.board_id, A_rows=law.A_rows,
                        b_nm=law.b_nm, apply_tick=law.apply_tick, state_tick=law.state_tick, mode=law.mode,
-                       b_dot_nm_s=law.b_dot_nm_s)  # fmt: skip
+                       b_dot_nm_s=law.b_dot_nm_s, base_quat_wxyz=law.base_quat, b_no_imu_nm=law.b_no_imu_nm)  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)

@@ -43,18 +43,18 @@ from vhfi.schema import (
 from vhfi.schema.state_encoder import BoardStateEncoder
 
 from vhfi.nodes.board_record import AppliedLawRecord, LatencyPairing
-from vhfi.nodes.dataplane.atomics import FUTEX_TIMEOUT_NS, WAIT_OK, WAIT_STOP, atomic_load, publish
+from vhfi.nodes.dataplane.atomics import FUTEX_TIMEOUT_NS, atomic_load
 from vhfi.nodes.dataplane.layout import (
     PLANT_PID,
     PlantShm,
-    link_fields,
+    link_fields_of,
     link_path,
     pid_index,
-    plant_fields,
+    plant_fields_of,
     plant_path,
     ring_link,
 )
-from vhfi.nodes.dataplane.loops import RUN_HALTED, board_run, new_run_state
+from vhfi.nodes.dataplane.loops import board_run, new_run_state
 from vhfi.nodes.dataplane.mailbox import (
     ARM_NEXT_TICK,
     HOT_EXITED,
@@ -65,7 +65,7 @@ from vhfi.nodes.dataplane.mailbox import (
     Mailbox,
 )
 from vhfi.nodes.dataplane.shm import ShmRegion
-from vhfi.nodes.plant_node import pid_alive
+from vhfi.nodes.firmware_thread import run_firmware
 from vhfi.nodes.transport.qos import HOUSEKEEPING, state_qos
 from vhfi.nodes.context import LINEARIZER_SENDER, NodeContext, first_seq
 from vhfi.nodes.sched import release_thread_pin, set_thread_command_path
@@ -85,24 +85,23 @@ class BoardNode:
         self.cfg = ctx.run
         self.fw = self.cfg.firmware_config()
         self.realtime = ctx.clock == "realtime"
-        B = self.fw.n_boards
         self.bank = BoardBank(self.fw, local_ids=[self.b])
-        self.out = ShmRegion(link_path(ctx.run_id, self.b), link_fields(self.fw.n_joints, B, self.fw.hop_ticks), owner=True)
+        self.out = ShmRegion(link_path(ctx.run_id, self.b), link_fields_of(self.fw), owner=True)
         self.out["sent"][:] = -1
         self.out["tick"][:] = -1
         stop = self.ctx.stop_event.is_set
-        self.plant = ShmRegion.attach(plant_path(ctx.run_id), plant_fields(self.fw.n_joints, B), stop=stop)
-        pred = self.fw.predecessor(self.b)
-        self.inl = ShmRegion.attach(link_path(ctx.run_id, pred), link_fields(self.fw.n_joints, B, self.fw.hop_ticks), stop=stop)
+        self.plant = ShmRegion.attach(plant_path(ctx.run_id), plant_fields_of(self.fw), stop=stop)
+        pred = self.fw.predecessor(self.b)  # board 0's is a floating robot's IMU member
+        self.inl = ShmRegion.attach(link_path(ctx.run_id, pred), link_fields_of(self.fw), stop=stop)
         self.ctr = self.plant["ctr"]
-        self.ctr[pid_index(B, self.b)] = os.getpid()
+        self.ctr[pid_index(self.fw.n_members, self.b)] = os.getpid()
         self.mb = Mailbox(self.fw.n_state)
         # Its BoardState bytes, as encode(BoardState(...)) gives them, without building one per sample.
         self.state_encoder = BoardStateEncoder(f"board{self.b}", self.b, tuple(int(j) for j in self.fw.joint_index[self.b]))
         # Commands from the linearizer only: order is then one sender's seq, and a law posing under another
         # name is counted (unexpected_sender), never staged.
-        self.inbox_law = Inbox(FeedbackLaw, board_id=self.b, n_joints=self.fw.n_joints, name=f"board{self.b}/law",
-                               senders={LINEARIZER_SENDER})  # fmt: skip
+        self.inbox_law = Inbox(FeedbackLaw, board_id=self.b, n_joints=self.fw.n_joints, floating=self.fw.imu,
+                               name=f"board{self.b}/law", senders={LINEARIZER_SENDER})  # fmt: skip
         self.inbox_arm = Inbox(ArmCommand, board_id=self.b, name=f"board{self.b}/arm", senders={LINEARIZER_SENDER})
         self._law_lock = threading.Lock()
         self._arm_lock = threading.Lock()
@@ -135,11 +134,13 @@ class BoardNode:
                 if not self.realtime:
                     self.mb.post_withheld(msg.apply_tick)  # lockstep: stop waiting for it
                 return
-            if not self.bank.check_law(self.b, msg.A_rows, msg.b_nm, msg.apply_tick, msg.b_dot_nm_s, msg.state_tick):
+            if not self.bank.check_law(self.b, msg.A_rows, msg.b_nm, msg.apply_tick, msg.b_dot_nm_s, msg.state_tick,
+                                       msg.base_quat_wxyz, msg.b_no_imu_nm):  # fmt: skip
                 return  # the firmware limits; the Inbox checked order
             self.law_transit_us.append((time.time_ns() - msg.wall_ns) / 1e3)
             self.applied_laws.note_accepted(msg.seq, msg.sender, msg.A_rows, msg.b_nm, msg.b_dot_nm_s)
-            while not self.mb.post_law(msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq, msg.state_tick, msg.b_dot_nm_s):
+            while not self.mb.post_law(msg.A_rows, msg.b_nm, msg.apply_tick, msg.seq, msg.state_tick, msg.b_dot_nm_s,
+                                       msg.base_quat_wxyz, msg.b_no_imu_nm):  # fmt: skip
                 if self.realtime or self.ctx.stop_event.is_set():
                     self.mailbox_full += 1  # a stuck firmware thread; the law watchdog will act
                     return
@@ -158,26 +159,9 @@ class BoardNode:
     # -- firmware thread -----------------------------------------------------------
     def firmware_thread(self, k_last: int) -> None:
         period = self.cfg.controller_period_ticks
-        try:
-            while True:
-                status = board_run(self.b, k_last, self.realtime, period, self.run_state, **self.memory)
-                if status == WAIT_OK:
-                    self.exit_reason = "finished"
-                elif status == WAIT_STOP:
-                    self.exit_reason = "plant stopped"
-                elif status == RUN_HALTED:
-                    self.exit_reason = "stopped by signal"
-                elif not pid_alive(int(self.ctr[PLANT_PID])):
-                    self.exit_reason = "plant gone"
-                    log.error("board %d: the plant process is gone; exiting", self.b)
-                else:
-                    continue  # the plant is slow, not gone
-                return
-        except Exception as exc:  # noqa: BLE001 - reported in the result, and the comm thread must stop
-            self.exit_reason = f"firmware thread failed: {exc!r}"
-            log.exception("board %d: firmware thread failed", self.b)
-        finally:
-            publish(self.mb.ctr, self.mb.sleepers, HOT_EXITED, 1)
+        self.exit_reason = run_firmware(
+            lambda: board_run(self.b, k_last, self.realtime, period, self.run_state, **self.memory),
+            lambda: int(self.ctr[PLANT_PID]), self.mb, f"board {self.b}", log)  # fmt: skip
 
     # -- communication thread ----------------------------------------------------
     def publish_sample(self, pub_state, pub_health, sample) -> None:
@@ -201,8 +185,9 @@ class BoardNode:
             self.applied_laws.note_swap(swap.seq, swap.state_tick, swap.tick)
 
     def ring_stale_ticks(self, last_tick: int) -> int:
-        """How old the oldest peer state this board holds is, in ticks (the ring's delay when healthy)."""
-        return ring_stale_ticks(self.bank.mem.known_tick[self.b], self.b, last_tick)
+        """How old the oldest peer board's state this board holds is, in ticks (the ring's delay when healthy); a
+        floating robot's IMU part is imu_age_ticks, whose stamp is when its sample was measured."""
+        return ring_stale_ticks(self.bank.mem.known_tick[self.b, : self.fw.n_boards], self.b, last_tick)
 
     def health(self) -> Health:
         status = self.bank.status(self.b)
@@ -217,6 +202,11 @@ class BoardNode:
                          "laws_withheld": self.laws_withheld,
                          "swaps_dropped": int(self.mb.ctr[SWAPS_DROPPED])})  # fmt: skip
         counters["ring_stale_ticks"] = self.ring_stale_ticks(status.last_tick)
+        if self.fw.imu:
+            counters["imu_fallback_evaluations"] = status.imu_fallback_evaluations
+            heard = int(self.bank.mem.known_tick[self.b, self.fw.imu_member])
+            if heard >= 0:  # absent until the IMU's first sample reached this board
+                counters["imu_age_ticks"] = max(status.last_tick - heard, 0)
         if self.latency.latency_us:
             recent = np.asarray(self.latency.latency_us[-LATENCY_WINDOW:])
             counters["latency_p50_us"], counters["latency_p99_us"] = (int(v) for v in np.percentile(recent, [50, 99]))

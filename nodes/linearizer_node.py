@@ -43,9 +43,10 @@ class LinearizerLoop:
 
     def __init__(self, cfg, law_pubs, arm_pubs, clock=time.monotonic, go_path=None):
         fw = cfg.firmware_config()
-        self.lin = Linearizer(fw.joint_index, cfg.mode, cfg.latency_ticks, time_term=cfg.time_term)
+        floating = cfg.robot_file.floating
+        self.lin = Linearizer(fw.joint_index, cfg.mode, cfg.latency_ticks, time_term=cfg.time_term, floating=floating)
         self.arm_policy = ArmPolicy(fw.n_boards)
-        self.inbox = Inbox(Linearization, n_joints=fw.n_joints, name="linearizer/linearization")
+        self.inbox = Inbox(Linearization, n_joints=fw.n_joints, floating=floating, name="linearizer/linearization")
         self.health_inbox = Inbox(Health, name="linearizer/health")
         self.health: queue.SimpleQueue = queue.SimpleQueue()
         self.law_pubs, self.arm_pubs = law_pubs, arm_pubs

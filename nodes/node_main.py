@@ -17,6 +17,7 @@ from vhfi.nodes.sched import pin_by_kind
 MODULES = {
     "plant": "vhfi.nodes.plant_node",
     "board": "vhfi.nodes.board_node",
+    "imu": "vhfi.nodes.imu_node",
     "controller": "vhfi.nodes.controller_node",
     "linearizer": "vhfi.nodes.linearizer_node",
     "monitor": "vhfi.nodes.monitor_node",

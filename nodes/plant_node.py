@@ -1,4 +1,5 @@
-"""The plant process: MuJoCo Bolt at 40 kHz, owner of the shared encoder/torque memory."""
+"""The plant process: the MuJoCo robot at 40 kHz, owner of the shared encoder/torque memory (and a floating
+robot's IMU site readings)."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ from vhfi.nodes.dataplane.layout import (
     PlantShm,
     dead_index,
     pid_index,
-    plant_fields,
+    plant_fields_of,
     plant_path,
 )
 from vhfi.nodes.dataplane.loops import plant_loop
@@ -49,15 +50,19 @@ def pid_alive(pid: int) -> bool:
 def main(ctx: NodeContext) -> int:
     cfg = ctx.run
     fw = cfg.firmware_config()
-    n_boards = fw.n_boards
+    n_boards, n_members = fw.n_boards, fw.n_members
+    floating = cfg.robot_file.floating
     plant = Plant.of_run(cfg)
-    region = ShmRegion(plant_path(ctx.run_id), plant_fields(cfg.n_joints, n_boards), owner=True)
+    region = ShmRegion(plant_path(ctx.run_id), plant_fields_of(fw), owner=True)
     ctr, tau = region["ctr"], region["tau"]
     ctr[:] = 0
     ctr[PLANT_TICK] = -1
-    ctr[DONE0 : DONE0 + n_boards] = -1
+    ctr[DONE0 : DONE0 + n_members] = -1
     ctr[PLANT_PID] = os.getpid()
-    live = np.ones(n_boards, dtype=np.int64)
+    if floating:  # what the IMU measures at the reset, before tick 0, and where its filter starts
+        region["imu_raw"][0, :3], region["imu_raw"][0, 3:] = plant.gyro_rad_s, plant.accel_m_s2
+        region["base0_quat_wxyz"][:] = plant.base_quat_wxyz
+    live = np.ones(n_members, dtype=np.int64)
     ctx.install_signal_handlers(on_stop=lambda: ctr.__setitem__(STOP, 1))
     run = plant_loop()
     handles, shm = PlantHandles.of(plant), PlantShm.of(region)
@@ -69,7 +74,9 @@ def main(ctx: NodeContext) -> int:
     n_chunks = n_total // publish + 1
     q_log = np.zeros((n_chunks, cfg.n_joints))
     v_log = np.zeros((n_chunks, cfg.n_joints))
+    quat_log = np.zeros((n_chunks, 4)) if floating else None  # the base's true attitude, as in-process
     died = []
+    imu_died = None  # a floating robot's IMU process, when it went: {"tick": k}
     pacer = Pacer(TICK_S, overrun_after_s=publish * TICK_S)  # late by more than one 1 ms chunk: an overrun
 
     with ctx.open_session() as session:
@@ -95,20 +102,25 @@ def main(ctx: NodeContext) -> int:
                     stopped = True
                     break
                 if status == WAIT_TIMEOUT:
-                    # A board is silent: if its process is gone, go on without it.
-                    pid = int(ctr[pid_index(n_boards, who)])
+                    # A member is silent: if its process is gone, go on without it.
+                    pid = int(ctr[pid_index(n_members, who)])
                     if not pid_alive(pid):
                         live[who] = 0
-                        ctr[dead_index(n_boards, who)] = 1
-                        joints = fw.joint_index[who]
-                        tau[:, list(joints)] = 0.0  # a dead driver drives nothing
-                        died.append({"board": who, "tick": k0})
-                        log.error("board %d (pid %d) is gone at tick %d; stepping on without it", who, pid, k0)
+                        ctr[dead_index(n_members, who)] = 1
+                        if who < n_boards:
+                            tau[:, list(fw.joint_index[who])] = 0.0  # a dead driver drives nothing
+                            died.append({"board": who, "tick": k0})
+                            log.error("board %d (pid %d) is gone at tick %d; stepping on without it", who, pid, k0)
+                        else:  # board 0 hears nobody any more: its only input link is the IMU's (stale_peer)
+                            imu_died = {"tick": k0}
+                            log.error("the IMU (pid %d) is gone at tick %d; stepping on without it", pid, k0)
             if stopped:
                 break
             k = chunk[0] + chunk[1] - 1
             q_log[i] = plant.q_link_rad
             v_log[i] = plant.v_link_rad_s
+            if quat_log is not None:
+                quat_log[i] = plant.base_quat_wxyz
             i += 1
             if ctx.clock == "realtime":
                 pacer.after_chunk(k)
@@ -126,6 +138,8 @@ def main(ctx: NodeContext) -> int:
         h = hashlib.sha256()
         h.update(np.ascontiguousarray(q_log[:i]).tobytes())
         h.update(np.ascontiguousarray(v_log[:i]).tobytes())
+        if quat_log is not None:  # as Trajectory.sha256 hashes a floating robot's run
+            h.update(np.ascontiguousarray(quat_log[:i]).tobytes())
         ctx.write_result({
             "ticks": int(k + 1),
             "sim_s": sim_s,
@@ -137,10 +151,12 @@ def main(ctx: NodeContext) -> int:
             "overruns": pacer.overruns,
             "time_dilation": time_dilation(wall, sim_s),
             "boards_died": died,
+            **({"imu_died": imu_died} if floating else {}),
             "stopped_early": stopped,
             "q_final_rad": plant.q_link_rad.tolist(),
         })  # fmt: skip
-        np.savez(ctx.run_dir / "results" / "trajectory.npz", q_rad=q_log[:i], v_rad_s=v_log[:i])
+        base = {} if quat_log is None else {"base_quat_wxyz": quat_log[:i]}
+        np.savez(ctx.run_dir / "results" / "trajectory.npz", q_rad=q_log[:i], v_rad_s=v_log[:i], **base)
         token.undeclare()
     region.close()
     return 0

@@ -115,7 +115,7 @@ def pin_by_kind(kind: str) -> set[int] | None:
     if len(cpus) < 2:
         return None
     _cpus_before_pin = set(cpus)
-    target = {cpus[-1]} if kind == "board" else {cpus[0]}
+    target = {cpus[-1]} if kind in ("board", "imu") else {cpus[0]}  # the IMU is a ring member as the boards are
     os.sched_setaffinity(0, target)
     return target
 

@@ -30,6 +30,7 @@ from vhfi.schema.keys import (
     command_key_patterns,
     fleet_config_key,
     health_key,
+    imu_state_key,
     is_command_key,
     linearization_key,
     liveliness_key,
@@ -39,12 +40,14 @@ from vhfi.schema.keys import (
     topic_pattern,
 )
 from vhfi.schema.messages import (
+    BASE_COLUMNS,
     JOINTS_PER_BOARD,
     MESSAGE_TYPES,
     ArmCommand,
     BoardState,
     FeedbackLaw,
     Health,
+    ImuState,
     Linearization,
     Telemetry,
 )
@@ -77,6 +80,7 @@ from vhfi.schema.modes import (
 
 __all__ = [
     "ArmCommand",
+    "BASE_COLUMNS",
     "BOARD_MODES",
     "BoardState",
     "COMMAND_TOPICS",
@@ -88,6 +92,7 @@ __all__ = [
     "HEALTH_STATUSES",
     "Health",
     "INBOX_REASONS",
+    "ImuState",
     "Inbox",
     "JOINTS_PER_BOARD",
     "KINDS",
@@ -143,6 +148,7 @@ __all__ = [
     "decode",
     "encode",
     "health_key",
+    "imu_state_key",
     "is_command_key",
     "linearization_key",
     "liveliness_key",

@@ -146,15 +146,19 @@ def _check_field_set(obj: dict[Any, Any], cls: type[Message]) -> None:
 
 
 @overload
-def decode(payload: bytes, expected_kind: type[M], *, n_joints: int | None = None) -> M: ...
+def decode(payload: bytes, expected_kind: type[M], *, n_joints: int | None = None, floating: bool = False) -> M: ...
 @overload
-def decode(payload: bytes, expected_kind: None = None, *, n_joints: int | None = None) -> Message: ...
-def decode(payload: bytes, expected_kind: type[Message] | None = None, *, n_joints: int | None = None) -> Message:
+def decode(payload: bytes, expected_kind: None = None, *, n_joints: int | None = None,
+           floating: bool = False) -> Message: ...
+def decode(payload: bytes, expected_kind: type[Message] | None = None, *, n_joints: int | None = None,
+           floating: bool = False) -> Message:
     """Strictly decode one message; every rejection raises DecodeError naming the field and the expectation.
 
     expected_kind: the message class the receiver accepts (None: any kind).
     n_joints: when given, shapes must fit a robot with this many joints
         (A: (n, 2n), A_rows: (k, 2n), x: (2n,), joint_index < n).
+    floating: with n_joints, the robot stands on the ground: x and A carry the IMU's 6 columns more, and a
+        FeedbackLaw its attitude (schema/messages.py, BASE_COLUMNS).
     """
     if expected_kind is not None and expected_kind not in MESSAGE_TYPES:
         raise TypeError(f"expected_kind: got {expected_kind!r}, expected one of {[c.__name__ for c in MESSAGE_TYPES]}")
@@ -173,7 +177,7 @@ def decode(payload: bytes, expected_kind: type[Message] | None = None, *, n_join
             kwargs[name] = decode_array(raw, name) if is_array else raw
         msg = cls(**kwargs)
         if n_joints is not None:
-            msg.check_n_joints(n_joints)
+            msg.check_n_joints(n_joints, floating)
     except DecodeError as exc:
         raise DecodeError(f"{cls.KIND}: {exc}", reason=exc.reason, field=exc.field) from exc
     except (TypeError, ValueError, ArithmeticError) as exc:  # numpy surprises must not escape as tracebacks

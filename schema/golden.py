@@ -10,7 +10,7 @@ import numpy as np
 
 from vhfi.schema.codec import encode
 from vhfi.schema.header import Message
-from vhfi.schema.messages import ArmCommand, BoardState, FeedbackLaw, Health, Linearization, Telemetry
+from vhfi.schema.messages import ArmCommand, BoardState, FeedbackLaw, Health, ImuState, Linearization, Telemetry
 from vhfi.schema.modes import LAW_INTERP, MODE_SAFE, SAFE_LAW_TIMEOUT, STATUS_DEGRADED
 
 GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
@@ -38,6 +38,15 @@ def canonical_examples() -> dict[str, Message]:
             mode=MODE_SAFE,
             safe_reason=SAFE_LAW_TIMEOUT,
             law_seq=17,
+        ),
+        ImuState(
+            sender="imu",
+            seq=40,
+            tick=4000,
+            wall_ns=WALL_NS,
+            theta_rad=[0.125, -0.0625, 0.5],
+            omega_rad_s=[-0.25, 0.03125, 1.5],
+            stamp_tick=3980,
         ),
         Linearization(
             sender="controller0",

@@ -57,7 +57,7 @@ class Message:
         # The dataclass is frozen; normalization in __post_init__ is the one sanctioned write.
         object.__setattr__(self, name, value)
 
-    def check_n_joints(self, n_joints: int) -> None:
+    def check_n_joints(self, n_joints: int, floating: bool = False) -> None:
         """Raise DecodeError (reason "shape") if the content does not fit a robot with n_joints joints."""
 
     def __eq__(self, other: object) -> bool:

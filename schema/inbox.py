@@ -44,6 +44,7 @@ class Inbox(Generic[M]):
         *,
         board_id: int | None = None,
         n_joints: int | None = None,
+        floating: bool = False,
         name: str | None = None,
         logger: logging.Logger | None = None,
         log_interval_s: float = 1.0,
@@ -70,6 +71,7 @@ class Inbox(Generic[M]):
         self.senders = frozenset(senders) if senders is not None else None
         self.board_id = board_id
         self.n_joints = n_joints
+        self.floating = floating  # with n_joints: shapes with the IMU's columns (decode)
         self.name = name or (expected_kind.KIND if board_id is None else f"{expected_kind.KIND}@board{board_id}")
         self._logger = logger or _log
         self._log_interval_s = log_interval_s
@@ -105,7 +107,7 @@ class Inbox(Generic[M]):
     def accept(self, payload: bytes) -> M | None:
         """The decoded message if it passes every check, else None (counted and logged)."""
         try:
-            msg = decode(payload, self.expected_kind, n_joints=self.n_joints)
+            msg = decode(payload, self.expected_kind, n_joints=self.n_joints, floating=self.floating)
         except DecodeError as exc:
             return self._reject(exc.reason if exc.reason in self._rejected else REASON_MALFORMED, str(exc))
         except Exception as exc:  # a decoder bug must not take the receiver down

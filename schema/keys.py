@@ -11,8 +11,10 @@ from vhfi.schema.errors import KeyExprError
 KEY_ROOT = "vhfi"
 NODE_BOARD = "board"
 NODE_CONTROLLER = "controller"
+NODE_IMU = "imu"  # a floating robot's IMU, the ring's last member
 
 TOPIC_STATE = "state"  # BoardState
+TOPIC_ATTITUDE = "attitude"  # ImuState
 TOPIC_LAW = "law"  # FeedbackLaw
 TOPIC_ARM = "arm"  # ArmCommand
 TOPIC_HEALTH = "health"  # Health
@@ -22,6 +24,7 @@ TOPIC_ALIVE = "alive"  # liveliness token, no payload
 TOPIC_CONFIG = "config"  # the fleet's run.json (JSON), answered by the launcher's queryable
 TOPICS: tuple[str, ...] = (
     TOPIC_STATE,
+    TOPIC_ATTITUDE,
     TOPIC_LAW,
     TOPIC_ARM,
     TOPIC_HEALTH,
@@ -33,6 +36,7 @@ TOPICS: tuple[str, ...] = (
 # Message kind carried on each topic, so a generic subscriber can pick the decoder from the key.
 TOPIC_KINDS: dict[str, str] = {
     TOPIC_STATE: "board_state",
+    TOPIC_ATTITUDE: "imu_state",
     TOPIC_LAW: "feedback_law",
     TOPIC_ARM: "arm_command",
     TOPIC_HEALTH: "health",
@@ -81,6 +85,11 @@ def make_key(robot: str, node_kind: str, node_id: int | str, topic: str) -> str:
 
 def board_state_key(robot: str, board_id: int) -> str:
     return make_key(robot, NODE_BOARD, _board_id(board_id), TOPIC_STATE)
+
+
+def imu_state_key(robot: str) -> str:
+    """Where a floating robot's IMU member publishes θ and ω (one IMU per robot)."""
+    return make_key(robot, NODE_IMU, 0, TOPIC_ATTITUDE)
 
 
 def board_law_key(robot: str, board_id: int) -> str:

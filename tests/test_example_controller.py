@@ -64,7 +64,7 @@ def test_a_controller_that_gives_only_torque_gets_its_jacobian_derived(name, sou
     assert run_one(RunConfig(controller=spec, duration_s=0.05)).record["jacobian_source"] == source
     from vhfi.nodes.controller_node import ControllerLoop
 
-    loop = ControllerLoop(RunConfig(controller=spec), pub=None, n_boards=3)
+    loop = ControllerLoop(RunConfig(controller=spec), pub=None)
     assert loop.result()["jacobian_source"] == source
 
 

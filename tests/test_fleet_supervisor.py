@@ -177,7 +177,7 @@ SPEC_ERRORS: dict[str, tuple[str, list[str]]] = {
                          ["node 'a'", "field 'depends_on'", "dependency cycle a -> b -> a"]),
     "unknown kind": (fleet_text(PLANT, BOARD0, node("m", "motor")),
                      ["node 'm'", "field 'kind'", "got 'motor'",
-                      "expected one of: plant, board, controller, linearizer, monitor"]),
+                      "expected one of: plant, board, imu, controller, linearizer, monitor"]),
     "bad restart policy": (fleet_text(PLANT, BOARD0, node("m", restart="sometimes")),
                            ["node 'm'", "field 'restart'", "got 'sometimes'",
                             "expected one of: never, on-failure, always"]),

@@ -106,6 +106,8 @@ def valid_messages(draw):
         changes["state_tick"] = draw(st.integers(0, 2**62))
     if hasattr(msg, "apply_tick"):
         changes["apply_tick"] = changes["state_tick"] + draw(st.integers(0, 40_000))
+    if hasattr(msg, "stamp_tick"):  # an IMU sample is measured at or before the tick that publishes it
+        changes["stamp_tick"] = draw(st.integers(-1, changes["tick"]))
     return dataclasses.replace(msg, **changes)
 
 
@@ -289,6 +291,7 @@ def test_a_valid_law_and_arm_command_do_reach_the_mailbox(board):
     after = _snapshot(board)
     assert after["queued"]["post_law"] == before["queued"]["post_law"] + 1
     assert after["queued"]["post_arm"] == before["queued"]["post_arm"] + 1
-    A_rows, b_nm, apply_tick, seq, _, b_dot = board.spies["post_law"].calls[-1]
+    A_rows, b_nm, apply_tick, seq, _, b_dot, base_quat, b_no_imu = board.spies["post_law"].calls[-1]
     assert np.array_equal(A_rows, law.A_rows) and np.array_equal(b_nm, law.b_nm) and (apply_tick, seq) == (law.apply_tick, 1)
     assert b_dot is None  # the canonical law has no time term
+    assert base_quat is None and b_no_imu is None  # nor an attitude: Bolt is on a stand

@@ -58,16 +58,19 @@ def test_the_board_loops_are_cached_and_guarded():
     from vhfi.boards.jit_cache import BOARDS_FOLDER, sources_digest
     from vhfi.dynamics.inprocess import fused
     from vhfi.dynamics.plant import DYNAMICS_FOLDER
-    from vhfi.nodes.dataplane import atomics, loops, mailbox
+    from vhfi.dynamics import imu
+    from vhfi.nodes.dataplane import atomics, imu_loop, loops, mailbox
 
     dataplane = pathlib.Path(loops.__file__).resolve().parent
     inprocess = pathlib.Path(fused.__file__).resolve().parent
     folders = {tick: (BOARDS_FOLDER,), stage: (BOARDS_FOLDER,), loops: (BOARDS_FOLDER, DYNAMICS_FOLDER, dataplane),
                mailbox: (BOARDS_FOLDER, dataplane), atomics: (dataplane,),
-               fused: (BOARDS_FOLDER, DYNAMICS_FOLDER, inprocess)}  # fmt: skip
+               fused: (BOARDS_FOLDER, DYNAMICS_FOLDER, inprocess), imu: (BOARDS_FOLDER, DYNAMICS_FOLDER),
+               imu_loop: (BOARDS_FOLDER, DYNAMICS_FOLDER, dataplane)}  # fmt: skip
 
     for module, names in ((tick, ("board_tick", "boards_tick")), (stage, ("stage_law", "stage_arm", "law_pending")),
-                          (loops, ("board_run", "_plant_run")), (fused, ("_run_segment",)),
+                          (loops, ("board_run", "_plant_run", "wait_for_tick")), (fused, ("_run_segment",)),
+                          (imu, ("imu_measure",)), (imu_loop, ("imu_run", "_samples_at", "_measure", "_sends_at")),
                           (mailbox, ("take_laws", "take_arms", "put_sample", "log_swap", "monotonic_ns")),
                           (atomics, ("publish", "wait_at_least", "sleep_until_at_least"))):  # fmt: skip
         for name in names:

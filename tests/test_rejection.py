@@ -196,7 +196,7 @@ def test_controller_node_sends_only_the_reason_for_what_the_wire_cannot_carry():
 
     cfg = faulty("HugeGainFrom800ThenNanFrom1600")
     sent: list[bytes] = []
-    loop = ControllerLoop(cfg, pub=type("Pub", (), {"put": staticmethod(sent.append)})(), n_boards=3)
+    loop = ControllerLoop(cfg, pub=type("Pub", (), {"put": staticmethod(sent.append)})())
     loop.running = True
     for tick in range(0, 2001, 40):
         for b, rows in enumerate(cfg.firmware_config().joint_index):

@@ -120,11 +120,11 @@ def test_an_imu_dropout_latches_safe_or_runs_the_joint_only_law_as_configured(ac
         assert rec["feet_lifted"] == 0  # it stands on, on a frozen attitude (the controller's too: it reads the IMU)
 
 
-def test_the_fleet_refuses_a_floating_robot_it_cannot_run_yet_and_says_how_to_run_it(tmp_path):
+def test_a_stand_robots_fleet_file_pointed_at_the_ground_robot_says_it_lacks_the_imu_node(tmp_path):
     from vhfi.nodes.fleet.spec import FleetSpecError, load_fleet
 
     shipped = (BUILT_IN_DIR.parents[1] / "deploy" / "bolt-id.toml").read_text()
     ground = tmp_path / "ground.toml"
     ground.write_text(shipped.replace('robot = "bolt"', 'robot = "solo12-ground"'))
-    with pytest.raises(FleetSpecError, match="does not run yet: run it in-process.*--controller stand"):
+    with pytest.raises(FleetSpecError, match="its IMU is a member of the ring: the fleet needs exactly one imu node"):
         load_fleet(ground)

@@ -21,7 +21,8 @@ from vhfi.dynamics.plant import DYNAMICS_FOLDER, MJ_STEP_BY_SYMBOL, Plant, mj_st
 
 
 class PlantHandles(NamedTuple):
-    """What a compiled loop needs of a Plant: raw mjModel*/mjData* for mj_step, and the encoder model."""
+    """What a compiled loop needs of a Plant: raw mjModel*/mjData* for mj_step, the encoder model, and a floating
+    robot's IMU site readings (views of MjData's sensordata; empty on a stand)."""
 
     m_addr: int
     d_addr: int
@@ -30,12 +31,17 @@ class PlantHandles(NamedTuple):
     encoder_first: int  # qpos index of the first motor-side joint
     encoder_res_rad: float
     quantize: bool
+    gyro_rad_s: np.ndarray  # (3,) or (0,)
+    accel_m_s2: np.ndarray  # (3,) or (0,)
 
     @classmethod
     def of(cls, plant: Plant) -> "PlantHandles":
         m_addr, d_addr = plant.addresses
+        floating = plant.robot.floating
         return cls(m_addr=m_addr, d_addr=d_addr, qpos=plant.qpos, ctrl=plant.ctrl, encoder_first=plant.encoder_first,
-                   encoder_res_rad=plant.encoder_res_rad, quantize=plant.quantize)  # fmt: skip
+                   encoder_res_rad=plant.encoder_res_rad, quantize=plant.quantize,
+                   gyro_rad_s=plant.gyro_rad_s if floating else np.zeros(0),
+                   accel_m_s2=plant.accel_m_s2 if floating else np.zeros(0))  # fmt: skip
 
 
 class FusedBuffers(NamedTuple):

@@ -40,9 +40,13 @@ def cmd_fleet(args) -> int:
         table.add_row("mpc solve p50/p99 [µs], overruns, failures",
                       f"{mpc['mpc_solve_us_p50']:.0f} / {mpc['mpc_solve_us_p99']:.0f}, {mpc['mpc_overruns']}, "
                       f"{mpc['mpc_failures']}")  # fmt: skip
-    if summary.get("tracking"):
-        err = summary["tracking"]["pos_err_mm"]
+    tracking = summary.get("tracking") or {}
+    if "pos_err_mm" in tracking:
+        err = tracking["pos_err_mm"]
         table.add_row("foot error p50/p95 [mm]", f"{err['p50']:.2f} / {err['p95']:.2f}")
+    if "attitude_err_deg" in tracking:  # a floating robot
+        err = tracking["attitude_err_deg"]
+        table.add_row("attitude error p50/p95 [°]", f"{err['p50']:.2f} / {err['p95']:.2f}")
     for name, board in summary["boards"].items():
         table.add_row(name, f"{board['mode']} {board['safe_reason'] or ''} laws={board['laws_applied']}")
     for name, cpu in summary["cpu_s"].items():

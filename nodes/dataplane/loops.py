@@ -3,9 +3,12 @@
 Order per tick k (the one-tick actuation delay lets both sides run at once):
 
 plant:  sense s(k) -> enc[k%2]; PLANT_TICK = k;
-        wait DONE_b >= k-1 for every live board; ctrl = tau[(k-1)%2]; mj_step -> s(k+1)
+        wait DONE_m >= k-1 for every live member; ctrl = tau[(k-1)%2]; mj_step -> s(k+1);
+        a floating robot's IMU site readings -> imu_raw[(k+1)%2]
 board:  wait PLANT_TICK >= k and predecessor DONE >= k-H; hand the mailbox's laws and arm
         commands to the stager; board_tick on enc[k%2]; write own columns of tau[k%2]; DONE_b = k
+imu:    (a floating robot's last ring member, dataplane/imu_loop.py) wait as a board does; measure and
+        stage its samples; imu_tick; DONE_M-1 = k
 
 The same board_tick and mj_step as the in-process fused loop, so lockstep
 trajectories are bit-identical to it. The plant's loop returns (ticks done,
@@ -29,6 +32,7 @@ from vhfi.boards.state import (
     F_PUB_TICK,
     F_REASON,
     P_HOP,
+    P_N_MEMBERS,
     P_PUBLISH,
 )
 from vhfi.boards.tick import board_tick
@@ -44,8 +48,8 @@ MAX_SLEEPS = 1000  # about a second of sleeping before reporting a silent peer
 
 @numba.njit(nogil=True, cache=True)
 def _plant_run(k0, n_ticks, p, shm, live):
-    """Ticks k0..k0+n-1 of PlantHandles p over the PlantShm shm, with the boards whose live[b] is 1."""
-    ctr, sleepers, enc, tau, ctrl = shm.ctr, shm.sleepers, shm.enc, shm.tau, p.ctrl
+    """Ticks k0..k0+n-1 of PlantHandles p over the PlantShm shm, with the ring members whose live[m] is 1."""
+    ctr, sleepers, enc, tau, ctrl, imu_raw = shm.ctr, shm.sleepers, shm.enc, shm.tau, p.ctrl, shm.imu_raw
     timespec = np.zeros(2, dtype=np.int64)
     for k in range(k0, k0 + n_ticks):
         row = k % 2
@@ -64,6 +68,10 @@ def _plant_run(k0, n_ticks, p, shm, live):
             for j in range(ctrl.shape[0]):
                 ctrl[j] = 0.0
         mj_step_native(p.m_addr, p.d_addr)
+        # What the IMU site measured over this step, for the IMU member's sample at tick k (none on a stand).
+        for c in range(p.gyro_rad_s.shape[0]):
+            imu_raw[(k + 1) % 2, c] = p.gyro_rad_s[c]
+            imu_raw[(k + 1) % 2, 3 + c] = p.accel_m_s2[c]
     return n_ticks, WAIT_OK, -1
 
 
@@ -73,6 +81,21 @@ def plant_loop():
         raise ModelError("libmujoco's symbols could not be exposed to numba (no libmujoco.so* beside the mujoco "
                          "package?): the plant's 40 kHz loop cannot call mj_step")
     return _plant_run
+
+
+@numba.njit(nogil=True, cache=True)
+def wait_for_tick(k, pred, n_members, hop, ctr, sleepers, timespec):
+    """A ring member's wait before tick k: the plant's encoders of k, then the predecessor's frame of k − H.
+
+    WAIT_OK, or the plant's WAIT_STOP or WAIT_TIMEOUT (a silent plant). A predecessor that is silent or dead
+    must not stall us: its frames go stale instead, which is what the stale-peer watchdog is for."""
+    status = wait_at_least(ctr, sleepers, PLANT_TICK, k, ctr, STOP, MAX_SLEEPS, timespec)
+    if status != WAIT_OK:
+        return status
+    if n_members > 1 and k - hop >= 0 and ctr[DONE0 + n_members + pred] == 0:
+        if wait_at_least(ctr, sleepers, DONE0 + pred, k - hop, ctr, STOP, MAX_SLEEPS, timespec) == WAIT_STOP:
+            return WAIT_STOP
+    return WAIT_OK
 
 
 # The firmware thread's loop state, kept between calls so a call can resume (one record, by field name).
@@ -117,8 +140,8 @@ def board_run(b, k_last, realtime, period, state, plant, fw, inl, outl, mb):
     ctr, sleepers, enc, tau = plant.ctr, plant.sleepers, plant.enc, plant.tau
     st = fw.status
     mbc = mb.ctr
-    n_boards = fw.joint_index.shape[0]
-    pred = (b - 1 + n_boards) % n_boards
+    n_members = fw.int_params[P_N_MEMBERS]
+    pred = (b - 1 + n_members) % n_members
     hop = fw.int_params[P_HOP]
     j0 = fw.joint_index[b, 0]
     j1 = fw.joint_index[b, 1]
@@ -129,17 +152,10 @@ def board_run(b, k_last, realtime, period, state, plant, fw, inl, outl, mb):
         if load_acquire(mbc, HALT) != 0:
             run.k = k
             return RUN_HALTED
-        status = wait_at_least(ctr, sleepers, PLANT_TICK, k, ctr, STOP, MAX_SLEEPS, timespec)
+        status = wait_for_tick(k, pred, n_members, hop, ctr, sleepers, timespec)
         if status != WAIT_OK:
             run.k = k
             return status
-        # A dead predecessor must not stall us: its frames go stale instead,
-        # which is what the stale-peer watchdog is for.
-        if n_boards > 1 and k - hop >= 0 and ctr[DONE0 + n_boards + pred] == 0:
-            status = wait_at_least(ctr, sleepers, DONE0 + pred, k - hop, ctr, STOP, MAX_SLEEPS, timespec)
-            if status == WAIT_STOP:
-                run.k = k
-                return status
         if not realtime and k == run.next_due:
             if run.waiting:
                 status = wait_at_least(mbc, mb.sleepers, READY_APPLY, k, mbc, HALT, run.law_wait_sleeps, timespec)

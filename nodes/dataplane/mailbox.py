@@ -14,6 +14,8 @@ stores after the slot they announce.
     law_A      f8     (LAW_SLOTS, 2, 2n) the board's rows of A
     law_b      f8     (LAW_SLOTS, 2)
     law_b_dot  f8     (LAW_SLOTS, 2)   the time term ḃ (zeros for none)
+    law_quat   f8     (LAW_SLOTS, 4)   a floating robot's law's attitude q_k (the identity on a stand)
+    law_b_no_imu f8   (LAW_SLOTS, 2)   its b with the IMU's columns frozen at x_k (b itself on a stand)
     arm        int64  (LAW_SLOTS, 2)   request (ARM_ARM | ARM_DISARM), at_tick (-1: the next tick)
     sample_i   int64  (SAMPLE_SLOTS, 5) tick, mode, reason, law_seq, monotonic ns
     sample_f   f8     (SAMPLE_SLOTS, 6) q_rad (2), v_rad_s (2), tau_nm (2)
@@ -33,6 +35,7 @@ import numba
 import numpy as np
 
 from vhfi.boards.jit_cache import BOARDS_FOLDER, flush_stale_caches
+from vhfi.boards.bank import UNIT_QUAT
 from vhfi.boards.stage import law_pending, stage_arm, stage_law
 
 from vhfi.nodes.dataplane.atomics import (
@@ -89,6 +92,8 @@ class MailboxMemory(NamedTuple):
     law_A: np.ndarray
     law_b: np.ndarray
     law_b_dot: np.ndarray
+    law_quat: np.ndarray
+    law_b_no_imu: np.ndarray
     arm: np.ndarray
     sample_i: np.ndarray
     sample_f: np.ndarray
@@ -96,16 +101,27 @@ class MailboxMemory(NamedTuple):
 
 
 class Sample(NamedTuple):
-    """One 1 kHz sample the firmware thread left for the comm thread."""
+    """One 1 kHz sample the firmware thread left for the comm thread (a board's; the IMU member's carries other
+    values in the same slots: nodes/dataplane/imu_loop.py)."""
 
     tick: int
     mode: int  # a board mode code (boards/state.py)
     reason: int  # a SAFE reason code
     law_seq: int
     wall_ns: int  # CLOCK_MONOTONIC when it was taken
-    q_rad: np.ndarray  # (2,)
-    v_rad_s: np.ndarray  # (2,)
-    tau_nm: np.ndarray  # (2,)
+    values: np.ndarray  # (6,) q_rad (2), v_rad_s (2), tau_nm (2)
+
+    @property
+    def q_rad(self) -> np.ndarray:
+        return self.values[0:2]
+
+    @property
+    def v_rad_s(self) -> np.ndarray:
+        return self.values[2:4]
+
+    @property
+    def tau_nm(self) -> np.ndarray:
+        return self.values[4:6]
 
 
 class Mailbox:
@@ -119,6 +135,8 @@ class Mailbox:
         self.law_A = np.zeros((LAW_SLOTS, 2, n_state))
         self.law_b = np.zeros((LAW_SLOTS, 2))
         self.law_b_dot = np.zeros((LAW_SLOTS, 2))
+        self.law_quat = np.zeros((LAW_SLOTS, 4))
+        self.law_b_no_imu = np.zeros((LAW_SLOTS, 2))
         self.arm = np.zeros((LAW_SLOTS, 2), dtype=np.int64)
         self.sample_i = np.zeros((SAMPLE_SLOTS, 5), dtype=np.int64)
         self.sample_f = np.zeros((SAMPLE_SLOTS, 6))
@@ -130,13 +148,15 @@ class Mailbox:
         self._armed_once = False
 
         self.memory = MailboxMemory(ctr=self.ctr, sleepers=self.sleepers, law_meta=self.law_meta, law_A=self.law_A,
-                                    law_b=self.law_b, law_b_dot=self.law_b_dot, arm=self.arm, sample_i=self.sample_i,
+                                    law_b=self.law_b, law_b_dot=self.law_b_dot, law_quat=self.law_quat,
+                                    law_b_no_imu=self.law_b_no_imu, arm=self.arm, sample_i=self.sample_i,
                                     sample_f=self.sample_f, swap=self.swap)  # fmt: skip
 
     # -- comm thread -------------------------------------------------------
-    def post_law(self, A_rows, b_nm, apply_tick: int, seq: int, state_tick: int, b_dot_nm_s=None) -> bool:
-        """Queue a validated law (b_dot_nm_s None: no time term); False when every slot is in flight (nothing is
-        written then)."""
+    def post_law(self, A_rows, b_nm, apply_tick: int, seq: int, state_tick: int, b_dot_nm_s=None, base_quat=None,
+                 b_no_imu_nm=None) -> bool:  # fmt: skip
+        """Queue a validated law (b_dot_nm_s None: no time term; base_quat and b_no_imu_nm None: a robot on a
+        stand); False when every slot is in flight (nothing is written then)."""
         with self._lock:
             n = int(self.ctr[LAWS_IN])
             if n - atomic_load(self.ctr, LAWS_TAKEN) >= LAW_SLOTS:
@@ -145,6 +165,8 @@ class Mailbox:
             self.law_A[i] = A_rows
             self.law_b[i] = b_nm
             self.law_b_dot[i] = 0.0 if b_dot_nm_s is None else b_dot_nm_s
+            self.law_quat[i] = UNIT_QUAT if base_quat is None else base_quat
+            self.law_b_no_imu[i] = b_nm if b_no_imu_nm is None else b_no_imu_nm
             self.law_meta[i, META_APPLY_TICK] = apply_tick
             self.law_meta[i, META_SEQ] = seq
             self.law_meta[i, META_STATE_TICK] = state_tick
@@ -207,7 +229,7 @@ class Mailbox:
         atomic_store(self.ctr, SAMPLES_TAKEN, taken + 1)
         if self.sleepers[SAMPLES_TAKEN] > 0:  # a lockstep firmware thread waits for room
             publish(self.ctr, self.sleepers, SAMPLES_TAKEN, taken + 1)
-        return Sample(tick, mode, reason, law_seq, wall_ns, f[0:2], f[2:4], f[4:6])
+        return Sample(tick, mode, reason, law_seq, wall_ns, f)
 
     def take_swaps(self) -> list[Swap]:
         """The law swaps since the last call, oldest first."""
@@ -254,10 +276,8 @@ def take_laws(b, k, realtime, mb, fw):
             break
         i = n % LAW_SLOTS
         apply_tick = k if realtime else mb.law_meta[i, META_APPLY_TICK]
-        # A fleet board is on a stand (the fleet refuses a floating robot so far): its law carries no attitude,
-        # so the staged one (the identity) stays, and b is also its b on a stale IMU.
         if stage_law(fw, b, mb.law_A[i], mb.law_b[i], mb.law_b_dot[i], apply_tick, mb.law_meta[i, META_SEQ],
-                     mb.law_meta[i, META_STATE_TICK], fw.pend_quat[b], mb.law_b[i]):  # fmt: skip
+                     mb.law_meta[i, META_STATE_TICK], mb.law_quat[i], mb.law_b_no_imu[i]):  # fmt: skip
             ctr[LAWS_SUPERSEDED] += 1
         n += 1
     if n != n0:

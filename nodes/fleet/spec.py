@@ -33,7 +33,7 @@ from vhfi.nodes.fleet.toml_fields import (
     tname,
 )
 
-KINDS: tuple[str, ...] = ("plant", "board", "controller", "linearizer", "monitor")
+KINDS: tuple[str, ...] = ("plant", "board", "imu", "controller", "linearizer", "monitor")
 RESTART_POLICIES: tuple[str, ...] = ("never", "on-failure", "always")
 CLOCKS: tuple[str, ...] = ("lockstep", "realtime")
 
@@ -219,6 +219,7 @@ def parse_fleet(data: Mapping[str, Any], source: str = "<fleet>") -> FleetSpec:
     _check_fleet_shape(nodes, source)
     base = Path(source).resolve().parent if source not in ("<fleet>", "<string>") else Path.cwd()
     fields["robot"], run = _robot(fields["robot"], run, base, f"{source}: [fleet]")
+    _check_imu_nodes(nodes, run["robot"], source)
     hosts = _parse_hosts(data.get("hosts", {}), nodes, source, base)
     if "certs" in fields:
         fields["certs"] = (base / fields["certs"]).resolve()
@@ -243,10 +244,6 @@ def _robot(given: str, run: dict, base: Path, where: str) -> tuple[str, dict]:
         name = check_name(robot.name, "robot")
     except (ConfigError, KeyExprError) as exc:
         raise FleetSpecError(where, f"field 'robot': {exc}") from exc
-    if robot.floating:
-        raise FleetSpecError(where, f"field 'robot': {robot.name} stands on the ground (a floating base with an IMU "
-                                    "on the ring), which the fleet does not run yet: run it in-process, with "
-                                    "`vhfi experiment run --robot " + robot.name + " --controller stand`")  # fmt: skip
     return name, {**run, "robot": spec}
 
 
@@ -393,6 +390,21 @@ def _check_fleet_shape(nodes: tuple[NodeSpec, ...], source: str) -> None:
     if sorted(by_bid) != expected:
         raise FleetSpecError(source, f"field 'args.board_id': board ids must be contiguous from 0; "
                              f"got {sorted(by_bid)}, expected {expected}")
+
+
+def _check_imu_nodes(nodes: tuple[NodeSpec, ...], robot_spec: str, source: str) -> None:
+    """A floating robot's ring has its IMU as a member: exactly one imu node then, none on a stand."""
+    from vhfi.dynamics.robot import robot_of
+
+    robot = robot_of(robot_spec)
+    imus = [n.id for n in nodes if n.kind == "imu"]
+    if robot.floating and len(imus) != 1:
+        raise FleetSpecError(source, f"field 'kind': {robot.name} stands on the ground, and its IMU is a member of the "
+                             f"ring: the fleet needs exactly one imu node, found {len(imus)}"
+                             f"{': ' + ', '.join(imus) if imus else ''}")  # fmt: skip
+    if not robot.floating and imus:
+        raise FleetSpecError(source, f"node {imus[0]!r}: field 'kind': {robot.name} is on a stand, whose ring has no "
+                             "IMU member; remove the imu node")  # fmt: skip
 
 
 def _find_cycle(nodes: tuple[NodeSpec, ...]) -> list[str]:

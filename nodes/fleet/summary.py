@@ -55,6 +55,9 @@ def summarize(rd: pathlib.Path, spec: FleetSpec, events: list[str], run_wall_s: 
         **RejectionRecord.from_dict(results.get("linearizer", {})).as_dict(),
         "boards": {k: {f: v.get(f) for f in ("mode", "safe_reason", "safe_tick", "laws_applied", "exit_reason", "health")}
                    for k, v in boards.items()},  # fmt: skip
+        # A floating robot's IMU member: why it ended, its samples taken and refused by reason; None on a stand.
+        "imu": next(({k: v for k, v in r.items() if k not in ("cpu_s", "kind")} for r in results.values()
+                     if r.get("kind") == "imu"), None),  # fmt: skip
         "events": events,
         "run_wall_s": run_wall_s,
         "run_dir": str(rd),

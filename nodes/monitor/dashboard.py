@@ -8,12 +8,15 @@ from rich.table import Table
 from rich.text import Text
 
 
+from vhfi.boards import so3
+
 from vhfi.nodes.monitor.view import FleetView
 
 SPARKS = "▁▂▃▄▅▆▇█"
 MODE_STYLE = {"armed": "green", "idle": "yellow", "safe": "bold red"}
 REJECT_PREFIXES = ("law_", "arm_", "firmware_")
 REJECT_SKIP = ("law_waits_given_up",)
+IMU_REJECTED = ("imu_rejected_invalid", "imu_rejected_out_of_order", "imu_rejected_stale")
 
 
 def sparkline(values, lo: float | None = None, hi: float | None = None) -> str:
@@ -78,4 +81,22 @@ def render(view: FleetView, now_ns: int, title: str = "vhfi monitor") -> Group:
     foot = "–" if view.foot_error_mm is None else f"{view.foot_error_mm:.1f} mm"
     path.add_row("right-foot tracking error", foot)
     path.add_row("messages / undecodable", f"{view.messages} / {view.undecodable}")
-    return Group(nodes, boards, path)
+    return Group(nodes, boards, path) if view.imu is None else Group(nodes, boards, imu_table(view), path)
+
+
+def imu_table(view: FleetView) -> Table:
+    """A floating robot's IMU member: the attitude it puts on the ring, ω, its sample's age, what it refused."""
+    imu, counters = view.imu, view.imu_health
+    roll, pitch, yaw = np.degrees(so3.roll_pitch_yaw(so3.exp(imu["theta_rad"])))
+    table = Table(title="IMU (ring member)", title_justify="left", show_header=False)
+    table.add_column("figure")
+    table.add_column("value")
+    table.add_row("tick", str(imu["tick"]))
+    table.add_row("roll / pitch / yaw [°]", f"{roll:+.2f} / {pitch:+.2f} / {yaw:+.2f}")
+    table.add_row("ω (rad/s)", " ".join(f"{w:+.3f}" for w in imu["omega_rad_s"]))
+    age = "never" if imu["stamp_tick"] < 0 else f"{imu['tick'] - imu['stamp_tick']} ticks"
+    table.add_row("sample age", age)
+    rejected = sum(counters.get(k, 0) for k in IMU_REJECTED)
+    table.add_row("samples taken / refused", Text(f"{counters.get('imu_samples_accepted', '–')} / {rejected}",
+                                                  "bold red" if rejected else ""))  # fmt: skip
+    return table

@@ -40,6 +40,14 @@ class MonitorError(VhfiError):
     """The monitor could not start: the message says what and what was expected."""
 
 
+def _floating(run_table: dict) -> bool:
+    """Whether the fleet's robot stands on the ground (no foot circles to track: the IMU's table instead)."""
+    try:
+        return run_robot(run_table).floating
+    except Exception:  # noqa: BLE001 - unreadable here: FootTracker says so
+        return False
+
+
 def open_monitor_session(connect: list[str], conf: zenoh.Config | None = None) -> ReadOnlySession:
     """A client session to the fleet's router: the monitor joins no peer mesh and can publish nothing.
 
@@ -72,7 +80,7 @@ class Monitor:
         self.arrivals: queue.SimpleQueue = queue.SimpleQueue()
         self.config = fetch_fleet_config(session, robot)
         tracker = None
-        if self.config is not None and dashboard:
+        if self.config is not None and dashboard and not _floating(self.config.get("run", {})):
             try:
                 tracker = FootTracker(self.config.get("run", {}))
             except Exception as exc:  # noqa: BLE001 - the view works without a foot error

@@ -32,7 +32,7 @@ FLUSH_PERIOD_S = 0.2  # [s] how long written messages may wait in the process's 
 # Kinds whose seq a sender advances by one per message: each key a stream of
 # its own, or, for the linearizer (laws and arm commands share one counter),
 # each sender. Health and Telemetry borrow their sender's counter: untracked.
-PER_KEY_STREAMS = ("board_state", "linearization")
+PER_KEY_STREAMS = ("board_state", "imu_state", "linearization")
 PER_SENDER_STREAMS = ("feedback_law", "arm_command")
 
 

@@ -74,6 +74,9 @@ class FleetView:
         self.joints_seen = 0  # one more than the highest joint index a board reported
         self.foot_tracker = foot_tracker
         self.foot_error_mm: float | None = None
+        # A floating robot's IMU member: its newest ImuState (θ, ω, the sample's stamp) and Health counters.
+        self.imu: dict | None = None
+        self.imu_health: dict = {}
         self.undecodable = 0
         self.messages = 0
 
@@ -120,6 +123,11 @@ class FleetView:
             self._board_state(msg)
         elif kind == "health" and msg["node"].startswith("board"):
             self.board_health[int(msg["node"].removeprefix("board"))] = msg["counters"]
+        elif kind == "imu_state":
+            self.imu = {"tick": msg["tick"], "theta_rad": msg["theta_rad"], "omega_rad_s": msg["omega_rad_s"],
+                        "stamp_tick": msg["stamp_tick"]}  # fmt: skip
+        elif kind == "health" and msg["node"] == "imu":
+            self.imu_health = msg["counters"]
         elif kind == "linearization":
             self.compute_us.append(msg["compute_us"])
             self.linearization_wall_ns[msg["state_tick"]] = msg["wall_ns"]

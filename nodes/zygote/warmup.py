@@ -14,11 +14,12 @@ import tempfile
 
 import numpy as np
 
+from vhfi.boards.bank import UNIT_QUAT
 from vhfi.boards.jit_cache import FLUSHED
 from vhfi.dynamics.run_config import RunConfig
 
 from vhfi.nodes.context import NodeContext
-from vhfi.nodes.dataplane.layout import link_fields, link_path, plant_fields, plant_path, run_root
+from vhfi.nodes.dataplane.layout import link_fields_of, link_path, plant_fields_of, plant_path, run_root
 from vhfi.nodes.dataplane.shm import ShmRegion
 from vhfi.nodes.node_main import MODULES
 
@@ -38,6 +39,8 @@ def warm(kind: str, cfg: RunConfig) -> None:
     module = importlib.import_module(MODULES[kind])
     if kind == "board":
         _warm_board(module, cfg)
+    elif kind == "imu":
+        _warm_imu(module, cfg)
     elif kind == "plant":
         _warm_plant(cfg)
     elif kind == "controller":
@@ -52,20 +55,38 @@ def _private_context(kind: str, cfg: RunConfig, args: dict) -> NodeContext:
 
 
 def _warm_board(board_node, cfg: RunConfig) -> None:
-    ctx = _private_context("board", cfg, {"board_id": 0})
     fw = cfg.firmware_config()
-    B = fw.n_boards
-    regions = [ShmRegion(plant_path(ctx.run_id), plant_fields(fw.n_joints, B), owner=True),
-               ShmRegion(link_path(ctx.run_id, fw.predecessor(0)), link_fields(fw.n_joints, B, fw.hop_ticks), owner=True)]
-    node = None
-    try:
-        node = board_node.BoardNode(ctx)
+
+    def exercise(node) -> None:
         node.compile()
         # The communication thread's calls for a law and an arm command, on this throwaway mailbox.
         A, b = np.zeros((len(fw.joint_index[0]), fw.n_state)), np.zeros(len(fw.joint_index[0]))
-        node.bank.check_law(0, A, b, cfg.latency_ticks)
-        node.mb.post_law(A, b, cfg.latency_ticks, 0, 0)
+        quat = UNIT_QUAT if fw.imu else None  # a floating robot's law carries its attitude
+        b_no_imu = b if fw.imu else None
+        node.bank.check_law(0, A, b, cfg.latency_ticks, base_quat=quat, b_no_imu_nm=b_no_imu)
+        node.mb.post_law(A, b, cfg.latency_ticks, 0, 0, base_quat=quat, b_no_imu_nm=b_no_imu)
         node.mb.post_arm(1, 0)
+
+    _warm_member("board", cfg, {"board_id": 0}, 0, board_node.BoardNode, exercise)
+
+
+def _warm_imu(imu_node, cfg: RunConfig) -> None:
+    fw = cfg.firmware_config()
+    if fw.imu:  # (the fleet's spec refuses an imu node on a stand: nothing to load there)
+        _warm_member("imu", cfg, {}, fw.imu_member, imu_node.ImuNode, lambda node: node.compile())
+
+
+def _warm_member(kind: str, cfg: RunConfig, args: dict, member: int, make_node, exercise) -> None:
+    """Build a ring member's node on a private plant region and predecessor link, run exercise(node), and remove
+    every region whatever happened."""
+    ctx = _private_context(kind, cfg, args)
+    fw = cfg.firmware_config()
+    regions = [ShmRegion(plant_path(ctx.run_id), plant_fields_of(fw), owner=True),
+               ShmRegion(link_path(ctx.run_id, fw.predecessor(member)), link_fields_of(fw), owner=True)]
+    node = None
+    try:
+        node = make_node(ctx)
+        exercise(node)
     finally:
         if node is not None:
             regions += [node.out, node.inl, node.plant]
@@ -81,11 +102,11 @@ def _warm_plant(cfg: RunConfig) -> None:
     from vhfi.nodes.dataplane.loops import plant_loop
 
     ctx = _private_context("plant", cfg, {})
-    B = cfg.firmware_config().n_boards
-    region = ShmRegion(plant_path(ctx.run_id), plant_fields(cfg.n_joints, B), owner=True)
+    fw = cfg.firmware_config()
+    region = ShmRegion(plant_path(ctx.run_id), plant_fields_of(fw), owner=True)
     try:
         plant = Plant.of_run(cfg)
-        plant_loop()(0, 0, PlantHandles.of(plant), PlantShm.of(region), np.ones(B, dtype=np.int64))  # no tick
+        plant_loop()(0, 0, PlantHandles.of(plant), PlantShm.of(region), np.ones(fw.n_members, dtype=np.int64))  # no tick
     finally:
         region.close()
         _remove_dir(run_root(ctx.run_id))
@@ -95,6 +116,8 @@ def _import_controller(cfg: RunConfig) -> None:
     """Only imports: building a controller may start thread pools (torch), which a fork would break."""
     if cfg.controller == "id":
         importlib.import_module("vhfi.dynamics.controllers.inverse_dynamics")
+    elif cfg.controller == "stand":
+        importlib.import_module("vhfi.dynamics.controllers.stand")
     elif cfg.controller == "rl":
         importlib.import_module("vhfi.dynamics.controllers.policy")
 
