@@ -33,6 +33,10 @@ def make_config(mode: str = "peer", connect: list[str] | None = None, listen: li
         # A router that only listens has nobody to scout for (multicast is off): without this, zenoh.open
         # waits out the scouting delay, 0.5 s of every fleet's start.
         conf.insert_json5("scouting/delay", "0")
+    # Zenoh's own shared memory is not needed (the 40 kHz data plane has its own, nodes/dataplane/) and leaves
+    # its segments in /dev/shm behind a process that was stopped the hard way (found after a realtime fleet's
+    # bad-input test): off.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     if os.environ.get(LOWLATENCY_ENV) == "1":
         use_lowlatency(conf)
     return conf
