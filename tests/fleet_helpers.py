@@ -66,9 +66,10 @@ def next_port() -> int:
 SHIPPED_ENDPOINT = "tcp/127.0.0.1:7447"  # every fleet file in deploy/ listens here
 
 
-def run_shipped_fleet(tmp_path: pathlib.Path, name: str, replacements=()) -> tuple[dict, str]:
+def run_shipped_fleet(tmp_path: pathlib.Path, name: str, replacements=(), extra=()) -> tuple[dict, str]:
     """deploy/<name>.toml as shipped, on a port of its own (tests may run beside a user's fleet) and with
-    replacements (old, new) of its text, run to its end; no process may be left behind. (summary, shipped)."""
+    replacements (old, new) of its text, run to its end with `vhfi fleet up`'s extra arguments; no process may
+    be left behind. (summary, shipped)."""
     shipped = (pathlib.Path(__file__).resolve().parents[1] / "deploy" / f"{name}.toml").read_text()
     text = shipped.replace(SHIPPED_ENDPOINT, f"tcp/127.0.0.1:{next_port()}")
     assert text != shipped, f"deploy/{name}.toml no longer listens on {SHIPPED_ENDPOINT}: update this helper"
@@ -77,7 +78,7 @@ def run_shipped_fleet(tmp_path: pathlib.Path, name: str, replacements=()) -> tup
         text = text.replace(old, new)
     fleet_file = tmp_path / f"{name}.toml"
     fleet_file.write_text(text)
-    run = FleetRun(fleet_file, tmp_path / "run")
+    run = FleetRun(fleet_file, tmp_path / "run", extra)
     try:
         summary = run.wait(timeout_s=600)
         assert run.leftovers == [], run.leftovers

@@ -55,18 +55,23 @@ def test_the_lockstep_stand_fleet_equals_the_in_process_run_bit_for_bit(tmp_path
     assert 0 < summary["tracking"]["attitude_err_deg"]["p50"] < 3.0
 
 
-def test_an_imu_dropout_falls_back_to_the_joint_only_law_in_the_fleet_as_in_process(tmp_path):
-    # The IMU's samples stop reaching the ring for 20 ms; the boards run their laws without its columns.
+def test_an_imu_dropout_falls_back_to_the_joint_only_law_in_the_fleet_as_in_process_and_is_recorded(tmp_path):
+    # The IMU's samples stop reaching the ring for 20 ms; the boards run their laws without its columns. A
+    # monitor records the run, the IMU's states with it.
     extra = {"imu": {"dropout_start_s": 0.03, "dropout_s": 0.02}, "safety": {"imu_stale_action": "joint_only"}}
     lines = 'imu = { dropout_start_s = 0.03, dropout_s = 0.02 }\nsafety = { imu_stale_action = "joint_only" }\n'
     summary, shipped = run_shipped_fleet(tmp_path, FLEET, [("duration_s = 1.0", f"duration_s = {SIM_S}"),
-                                                           ("latency_ticks = 40\n", "latency_ticks = 40\n" + lines)])
+                                                           ("latency_ticks = 40\n", "latency_ticks = 40\n" + lines)],
+                                       extra=("--record", str(tmp_path / "stand.mcap")))  # fmt: skip
     assert summary["completed"], summary["events"]
     reference = in_process(shipped, SIM_S, extra)
     assert reference.counts["imu_fallback_evaluations"] > 0
     assert summary["trajectory_sha256"] == reference.sha256()
     fallbacks = sum(b["health"]["imu_fallback_evaluations"] for b in summary["boards"].values())
     assert fallbacks == reference.counts["imu_fallback_evaluations"]
+    # The IMU member published through the dropout (what it holds goes stale, its states do not stop).
+    stream = summary["recording"]["seq"]["vhfi/solo12-ground/imu/0/attitude"]
+    assert stream["received"] == round(SIM_S * 1000) + 1 and stream["missing"] == 0, stream
 
 
 # -- refusals and the wire ------------------------------------------------------------------------------------
