@@ -17,6 +17,9 @@ import numpy as np
 
 from vhfi.boards.jit_cache import BOARDS_FOLDER, flush_stale_caches
 from vhfi.boards.state import (
+    AUX_B_DOT,
+    AUX_B_NO_IMU,
+    AUX_QUAT,
     F_ARM_REQ,
     F_ARM_TICK,
     F_PEND_APPLY,
@@ -38,14 +41,11 @@ class PendingView(NamedTuple):
     status: np.ndarray
     pend_A: np.ndarray
     pend_b: np.ndarray
-    pend_b_dot: np.ndarray
-    pend_quat: np.ndarray
-    pend_b_no_imu: np.ndarray
+    pend_aux: np.ndarray
 
     @classmethod
     def of(cls, mem) -> "PendingView":
-        return cls(status=mem.status, pend_A=mem.pend_A, pend_b=mem.pend_b, pend_b_dot=mem.pend_b_dot,
-                   pend_quat=mem.pend_quat, pend_b_no_imu=mem.pend_b_no_imu)  # fmt: skip
+        return cls(status=mem.status, pend_A=mem.pend_A, pend_b=mem.pend_b, pend_aux=mem.pend_aux)
 
 
 class ImuPendingView(NamedTuple):
@@ -80,12 +80,12 @@ def stage_law(mem, b, A_rows, b_nm, b_dot_nm_s, apply_tick, seq, state_tick, bas
     superseded = st[b, F_PEND_VALID] == 1
     for r in range(2):
         mem.pend_b[b, r] = b_nm[r]
-        mem.pend_b_dot[b, r] = b_dot_nm_s[r]
-        mem.pend_b_no_imu[b, r] = b_no_imu_nm[r]
+        mem.pend_aux[b, AUX_B_DOT + r] = b_dot_nm_s[r]
+        mem.pend_aux[b, AUX_B_NO_IMU + r] = b_no_imu_nm[r]
         for s in range(A_rows.shape[1]):
             mem.pend_A[b, r, s] = A_rows[r, s]
     for c in range(4):
-        mem.pend_quat[b, c] = base_quat[c]
+        mem.pend_aux[b, AUX_QUAT + c] = base_quat[c]
     st[b, F_PEND_APPLY] = apply_tick
     st[b, F_PEND_SEQ] = seq
     st[b, F_PEND_STATE_TICK] = state_tick

@@ -87,6 +87,12 @@ N_FIELDS = 20
     FI_LAST_TICK,
 ) = range(11)
 N_IMU_FIELDS = 11
+# A law's terms beside A and b, one row per board (law_aux, pend_aux), by column: its time term ḃ [Nm/s] (2),
+# applied as ḃ (k − state tick) dt; a floating robot's b with the IMU's columns frozen at x_k [Nm] (2), the law
+# on a stale IMU; and its linearization attitude q_k (w, x, y, z). One array rather than three: every array the
+# tick holds costs it registers, and three more made a stand robot's tick 1 µs slower (docs/benchmarks.md).
+AUX_B_DOT, AUX_B_NO_IMU, AUX_QUAT = 0, 2, 4
+LAW_AUX = 8
 IMU_SAMPLE = 7  # a sample: attitude quaternion (w, x, y, z), then the gyroscope's ω (3) [rad/s]
 IMU_QUAT_NORM_TOLERANCE = 1e-3  # a sample's quaternion may be off unit norm by this (float32 transport)
 
@@ -136,14 +142,10 @@ class FirmwareMemory(NamedTuple):
     tau_cmd_nm: np.ndarray  # (B, 2) held motor torque
     law_A: np.ndarray  # (B, 2, S) active law rows
     law_b: np.ndarray  # (B, 2)
-    law_b_dot: np.ndarray  # (B, 2) [Nm/s] the law's time term ḃ, applied as ḃ (k − state tick) dt
-    law_quat: np.ndarray  # (B, 4) a floating robot's law: its linearization attitude q_k (w, x, y, z)
-    law_b_no_imu: np.ndarray  # (B, 2) its b with the IMU's columns frozen at x_k: the law on a stale IMU
+    law_aux: np.ndarray  # (B, LAW_AUX) the law's other terms, by the AUX_* columns
     pend_A: np.ndarray  # (B, 2, S) the other buffer
     pend_b: np.ndarray  # (B, 2)
-    pend_b_dot: np.ndarray  # (B, 2)
-    pend_quat: np.ndarray  # (B, 4)
-    pend_b_no_imu: np.ndarray  # (B, 2)
+    pend_aux: np.ndarray  # (B, LAW_AUX)
     link_x: np.ndarray  # (M, H+2, S)
     link_tick: np.ndarray  # (M, H+2, M)
     link_sent: np.ndarray  # (M, H+2)
@@ -182,8 +184,8 @@ class FirmwareMemory(NamedTuple):
         status[:, F_LAST_TICK] = -1
         imu_status = np.zeros(N_IMU_FIELDS, dtype=np.int64)
         imu_status[[FI_LAST_STAMP, FI_PUB_TICK, FI_LAST_TICK]] = -1
-        unit_quat = np.zeros((B, 4))
-        unit_quat[:, 0] = 1.0
+        aux = np.zeros((B, LAW_AUX))
+        aux[:, AUX_QUAT] = 1.0  # the identity: a robot on a stand's laws carry no attitude
         return cls(
             int_params=int_params,
             float_params=float_params,
@@ -196,14 +198,10 @@ class FirmwareMemory(NamedTuple):
             tau_cmd_nm=np.zeros((B, 2)),
             law_A=np.zeros((B, 2, S)),
             law_b=np.zeros((B, 2)),
-            law_b_dot=np.zeros((B, 2)),
-            law_quat=unit_quat.copy(),
-            law_b_no_imu=np.zeros((B, 2)),
+            law_aux=aux.copy(),
             pend_A=np.zeros((B, 2, S)),
             pend_b=np.zeros((B, 2)),
-            pend_b_dot=np.zeros((B, 2)),
-            pend_quat=unit_quat,
-            pend_b_no_imu=np.zeros((B, 2)),
+            pend_aux=aux,
             link_x=np.zeros((M, ring_slots(H), S)),
             link_tick=np.full((M, ring_slots(H), M), -1, dtype=np.int64),
             link_sent=np.full((M, ring_slots(H)), -1, dtype=np.int64),

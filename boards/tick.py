@@ -33,6 +33,9 @@ from vhfi.boards.state import (
     ARM_DISARM,
     ARM_NONE,
     ARMED,
+    AUX_B_DOT,
+    AUX_B_NO_IMU,
+    AUX_QUAT,
     F_ARM_REQ,
     F_ARM_TICK,
     F_INIT,
@@ -65,6 +68,7 @@ from vhfi.boards.state import (
     FI_PUB_TICK,
     IDLE,
     IMU_QUAT_NORM_TOLERANCE,
+    LAW_AUX,
     P_ALPHA,
     P_DECIMATION,
     P_DT,
@@ -137,7 +141,7 @@ def send_frame(me, k, n_members, known_x, known_tick, outl):
 
 
 @numba.njit(cache=True, inline="always")
-def floating_law_terms(b, imu_fresh, known_x, law_A, law_b, law_quat, law_b_no_imu):
+def floating_law_terms(b, imu_fresh, known_x, law_A, law_b, law_aux):
     """What a floating robot's law adds to A·known_x + b for board b: θ read in the law's own chart instead of
     the ring's, or, on a stale IMU, θ and ω frozen at the law's point (θ = 0 there, ω's term in b_no_imu).
 
@@ -147,13 +151,14 @@ def floating_law_terms(b, imu_fresh, known_x, law_A, law_b, law_quat, law_b_no_i
     d0 = 0.0
     d1 = 0.0
     if imu_fresh:
-        theta = relative_rotation(law_quat[b], known_x[b])  # θ from the first three entries of the ring's x
+        # θ from the first three entries of the ring's x, in the chart at the law's attitude
+        theta = relative_rotation(law_aux[b, AUX_QUAT:AUX_QUAT + 4], known_x[b])
         for c in range(3):
             d0 += law_A[b, 0, c] * (theta[c] - known_x[b, c])
             d1 += law_A[b, 1, c] * (theta[c] - known_x[b, c])
         return d0, d1
-    d0 = law_b_no_imu[b, 0] - law_b[b, 0]
-    d1 = law_b_no_imu[b, 1] - law_b[b, 1]
+    d0 = law_aux[b, AUX_B_NO_IMU] - law_b[b, 0]
+    d1 = law_aux[b, AUX_B_NO_IMU + 1] - law_b[b, 1]
     for c in range(3):
         d0 -= law_A[b, 0, c] * known_x[b, c] + law_A[b, 0, n_pos + c] * known_x[b, n_pos + c]
         d1 -= law_A[b, 1, c] * known_x[b, c] + law_A[b, 1, n_pos + c] * known_x[b, n_pos + c]
@@ -166,16 +171,9 @@ def imu_is_fresh(b, k, known_tick, imu_member, stale_ticks) -> bool:
     return known_tick[b, imu_member] >= 0 and k - known_tick[b, imu_member] <= stale_ticks
 
 
+# Inlined into boards_tick (and that into the executors' loops): called, the tick cost about 1 µs more for three
+# boards (docs/benchmarks.md).
 @numba.njit(cache=True, inline="always")
-def swap_floating(b, law_quat, pend_quat, law_b_no_imu, pend_b_no_imu) -> None:
-    """A floating robot's law's own parts, swapped in with the rest."""
-    for c in range(4):
-        law_quat[b, c] = pend_quat[b, c]
-    for r in range(2):
-        law_b_no_imu[b, r] = pend_b_no_imu[b, r]
-
-
-@numba.njit(cache=True)
 def board_tick(b, k, enc_rad, mem, inl, outl):
     """Advance board ``b`` through tick ``k``; enc_rad holds every joint's encoder angle.
 
@@ -185,7 +183,7 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
     ip, fp, jidx, st = mem.int_params, mem.float_params, mem.joint_index, mem.status
     q_prev, v_est, known_x, known_tick = mem.q_prev_rad, mem.v_est_rad_s, mem.known_x, mem.known_tick
     tau_cmd, law_A, law_b, pend_A, pend_b, pub_x = mem.tau_cmd_nm, mem.law_A, mem.law_b, mem.pend_A, mem.pend_b, mem.pub_x
-    law_b_dot, pend_b_dot = mem.law_b_dot, mem.pend_b_dot
+    law_aux, pend_aux = mem.law_aux, mem.pend_aux
     n_boards = ip[P_N_BOARDS]
     n_members = ip[P_N_MEMBERS]
     n_base = ip[P_N_BASE]
@@ -248,11 +246,10 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
     if st[b, F_PEND_VALID] == 1 and k >= st[b, F_PEND_APPLY]:
         for r in range(2):
             law_b[b, r] = pend_b[b, r]
-            law_b_dot[b, r] = pend_b_dot[b, r]
             for s in range(n_state):
                 law_A[b, r, s] = pend_A[b, r, s]
-        if n_base > 0:
-            swap_floating(b, mem.law_quat, mem.pend_quat, mem.law_b_no_imu, mem.pend_b_no_imu)
+        for c in range(LAW_AUX):
+            law_aux[b, c] = pend_aux[b, c]
         st[b, F_PEND_VALID] = 0
         st[b, F_LAW_ACTIVE] = 1
         st[b, F_LAST_SWAP] = k
@@ -291,13 +288,13 @@ def board_tick(b, k, enc_rad, mem, inl, outl):
         if st[b, F_MODE] == ARMED and st[b, F_LAW_ACTIVE] == 1:
             # b + ḃ (t − t_k): with no time term ḃ = 0 and this is b, bit for bit.
             since_s = (k - st[b, F_LAW_STATE_TICK]) * fp[P_DT]
-            t0 = law_b[b, 0] + law_b_dot[b, 0] * since_s
-            t1 = law_b[b, 1] + law_b_dot[b, 1] * since_s
+            t0 = law_b[b, 0] + law_aux[b, AUX_B_DOT] * since_s
+            t1 = law_b[b, 1] + law_aux[b, AUX_B_DOT + 1] * since_s
             for s in range(n_state):
                 t0 += law_A[b, 0, s] * known_x[b, s]
                 t1 += law_A[b, 1, s] * known_x[b, s]
             if n_base > 0:  # a floating robot: θ in the law's chart, or the joint-only law on a stale IMU
-                d0, d1 = floating_law_terms(b, imu_fresh, known_x, law_A, law_b, mem.law_quat, mem.law_b_no_imu)
+                d0, d1 = floating_law_terms(b, imu_fresh, known_x, law_A, law_b, law_aux)
                 t0 += d0
                 t1 += d1
                 if not imu_fresh:
@@ -362,7 +359,7 @@ def imu_tick(k, mem, inl, outl):
     ist[FI_LAST_TICK] = k
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def boards_tick(local, k, enc_rad, tau_out, mem):
     """Tick every board listed in ``local`` and write their torques into tau_out (per joint); then a floating
     robot's IMU member, which in-process ticks with the boards.

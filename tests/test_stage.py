@@ -118,8 +118,8 @@ def test_a_later_arm_request_replaces_an_earlier_one_and_disarm_goes_idle():
     assert (st[F_MODE], st[F_REASON], st[F_ARM_REQ]) == (IDLE, REASON_DISARMED, ARM_NONE)
 
 
-# Lines that write a pending field or buffer: `F_PEND_*] =`, `F_ARM_*] =`, `pend_A[...] =`, `pend_b[...] =`, `pend_b_dot[...] =`.
-PENDING_WRITE = re.compile(r"(F_PEND_\w+|F_ARM_\w+)\]\s*=[^=]|\bpend_(A|b|b_dot)\[[^\]]*\]\s*=[^=]")
+# Lines that write a pending field or buffer: `F_PEND_*] =`, `F_ARM_*] =`, `pend_A[...] =`, `pend_b[...] =`, `pend_aux[...] =`.
+PENDING_WRITE = re.compile(r"(F_PEND_\w+|F_ARM_\w+)\]\s*=[^=]|\bpend_(A|b|aux)\[[^\]]*\]\s*=[^=]")
 # The stager writes them; the tick consumes them (clears the valid flag and the request); state.py initializes.
 ALLOWED = {"boards/stage.py", "boards/tick.py", "boards/state.py"}
 
@@ -138,7 +138,7 @@ def test_only_the_stager_writes_pending_laws_and_arm_requests(folder):
 def test_the_writer_scan_sees_a_write():
     """The scan above must match the forms a stray writer would take."""
     for line in ("st[b, F_PEND_VALID] = 1", "self.mem.status[b, F_ARM_REQ] = ARM_ARM", "mem.pend_A[b] = A",
-                 "pend_b[b, r] = law_b[i, r]", "mem.pend_b_dot[b, r] = b_dot[r]"):  # fmt: skip
+                 "pend_b[b, r] = law_b[i, r]", "mem.pend_aux[b, AUX_B_DOT + r] = b_dot[r]"):  # fmt: skip
         assert PENDING_WRITE.search(line), line
     for line in ("if st[b, F_PEND_VALID] == 1:", "x = mem.pend_A[b]"):
         assert not PENDING_WRITE.search(line), line
