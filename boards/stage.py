@@ -35,7 +35,7 @@ from vhfi.boards.state import (
 
 class PendingView(NamedTuple):
     """The fields of a FirmwareMemory the stager writes, for a caller in Python (the bank): numba types every
-    argument on every call from Python, and four arrays cost a fraction of the whole memory's nineteen.
+    argument on every call from Python, and four arrays cost a fraction of the whole memory's twenty-odd.
     Every function here takes a FirmwareMemory or this view."""
 
     status: np.ndarray

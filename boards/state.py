@@ -89,10 +89,12 @@ N_FIELDS = 20
 N_IMU_FIELDS = 11
 # A law's terms beside A and b, one row per board (law_aux, pend_aux), by column: its time term ḃ [Nm/s] (2),
 # applied as ḃ (k − state tick) dt; a floating robot's b with the IMU's columns frozen at x_k [Nm] (2), the law
-# on a stale IMU; and its linearization attitude q_k (w, x, y, z). One array rather than three: every array the
-# tick holds costs it registers, and three more made a stand robot's tick 1 µs slower (docs/benchmarks.md).
+# on a stale IMU; and its linearization attitude q_k (w, x, y, z). One array per buffer rather than three: every
+# array the tick holds costs it registers, and four more made a stand robot's tick 1–2 µs slower for three boards
+# (docs/benchmarks.md). The stager writes every column of every law (boards/stage.py, stage_law).
 AUX_B_DOT, AUX_B_NO_IMU, AUX_QUAT = 0, 2, 4
-LAW_AUX = 8
+LAW_AUX = AUX_QUAT + 4
+assert AUX_B_DOT + 2 == AUX_B_NO_IMU and AUX_B_NO_IMU + 2 == AUX_QUAT  # the columns tile the row
 IMU_SAMPLE = 7  # a sample: attitude quaternion (w, x, y, z), then the gyroscope's ω (3) [rad/s]
 IMU_QUAT_NORM_TOLERANCE = 1e-3  # a sample's quaternion may be off unit norm by this (float32 transport)
 
