@@ -94,10 +94,13 @@ class ImuNode:
                                         {RUN_NOISE_EXHAUSTED: noise_out})  # fmt: skip
 
     # -- communication thread ----------------------------------------------------
+    def counters(self) -> dict[str, int]:
+        """The member's samples taken and refused by reason, and the 1 kHz states the mailbox had no room for."""
+        return {**self.bank.imu_counts(), "samples_dropped": int(self.mb.ctr[SAMPLES_DROPPED])}
+
     def health(self, tick: int) -> Health:
-        counters = {**self.bank.imu_counts(), "samples_dropped": int(self.mb.ctr[SAMPLES_DROPPED])}
         return Health(sender=SENDER, seq=self.seq, tick=max(tick, 0), node=SENDER, status=STATUS_OK,
-                      counters=counters)  # fmt: skip
+                      counters=self.counters())  # fmt: skip
 
     def communicate(self, pub_state, pub_health, firmware: threading.Thread) -> None:
         while True:
@@ -145,8 +148,7 @@ class ImuNode:
 
     def result(self) -> dict:
         return {"member": self.me, "exit_reason": self.exit_reason, "run_s": getattr(self, "run_s", None),
-                "states_published": self.published, **self.bank.imu_counts(),
-                "samples_dropped": int(self.mb.ctr[SAMPLES_DROPPED])}  # fmt: skip
+                "states_published": self.published, **self.counters()}
 
 
 def main(ctx: NodeContext) -> int:

@@ -30,10 +30,10 @@ from vhfi.boards.tick import imu_tick
 from vhfi.dynamics.imu import ImuEmulator, imu_measure
 from vhfi.dynamics.plant import DYNAMICS_FOLDER
 
-from vhfi.nodes.dataplane.atomics import WAIT_OK, load_acquire, publish
+from vhfi.nodes.dataplane.atomics import WAIT_OK, publish
 from vhfi.nodes.dataplane.loops import LAW_WAIT_SLEEPS, RUN_HALTED, wait_for_tick
 from vhfi.nodes.dataplane.layout import DONE0
-from vhfi.nodes.dataplane.mailbox import HALT, put_sample
+from vhfi.nodes.dataplane.mailbox import put_sample
 
 # The loop's schedule, by index of ImuLoopMemory.ints.
 I_SAMPLE_EVERY, I_LATENCY, I_HEAD, I_TAIL = range(4)
@@ -140,14 +140,10 @@ def imu_run(k_last, realtime, state, plant, fw, inl, outl, mb, imu):
     pred = me - 1
     hop = ip[P_HOP]
     publish_every = ip[P_PUBLISH]
-    values = np.zeros(6)
     timespec = np.zeros(2, dtype=np.int64)
     k = run.k
     while k <= k_last:
-        if load_acquire(mb.ctr, HALT) != 0:
-            run.k = k
-            return RUN_HALTED
-        status = wait_for_tick(k, pred, n_members, hop, ctr, sleepers, timespec)
+        status = wait_for_tick(k, mb.ctr, pred, n_members, hop, ctr, sleepers, timespec)
         if status != WAIT_OK:
             run.k = k
             return status
@@ -157,11 +153,9 @@ def imu_run(k_last, realtime, state, plant, fw, inl, outl, mb, imu):
         imu_tick(k, fw, inl, outl)
         publish(ctr, sleepers, DONE0 + me, k)
         if k % publish_every == 0:
-            for c in range(6):
-                values[c] = fw.imu_pub[c]
             # The mailbox's sample: tick, mode and reason unused (0), the stamp of the sample θ, ω came from.
-            status = put_sample(mb, realtime, fw.imu_status[FI_PUB_TICK], 0, 0, fw.known_tick[me, me], values[0:4],
-                                values[4:6], timespec, LAW_WAIT_SLEEPS)  # fmt: skip
+            status = put_sample(mb, realtime, fw.imu_status[FI_PUB_TICK], 0, 0, fw.known_tick[me, me],
+                                fw.imu_pub[0:4], fw.imu_pub[4:6], timespec, LAW_WAIT_SLEEPS)  # fmt: skip
             if status != WAIT_OK:
                 run.k = k + 1
                 return RUN_HALTED

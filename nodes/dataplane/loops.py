@@ -84,11 +84,15 @@ def plant_loop():
 
 
 @numba.njit(nogil=True, cache=True)
-def wait_for_tick(k, pred, n_members, hop, ctr, sleepers, timespec):
-    """A ring member's wait before tick k: the plant's encoders of k, then the predecessor's frame of k − H.
+def wait_for_tick(k, mb_ctr, pred, n_members, hop, ctr, sleepers, timespec):
+    """A ring member's wait before tick k: its mailbox's halt, the plant's encoders of k, then the predecessor's
+    frame of k − H.
 
-    WAIT_OK, or the plant's WAIT_STOP or WAIT_TIMEOUT (a silent plant). A predecessor that is silent or dead
-    must not stall us: its frames go stale instead, which is what the stale-peer watchdog is for."""
+    WAIT_OK; RUN_HALTED when asked to stop; the plant's WAIT_STOP or WAIT_TIMEOUT (a silent plant). A predecessor
+    that is silent or dead must not stall us: its frames go stale instead, which is what the stale-peer watchdog
+    is for."""
+    if load_acquire(mb_ctr, HALT) != 0:
+        return RUN_HALTED
     status = wait_at_least(ctr, sleepers, PLANT_TICK, k, ctr, STOP, MAX_SLEEPS, timespec)
     if status != WAIT_OK:
         return status
@@ -149,10 +153,7 @@ def board_run(b, k_last, realtime, period, state, plant, fw, inl, outl, mb):
     timespec = np.zeros(2, dtype=np.int64)
     k = run.k
     while k <= k_last:
-        if load_acquire(mbc, HALT) != 0:
-            run.k = k
-            return RUN_HALTED
-        status = wait_for_tick(k, pred, n_members, hop, ctr, sleepers, timespec)
+        status = wait_for_tick(k, mbc, pred, n_members, hop, ctr, sleepers, timespec)
         if status != WAIT_OK:
             run.k = k
             return status
