@@ -58,6 +58,7 @@ from vhfi.boards import so3
 from vhfi.boards.state_layout import StateLayout
 from vhfi.dynamics.errors import ConfigError, RejectedData
 from vhfi.dynamics.parameters import HOST_LINK_LATENCY_TICKS
+from vhfi.dynamics.fixed_order import matmul
 from vhfi.schema.messages import FeedbackLaw
 from vhfi.schema.modes import (LAW_INTERP, LAW_INTERP_NO_IMU, LAW_LOCAL, LAW_RICCATI, LAW_WITHHELD, LAW_ZOH,
                                LINEARIZER_MODES, SAFE_LAW_TIMEOUT)
@@ -257,11 +258,11 @@ class Linearizer:
             raise self.reject(state_tick, problem, reason=REJECTED_GAIN, value=float(gain), bound=self.max_gain)
         A = self.feedback_matrix(A_full)
         layout = self.layout
-        b = tau_k - A @ layout.in_law_chart(x_k)  # b = τ_k − A·x_k, θ_k = 0 in the law's own chart
+        b = tau_k - matmul(A, layout.in_law_chart(x_k))  # b = τ_k − A·x_k, θ_k = 0 in the law's own chart
         quat = b_no_imu = None
         if layout.floating:
             quat = so3.exp(x_k[layout.theta])
-            b_no_imu = b + A[:, layout.omega] @ x_k[layout.omega]  # θ's term is 0 at x_k
+            b_no_imu = b + matmul(A[:, layout.omega], x_k[layout.omega])  # θ's term is 0 at x_k
         apply_tick = int(state_tick) + self.latency_ticks
         return [self._board_law(board_id, A[rows], b[rows], apply_tick, state_tick, self.mode,
                                 None if b_dot is None else b_dot[rows], quat,

@@ -161,7 +161,10 @@ def test_law_in_each_boards_memory_is_the_rows_of_dtau_dx_for_its_joints(mode):
 
 
 # Bolt's default run: `make demo`'s deploy/bolt-id.toml, in-process (ID, Kp 1000, interp, 2 s, RunConfig defaults).
-DEFAULT_RUN_SHA256 = "7846991bf780da8319f38c7d4595109fbb490d9afcefa75b1b99888d0bf31729"
+# Until 2026-12-17 it was 7846991bf780da83…, a value that held only on CPUs given the same OpenBLAS kernel; the
+# controller's and the linearizer's products now take a fixed order (dynamics/fixed_order.py, docs/results.md,
+# "Bits across machines"), and tests/test_golden_runs.py checks the pin under another kernel.
+DEFAULT_RUN_SHA256 = "29423e71ad31e420af78781489cb9c77ee3eceaca566c1ea6e16c338507ea793"
 
 
 def test_bolt_default_run_trajectory_is_pinned():

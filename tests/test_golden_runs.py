@@ -7,10 +7,14 @@ defaults. A change that moves it must say why in its commit (and change DEFAULT_
 from __future__ import annotations
 
 import json
+import os
 import pathlib
+import platform
 import subprocess
 import sys
 import tomllib
+
+import pytest
 
 from .fleet_helpers import run_shipped_fleet
 from .test_executor import DEFAULT_RUN_SHA256
@@ -27,6 +31,35 @@ def test_the_cli_experiment_gives_the_golden_trajectory(tmp_path):
     runs = json.loads(out.read_text())["runs"]
     assert [(r["kp"], r["mode"]) for r in runs] == [(1000.0, "interp")], runs
     assert runs[0]["trajectory_sha256"] == DEFAULT_RUN_SHA256
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64", reason="OPENBLAS_CORETYPE names x86-64 kernels")
+def test_the_golden_trajectory_does_not_depend_on_the_blas_kernel():
+    """The pin holds on any CPU: OpenBLAS picks its kernel by the CPU, and each sums in its own order, so a
+    product of the trajectory's path through numpy's BLAS gave each machine its own bits. Prescott (SSE3) is
+    the oldest kernel, and runs on every x86-64; it would change the bits of any such product."""
+    code = ("from vhfi.dynamics.run_config import RunConfig\n"
+            "from vhfi.dynamics.inprocess.executor import InProcessExecutor\n"
+            "print(InProcessExecutor(RunConfig(kp=1000.0, mode='interp', duration_s=2.0)).run().sha256())")  # fmt: skip
+    default_core = _openblas_core({})
+    res = _python(code, {"OPENBLAS_CORETYPE": "Prescott"})
+    assert res.returncode == 0, res.stderr[-2000:]
+    core = _openblas_core({"OPENBLAS_CORETYPE": "Prescott"})
+    assert core != default_core, f"OpenBLAS took {core} both times: the check would prove nothing"
+    assert res.stdout.split()[-1] == DEFAULT_RUN_SHA256, f"{core} (this machine's default: {default_core})"
+
+
+def _python(code: str, env: dict) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, cwd=REPO,
+                          env={**os.environ, "OPENBLAS_VERBOSE": "2", **env})  # fmt: skip
+
+
+def _openblas_core(env: dict) -> str:
+    """The kernel OpenBLAS takes under env, as it reports it ("Core: Haswell")."""
+    res = _python("import numpy", env)
+    cores = [line.split(":", 1)[1].strip() for line in (res.stdout + res.stderr).splitlines() if line.startswith("Core:")]
+    assert res.returncode == 0 and len(cores) == 1, res.stdout + res.stderr
+    return cores[0]
 
 
 def test_the_lockstep_fleet_of_deploy_bolt_id_gives_the_golden_trajectory(tmp_path):

@@ -11,6 +11,7 @@ import numpy as np
 import pinocchio as pin
 
 from vhfi.dynamics.errors import ConfigError, ModelError
+from vhfi.dynamics.fixed_order import matmul
 from vhfi.dynamics.reference import CircleReference
 from vhfi.dynamics.robot import BOLT, RIGHT_FOOT_FRAME, pinocchio_model
 from vhfi.dynamics.robot_file import RobotFile
@@ -233,7 +234,7 @@ class InverseDynamicsController:
                 model, data, leg.joint_id, leg.placement, _LWA
             )
             da_foot_dq += self._kd * dp_dot_dq  # fresh arrays from the binding: safe to modify
-            np.matmul(J_inv, np.concatenate((da_foot_dq, da_foot_dv), axis=1), out=minus_da_star_dx[leg.joints])
+            matmul(J_inv, np.concatenate((da_foot_dq, da_foot_dv), axis=1), out=minus_da_star_dx[leg.joints])
             minus_da_star_dx[leg.joints] += K_leg
 
         dtau_dq, dtau_dv, M = pin.computeRNEADerivatives(model, data, q, v, a_star)
@@ -242,7 +243,7 @@ class InverseDynamicsController:
             M[self._tril] = M.T[self._tril]
         # ∂τ/∂x = ∂RNEA/∂(q, v) + M ∂a*/∂x
         A = np.concatenate((dtau_dq, dtau_dv), axis=1)
-        A -= M @ minus_da_star_dx
+        A -= matmul(M, minus_da_star_dx)
         return tau, A
 
     def torque_rate(self, t_s: float, x: np.ndarray) -> np.ndarray:
@@ -257,10 +258,10 @@ class InverseDynamicsController:
         da_star_dt = np.zeros(self._n)
         for leg, J_inv in zip(self._legs, self._J_invs):
             rows = leg.reference.sample(t_s)  # p*, ṗ*, p̈*
-            da_star_dt[leg.joints] = J_inv @ (leg.reference.jerk_m_s3(t_s) + self._kd * rows[2] + self._kp * rows[1])
+            da_star_dt[leg.joints] = matmul(J_inv, leg.reference.jerk_m_s3(t_s) + self._kd * rows[2] + self._kp * rows[1])
         M = pin.crba(self._model, self._data, x[: self._n])
         M[self._tril] = M.T[self._tril]  # crba fills the upper triangle
-        return M @ da_star_dt
+        return matmul(M, da_star_dt)
 
     def torque(self, t_s: float, x: np.ndarray) -> np.ndarray:
         """τ alone [Nm]: one kinematics pass and one RNEA, for finite differences and plotting."""
@@ -302,14 +303,14 @@ class InverseDynamicsController:
             p_m = pin.updateFramePlacement(model, data, leg.frame_id).translation
             kd_Jv_plus_drift = pin.getFrameClassicalAcceleration(model, data, leg.frame_id, _LWA).linear
             # J a*_leg = p̈* + Kp (p* − p) + Kd (ṗ* − J v) − J̇v   (the paper's task-space law)
-            rhs = self._ref_gains @ leg.reference.sample(t_s)
+            rhs = matmul(leg.reference.sample(t_s).T, self._ref_gains)
             rhs -= self._kp * p_m
             rhs -= kd_Jv_plus_drift
-            a_star[leg.joints] = J_inv @ rhs
+            matmul(J_inv, rhs, out=a_star[leg.joints])
             self._J_invs[i] = J_inv
         # a*_posture = Kp (q_posture − q) − Kd v
         if self._posture.size:
-            a_star[self._posture] = self._a_bias_posture - self._K_posture @ x
+            a_star[self._posture] = self._a_bias_posture - matmul(self._K_posture, x)
 
     def _rnea_derivatives_leave_lower_triangle_empty(self) -> bool:
         """Pinocchio's C++ fills only M's upper triangle; some bindings mirror it. Probe once."""

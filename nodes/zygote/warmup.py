@@ -45,6 +45,8 @@ def warm(kind: str, cfg: RunConfig) -> None:
         _warm_plant(cfg)
     elif kind == "controller":
         _import_controller(cfg)
+    elif kind == "linearizer":
+        _warm_linearizer(cfg)
 
 
 def _private_context(kind: str, cfg: RunConfig, args: dict) -> NodeContext:
@@ -115,11 +117,23 @@ def _warm_plant(cfg: RunConfig) -> None:
 def _import_controller(cfg: RunConfig) -> None:
     """Only imports: building a controller may start thread pools (torch), which a fork would break."""
     if cfg.controller == "id":
-        importlib.import_module("vhfi.dynamics.controllers.inverse_dynamics")
+        # Pinocchio starts no thread: one evaluation at home loads the fixed-order products it calls, per layout.
+        from vhfi.dynamics.controllers.factory import make_controller
+
+        robot = cfg.robot_file
+        make_controller(cfg).evaluate(0.0, np.concatenate((robot.home_rad, np.zeros(robot.n_joints))))
     elif cfg.controller == "stand":
         importlib.import_module("vhfi.dynamics.controllers.stand")
     elif cfg.controller == "rl":
         importlib.import_module("vhfi.dynamics.controllers.policy")
+
+
+def _warm_linearizer(cfg: RunConfig) -> None:
+    """b = τ − A·x: the fixed-order product's loop, loaded for the law's shapes."""
+    from vhfi.dynamics.fixed_order import matmul
+
+    n_state = cfg.firmware_config().n_state
+    matmul(np.zeros((cfg.robot_file.n_joints, n_state)), np.zeros(n_state))
 
 
 def _remove_dir(path: pathlib.Path) -> None:
