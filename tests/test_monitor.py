@@ -254,15 +254,15 @@ def test_seq_streams_are_counted_per_sender():
                           (board_law_key("bolt", 0), other, 1), (board_law_key("bolt", 2), law, 4),
                           (board_law_key("bolt", 1), other, 2), (board_law_key("bolt", 1), law, 3),
                           (board_law_key("bolt", 2), other, 2)]:  # fmt: skip
-        tracker.see(stream_of(key, msg), seq)
+        tracker.see(stream_of(key, msg["kind"], msg["sender"]), seq)
     report = tracker.report()
     assert set(report) == {"sender:linearizer", "sender:linearizer-b"}
     assert arrivals(report["sender:linearizer"]) == {"received": 4, "missing": 0, "reordered": 1, "duplicate": 0}
     assert arrivals(report["sender:linearizer-b"]) == {"received": 2, "missing": 0, "reordered": 0, "duplicate": 1}
     # BoardState and Linearization are per key; Health and Telemetry are not tracked
     state_key = board_state_key("bolt", 1)
-    assert stream_of(state_key, {"kind": "board_state", "sender": "board1"}) == state_key
-    assert stream_of(board_health_key("bolt", 1), {"kind": "health", "sender": "board1"}) is None
+    assert stream_of(state_key, "board_state", "board1") == state_key
+    assert stream_of(board_health_key("bolt", 1), "health", "board1") is None
 
 
 def test_a_restarted_sender_starts_a_new_epoch_not_a_gap():
@@ -654,7 +654,7 @@ def write_board_states(path, rounds: int) -> tuple[list[int], list[bytes]]:
             msg = rec.record(board_state_key("bolt", b), encode(board_state(b, seq, 40 * seq)), time.time_ns())
             rec.flush()
             ends.append(path.stat().st_size)
-            datas.append(json.dumps(msg).encode())
+            datas.append(json.dumps(msg.fields).encode())
     rec.close()
     return ends, datas
 

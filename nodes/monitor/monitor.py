@@ -22,9 +22,10 @@ from vhfi.schema.errors import VhfiError
 
 from vhfi.nodes.transport.config import make_config
 from vhfi.nodes.monitor.dashboard import render
-from vhfi.nodes.monitor.jsonwire import WireRejected, wire_to_json_dict
+from vhfi.nodes.monitor.jsonwire import WireRejected
 from vhfi.nodes.monitor.readonly import ReadOnlySession
 from vhfi.nodes.monitor.recorder import McapRecorder
+from vhfi.nodes.monitor.typedwire import to_json_record
 from vhfi.nodes.monitor.view import FleetView, FootTracker, Tally, run_robot
 
 log = logging.getLogger("vhfi.monitor")
@@ -143,7 +144,7 @@ class Monitor:
                 self.view.add(key, self.recorder.record(key, payload, recv_ns), recv_ns)
             else:
                 try:
-                    msg = wire_to_json_dict(payload)
+                    msg = to_json_record(payload)
                 except WireRejected:
                     msg = None
                 self.view.add(key, msg, recv_ns)

@@ -24,7 +24,8 @@ import time
 from vhfi.schema.codec import KINDS
 
 from vhfi.nodes.monitor.mcap_file import McapFile
-from vhfi.nodes.monitor.jsonwire import WireRejected, json_bytes, json_schema, wire_to_json_dict
+from vhfi.nodes.monitor.jsonwire import WireRejected, json_schema
+from vhfi.nodes.monitor.typedwire import JsonRecord, to_json_record
 from vhfi.nodes.monitor.seqgaps import SeqTracker
 
 FLUSH_PERIOD_S = 0.2  # [s] how long written messages may wait in the process's buffer for the OS
@@ -36,12 +37,11 @@ PER_KEY_STREAMS = ("board_state", "imu_state", "linearization")
 PER_SENDER_STREAMS = ("feedback_law", "arm_command")
 
 
-def stream_of(key: str, msg: dict) -> str | None:
-    kind = msg["kind"]
+def stream_of(key: str, kind: str, sender: str) -> str | None:
     if kind in PER_KEY_STREAMS:
         return key
     if kind in PER_SENDER_STREAMS:
-        return f"sender:{msg['sender']}"
+        return f"sender:{sender}"
     return None
 
 
@@ -79,19 +79,18 @@ class McapRecorder:
                 topic=key, message_encoding="json", schema_id=sid, metadata={"kind": kind})
         return cid
 
-    def record(self, key: str, payload: bytes, recv_ns: int) -> dict | None:
+    def record(self, key: str, payload: bytes, recv_ns: int) -> JsonRecord | None:
         """Convert and write; a payload that is not a well-formed message is counted per key, not written."""
         try:
-            msg = wire_to_json_dict(payload)
-            data = json_bytes(msg)
+            msg = to_json_record(payload)
         except WireRejected as exc:
             self.rejected[f"{key}:{exc.reason}"] += 1
             return None
-        cid = self._channel(key, msg["kind"])
-        self._writer.add_message(cid, recv_ns, msg["wall_ns"], data)
-        stream = stream_of(key, msg)
+        cid = self._channel(key, msg.kind)
+        self._writer.add_message(cid, recv_ns, msg.wall_ns, msg.data)
+        stream = stream_of(key, msg.kind, msg.sender)
         if stream is not None:
-            self.seq.see(stream, int(msg["seq"]))
+            self.seq.see(stream, msg.seq)
         self.written += 1
         self.flush_if_due()
         return msg

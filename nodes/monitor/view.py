@@ -104,7 +104,8 @@ class FleetView:
         self.node(f"{parts.node_kind}{parts.node_id}").alive = alive
 
     def add(self, key: str, msg: dict | None, now_ns: int) -> None:
-        """One arrival; msg is its JSON form (jsonwire.wire_to_json_dict), or None if it was rejected."""
+        """One arrival; msg is its JSON form (typedwire.JsonRecord, or a dict of its fields), or None if it was
+        rejected."""
         parts = _parse(key)
         if parts is None:
             return

@@ -1,0 +1,187 @@
+"""The recording's JSON of a well-formed message, with the envelope checked in C as the msgpack is parsed.
+
+jsonwire.wire_to_json_dict decodes to plain values and then checks, in
+Python, every field's presence and type: at full rate that was most of the
+monitor's own cost (docs/monitor.md, "Cost"). Here msgspec decodes straight
+into a typed record generated from the schema's dataclass, one per kind
+(tagged by "kind"): the kind, the version, exactly the kind's fields, each of
+its type, header counters >= 0 and the wire arrays' envelope are checked by
+the parser itself. Python is left with what msgspec cannot say: the arrays'
+shape against their data, and no NaN or inf in a float.
+
+Anything the typed decoder refuses, or any check here that fails, takes the
+strict path, which either accepts the payload or says why with its reason:
+the typed path only ever agrees with it, with the same JSON bytes
+(tests/test_typedwire.py compares them on valid, mutated and random payloads).
+"""
+
+from __future__ import annotations
+
+import array
+import dataclasses
+import functools
+import math
+import sys
+import typing
+from collections.abc import Mapping
+
+import msgspec
+
+from vhfi.schema.arrays import MAX_ARRAY_ELEMENTS, WIRE_DTYPE, is_array_field
+from vhfi.schema.codec import KINDS, optional_wire_fields
+from vhfi.schema.header import SCHEMA_VERSION, Message
+
+from vhfi.nodes.monitor.jsonwire import KIND_FIELD, json_bytes, wire_to_json_dict
+
+_COUNTERS = ("seq", "tick", "wall_ns")  # header ints the strict path requires >= 0
+_NATIVE_IS_WIRE = sys.byteorder == "little"  # array('d') is native float64; the wire's is little-endian
+
+
+class WireArray(msgspec.Struct, forbid_unknown_fields=True):
+    """A wire array's envelope (schema/arrays.py: encode_array), exactly its three keys."""
+
+    dtype: typing.Literal[WIRE_DTYPE]  # type: ignore[valid-type]
+    shape: list[int]
+    data: bytes
+
+
+class _Typed(typing.NamedTuple):
+    """One kind's typed record, and what is left for Python to check in it."""
+
+    struct: type[msgspec.Struct]
+    arrays: tuple[str, ...]  # wire array fields (optional ones may be UNSET)
+    floats: tuple[str, ...]  # scalar float fields, Optional ones included
+    float_maps: tuple[str, ...]  # mappings of str to float
+
+
+def _field_type(hint):
+    """The msgspec type accepting what jsonwire's _type_check accepts, or less (never more)."""
+    if hint in (int, str, bool):
+        return hint
+    if hint is float:
+        return int | float  # an int stays an int in the JSON, as on the strict path; finiteness checked after
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is tuple:  # tuple[int, int] or tuple[int, ...]: the strict path checks the elements only
+        return list[_field_type(args[0])]
+    if origin is Mapping or hint is Mapping:
+        return dict[str, _field_type(args[1])]
+    inner = [a for a in args if a is not type(None)]
+    if len(inner) == 1 and type(None) in args:
+        return _field_type(inner[0]) | None
+    raise TypeError(f"no typed wire field for {hint!r}")
+
+
+def _is_float(hint) -> bool:
+    return hint is float or (type(None) in typing.get_args(hint) and float in typing.get_args(hint))
+
+
+@functools.cache
+def _typed(cls: type[Message]) -> _Typed:
+    hints = typing.get_type_hints(cls)
+    optional = optional_wire_fields(cls)
+    fields, arrays, floats, float_maps = [], [], [], []
+    for f in dataclasses.fields(cls):
+        if is_array_field(f):
+            t = WireArray
+            arrays.append(f.name)
+        elif f.name == "version":
+            t = typing.Literal[SCHEMA_VERSION]
+        elif f.name in _COUNTERS:
+            t = typing.Annotated[int, msgspec.Meta(ge=0)]
+        else:
+            t = _field_type(hints[f.name])
+            hint = hints[f.name]
+            if _is_float(hint):
+                floats.append(f.name)
+            elif typing.get_origin(hint) is Mapping and typing.get_args(hint)[1] is float:
+                float_maps.append(f.name)
+        # A field the wire omits at its default: absent stays absent in the JSON (UNSET is not encoded).
+        fields.append((f.name, t | msgspec.UnsetType, msgspec.UNSET) if f.name in optional else (f.name, t))
+    struct = msgspec.defstruct(f"Typed{cls.__name__}", fields, tag_field=KIND_FIELD, tag=cls.KIND,
+                               forbid_unknown_fields=True, kw_only=True)  # fmt: skip
+    return _Typed(struct, tuple(arrays), tuple(floats), tuple(float_maps))
+
+
+_BY_STRUCT = {t.struct: t for t in map(_typed, KINDS.values())}
+_DECODER = msgspec.msgpack.Decoder(typing.Union[tuple(_BY_STRUCT)])
+_ENCODER = msgspec.json.Encoder()
+
+
+class _Refer(Exception):
+    """Not the common case: the strict path decides."""
+
+
+def _as_lists(wire: WireArray) -> list:
+    """A well-formed 1-D or 2-D array as (nested) lists of finite floats; anything else is referred."""
+    dims = wire.shape
+    if len(dims) == 1:
+        rows, cols = 1, dims[0]
+    elif len(dims) == 2:
+        rows, cols = dims
+    else:
+        raise _Refer
+    if not (0 <= rows <= MAX_ARRAY_ELEMENTS and 0 <= cols <= MAX_ARRAY_ELEMENTS and rows * cols <= MAX_ARRAY_ELEMENTS
+            and len(wire.data) == 8 * rows * cols):  # fmt: skip
+        raise _Refer
+    flat = array.array("d", wire.data).tolist()
+    total = sum(flat)
+    if total - total != 0.0:  # NaN or inf somewhere (or an overflowing sum: referred, the strict path knows)
+        raise _Refer
+    if len(dims) == 1:
+        return flat
+    return [flat[i * cols:(i + 1) * cols] for i in range(rows)]
+
+
+class JsonRecord:
+    """One message as the recording holds it: its JSON bytes, its header, and the JSON's dict, built on first use."""
+
+    __slots__ = ("kind", "sender", "seq", "wall_ns", "data", "_source", "_fields")
+
+    def __init__(self, source, data: bytes):
+        self._source = source  # a typed record with its arrays as lists, or the strict path's dict
+        if type(source) is dict:
+            self._fields = source
+            self.kind, self.sender, self.seq, self.wall_ns = (source[k] for k in (KIND_FIELD, "sender", "seq", "wall_ns"))
+        else:
+            self._fields = None
+            self.kind, self.sender, self.seq, self.wall_ns = (source.__struct_config__.tag, source.sender, source.seq,
+                                                              source.wall_ns)  # fmt: skip
+        self.data = data
+
+    @property
+    def fields(self) -> dict:
+        if self._fields is None:
+            self._fields = msgspec.to_builtins(self._source)
+        return self._fields
+
+    def __getitem__(self, name: str):
+        return self.fields[name]
+
+
+def to_json_record(payload: bytes) -> JsonRecord:
+    """A payload as the recording's JSON; raises jsonwire.WireRejected, with the strict path's reason, if it is not one."""
+    if _NATIVE_IS_WIRE:
+        try:
+            return _typed_record(payload)
+        except (_Refer, msgspec.DecodeError, msgspec.ValidationError, RecursionError, TypeError, ValueError):
+            pass
+    obj = wire_to_json_dict(payload)
+    return JsonRecord(obj, json_bytes(obj))
+
+
+def _typed_record(payload: bytes) -> JsonRecord:
+    rec = _DECODER.decode(payload)
+    typed = _BY_STRUCT[type(rec)]
+    for name in typed.arrays:
+        wire = getattr(rec, name)
+        if wire is not msgspec.UNSET:
+            setattr(rec, name, _as_lists(wire))  # the record is this call's own: its envelope becomes the lists
+    for name in typed.floats:
+        value = getattr(rec, name)
+        if type(value) is float and not math.isfinite(value):
+            raise _Refer
+    for name in typed.float_maps:
+        values = getattr(rec, name)
+        if values is not msgspec.UNSET and not all(type(v) is int or math.isfinite(v) for v in values.values()):
+            raise _Refer
+    return JsonRecord(rec, _ENCODER.encode(rec))
