@@ -40,13 +40,18 @@ def _mat_vec(a, x, out):
 
 
 def matmul(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """a @ b for a float64 matrix a and a float64 matrix or vector b, in the fixed order; into out if given."""
+    """a @ b for a float64 matrix a and a float64 matrix or vector b, in the fixed order; into out if given
+    (out must not overlap a or b: the loops read their inputs while they write)."""
+    if a.dtype != np.float64 or b.dtype != np.float64:
+        raise TypeError(f"matmul: dtypes {a.dtype} and {b.dtype}, expected float64 for both")
     if a.ndim != 2 or b.ndim not in (1, 2) or a.shape[1] != b.shape[0]:
         raise ValueError(f"matmul: shapes {a.shape} and {b.shape} do not chain (expected (n, k) and (k,) or (k, m))")
     shape = (a.shape[0],) if b.ndim == 1 else (a.shape[0], b.shape[1])
     if out is None:
         out = np.empty(shape)
-    elif out.shape != shape:
-        raise ValueError(f"matmul: out has shape {out.shape}, expected {shape}")
+    elif out.shape != shape or out.dtype != np.float64:
+        raise ValueError(f"matmul: out is {out.dtype} {out.shape}, expected float64 {shape}")
+    elif np.may_share_memory(out, a) or np.may_share_memory(out, b):
+        raise ValueError("matmul: out overlaps an input; expected separate memory")
     (_mat_vec if b.ndim == 1 else _mat_mat)(a, b, out)
     return out

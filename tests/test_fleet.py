@@ -15,6 +15,7 @@ from vhfi.dynamics.run_config import RunConfig
 from vhfi.nodes.board_record import law_digest
 
 from .fleet_helpers import FleetRun, leftovers, next_port, write_fleet
+from .ordered import ordered_matvec
 
 LAW_TIMEOUT_TICKS = RunConfig().firmware_config().law_timeout_ticks  # the fleets here keep the default
 
@@ -71,7 +72,7 @@ def expected_law_digests(calls, joint_index) -> dict[int, dict[int, str]]:
     A = dtau/dx (the board's rows, every column) and b = tau_k - A x_k, computed here, not by the linearizer."""
     out: dict[int, dict[int, str]] = {b: {} for b in range(len(joint_index))}
     for state_tick, x, tau, A in calls:
-        b_full = tau - A @ x
+        b_full = tau - ordered_matvec(A, x)  # the linearizer's fixed order (dynamics/fixed_order.py)
         for b, rows in enumerate(joint_index):
             out[b][state_tick] = law_digest(A[list(rows)], b_full[list(rows)])
     return out

@@ -42,24 +42,27 @@ def test_the_golden_trajectory_does_not_depend_on_the_blas_kernel():
             "from vhfi.dynamics.inprocess.executor import InProcessExecutor\n"
             "print(InProcessExecutor(RunConfig(kp=1000.0, mode='interp', duration_s=2.0)).run().sha256())")  # fmt: skip
     default_core = _openblas_core({})
+    core = _openblas_core({"OPENBLAS_CORETYPE": "Prescott"})
+    if default_core is None or core == default_core:
+        pytest.skip(f"numpy's OpenBLAS took {core} with and without the override: no other kernel to compare")
     res = _python(code, {"OPENBLAS_CORETYPE": "Prescott"})
     assert res.returncode == 0, res.stderr[-2000:]
-    core = _openblas_core({"OPENBLAS_CORETYPE": "Prescott"})
-    assert core != default_core, f"OpenBLAS took {core} both times: the check would prove nothing"
     assert res.stdout.split()[-1] == DEFAULT_RUN_SHA256, f"{core} (this machine's default: {default_core})"
 
 
 def _python(code: str, env: dict) -> subprocess.CompletedProcess:
+    base = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}  # the machine's own pick, unless env says
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, cwd=REPO,
-                          env={**os.environ, "OPENBLAS_VERBOSE": "2", **env})  # fmt: skip
+                          env={**base, "OPENBLAS_VERBOSE": "2", **env})  # fmt: skip
 
 
-def _openblas_core(env: dict) -> str:
-    """The kernel OpenBLAS takes under env, as it reports it ("Core: Haswell")."""
+def _openblas_core(env: dict) -> str | None:
+    """The kernel OpenBLAS takes under env, as it reports it ("Core: Haswell"); None if it reports none (a numpy
+    built on another BLAS, or on an OpenBLAS without run-time dispatch)."""
     res = _python("import numpy", env)
+    assert res.returncode == 0, res.stderr[-2000:]
     cores = [line.split(":", 1)[1].strip() for line in (res.stdout + res.stderr).splitlines() if line.startswith("Core:")]
-    assert res.returncode == 0 and len(cores) == 1, res.stdout + res.stderr
-    return cores[0]
+    return cores[0] if len(cores) == 1 else None
 
 
 def test_the_lockstep_fleet_of_deploy_bolt_id_gives_the_golden_trajectory(tmp_path):

@@ -15,6 +15,8 @@ from vhfi.dynamics.robot import BoardMap
 from vhfi.dynamics.run_config import RunConfig
 from vhfi.schema import ArmCommand, FeedbackLaw, Inbox, Linearization, decode, encode
 
+from .ordered import ordered_matvec
+
 N = 6  # Bolt's joints; x = (q, v) has 2N entries
 # Every way of dealing the six joints to three boards two by two, in order within a board too: 720 maps.
 PERMUTED_MAPS = [tuple(zip(p[0::2], p[1::2])) for p in itertools.permutations(range(N))]
@@ -55,7 +57,7 @@ def assert_rows_of_the_full_law(board_map, mode: str, seed: int) -> None:
     x, tau, A_full = controller_output(seed)
     laws = Linearizer(board_map, mode, 40).build(x, tau, A_full, 400)
     A = mode_matrix(mode, A_full, board_map)
-    b = tau - A @ x  # b = τ_k − A x_k, for all joints at once
+    b = tau - ordered_matvec(A, x)  # b = τ_k − A x_k, for all joints at once, in the linearizer's fixed order
     assert [law.board_id for law in laws] == list(range(len(board_map)))
     for law, joints in zip(laws, board_map):
         rows = list(joints)  # board-map order: the board's first motor is its first row

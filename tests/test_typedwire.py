@@ -5,6 +5,7 @@ case, so that its speed is real (docs/monitor.md, "Cost")."""
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import msgpack
 import numpy as np
@@ -47,8 +48,7 @@ def _agrees(raw: bytes) -> None:
 
 def _typed_takes(raw: bytes) -> bool:
     try:
-        typedwire._typed_record(raw)
-        return True
+        return typedwire._typed_record(raw) is not None
     except Exception:  # noqa: BLE001 - any refusal: the strict path decides
         return False
 
@@ -92,6 +92,25 @@ NASTY = {
 def test_a_nasty_board_state_gives_the_strict_paths_outcome(case):
     wire = msgpack.unpackb(encode(canonical_examples()["board_state"]), raw=False)
     _agrees(msgpack.packb(NASTY[case](wire), use_bin_type=True))
+
+
+def test_a_foreign_key_order_is_recorded_in_the_schemas_order_with_the_same_values():
+    """vhfi's encoder sends "kind", the header, then the payload; a map in another order is no other message."""
+    for kind in ("board_state", "feedback_law", "linearization"):
+        wire = msgpack.unpackb(encode(canonical_examples()[kind]), raw=False)
+        raw = msgpack.packb(dict(reversed(list(wire.items()))), use_bin_type=True)
+        (strict, obj), (typed, rec) = _strict(raw), _outcome(raw)
+        assert rec is not None and _typed_takes(raw)
+        assert json.loads(typed) == json.loads(strict) == rec.fields
+        assert list(rec.fields) == list(wire)  # the canonical order, not the sender's
+        assert list(obj) == list(reversed(list(wire)))
+
+
+def test_a_record_reads_like_its_dict():
+    rec = to_json_record(encode(canonical_examples()["board_state"]))
+    assert rec["mode"] == rec.get("mode") == rec.fields["mode"] and "mode" in rec and "nope" not in rec
+    assert rec.get("nope", 7) == 7
+    assert json.loads(rec.data) == rec.fields
 
 
 def test_a_non_finite_scalar_or_mapping_value_is_refused_with_the_strict_reason():

@@ -11,8 +11,13 @@ shape against their data, and no NaN or inf in a float.
 
 Anything the typed decoder refuses, or any check here that fails, takes the
 strict path, which either accepts the payload or says why with its reason:
-the typed path only ever agrees with it, with the same JSON bytes
-(tests/test_typedwire.py compares them on valid, mutated and random payloads).
+the typed path accepts only what the strict path accepts, with the same JSON
+bytes (tests/test_typedwire.py compares them on valid, mutated and random
+payloads). One difference: the typed record writes the fields in the schema's
+order ("kind", the header, the payload), which is the order vhfi's encoder
+sends; a foreign sender's map in another order is recorded in that order
+too, the same values under the same names, where the strict path keeps the
+sender's order.
 """
 
 from __future__ import annotations
@@ -107,38 +112,38 @@ _DECODER = msgspec.msgpack.Decoder(typing.Union[tuple(_BY_STRUCT)])
 _ENCODER = msgspec.json.Encoder()
 
 
-class _Refer(Exception):
-    """Not the common case: the strict path decides."""
-
-
-def _as_lists(wire: WireArray) -> list:
-    """A well-formed 1-D or 2-D array as (nested) lists of finite floats; anything else is referred."""
+def _as_lists(wire: WireArray) -> list | None:
+    """A well-formed 1-D or 2-D array as (nested) lists of finite floats; None refers it to the strict path."""
     dims = wire.shape
     if len(dims) == 1:
         rows, cols = 1, dims[0]
     elif len(dims) == 2:
         rows, cols = dims
     else:
-        raise _Refer
+        return None
     if not (0 <= rows <= MAX_ARRAY_ELEMENTS and 0 <= cols <= MAX_ARRAY_ELEMENTS and rows * cols <= MAX_ARRAY_ELEMENTS
             and len(wire.data) == 8 * rows * cols):  # fmt: skip
-        raise _Refer
+        return None
     flat = array.array("d", wire.data).tolist()
     total = sum(flat)
     if total - total != 0.0:  # NaN or inf somewhere (or an overflowing sum: referred, the strict path knows)
-        raise _Refer
+        return None
     if len(dims) == 1:
         return flat
     return [flat[i * cols:(i + 1) * cols] for i in range(rows)]
 
 
 class JsonRecord:
-    """One message as the recording holds it: its JSON bytes, its header, and the JSON's dict, built on first use."""
+    """One message as the recording holds it: its header, its JSON bytes and the JSON's dict, each built on first use.
 
-    __slots__ = ("kind", "sender", "seq", "wall_ns", "data", "_source", "_fields")
+    Read like the dict (rec["mode"], rec.get, in) by the dashboard's view.
+    """
 
-    def __init__(self, source, data: bytes):
+    __slots__ = ("kind", "sender", "seq", "wall_ns", "_source", "_data", "_fields")
+
+    def __init__(self, source, data: bytes | None = None):
         self._source = source  # a typed record with its arrays as lists, or the strict path's dict
+        self._data = data
         if type(source) is dict:
             self._fields = source
             self.kind, self.sender, self.seq, self.wall_ns = (source[k] for k in (KIND_FIELD, "sender", "seq", "wall_ns"))
@@ -146,7 +151,13 @@ class JsonRecord:
             self._fields = None
             self.kind, self.sender, self.seq, self.wall_ns = (source.__struct_config__.tag, source.sender, source.seq,
                                                               source.wall_ns)  # fmt: skip
-        self.data = data
+
+    @property
+    def data(self) -> bytes:
+        """The record's JSON (a dashboard that records nothing never asks)."""
+        if self._data is None:
+            self._data = _ENCODER.encode(self._source)
+        return self._data
 
     @property
     def fields(self) -> dict:
@@ -157,31 +168,43 @@ class JsonRecord:
     def __getitem__(self, name: str):
         return self.fields[name]
 
+    def get(self, name: str, default=None):
+        return self.fields.get(name, default)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.fields
+
 
 def to_json_record(payload: bytes) -> JsonRecord:
     """A payload as the recording's JSON; raises jsonwire.WireRejected, with the strict path's reason, if it is not one."""
     if _NATIVE_IS_WIRE:
         try:
-            return _typed_record(payload)
-        except (_Refer, msgspec.DecodeError, msgspec.ValidationError, RecursionError, TypeError, ValueError):
-            pass
+            rec = _typed_record(payload)
+        except (msgspec.DecodeError, msgspec.ValidationError, RecursionError, TypeError, ValueError):
+            rec = None  # refused by the typed decoder: the strict path says why, or accepts it after all
+        if rec is not None:
+            return rec
     obj = wire_to_json_dict(payload)
     return JsonRecord(obj, json_bytes(obj))
 
 
-def _typed_record(payload: bytes) -> JsonRecord:
+def _typed_record(payload: bytes) -> JsonRecord | None:
+    """The typed path; None where a check after the parse fails (the strict path decides)."""
     rec = _DECODER.decode(payload)
     typed = _BY_STRUCT[type(rec)]
     for name in typed.arrays:
         wire = getattr(rec, name)
         if wire is not msgspec.UNSET:
-            setattr(rec, name, _as_lists(wire))  # the record is this call's own: its envelope becomes the lists
+            lists = _as_lists(wire)
+            if lists is None:
+                return None
+            setattr(rec, name, lists)  # the record is this call's own: its envelope becomes the lists
     for name in typed.floats:
         value = getattr(rec, name)
         if type(value) is float and not math.isfinite(value):
-            raise _Refer
+            return None
     for name in typed.float_maps:
         values = getattr(rec, name)
         if values is not msgspec.UNSET and not all(type(v) is int or math.isfinite(v) for v in values.values()):
-            raise _Refer
-    return JsonRecord(rec, _ENCODER.encode(rec))
+            return None
+    return JsonRecord(rec)

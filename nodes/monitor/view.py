@@ -10,6 +10,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import functools
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -18,6 +19,8 @@ from vhfi.dynamics.robot import BOLT, robot_of
 from vhfi.dynamics.robot_file import RobotFile
 from vhfi.schema.errors import KeyExprError
 from vhfi.schema.keys import COMMAND_TOPICS, parse_key
+
+from vhfi.nodes.monitor.typedwire import JsonRecord
 
 RATE_WINDOW_S = 2.0  # message rates are counted over this much wall time
 SPARK_SAMPLES = 48  # torque history per joint, decimated to the dashboard's rate
@@ -103,7 +106,7 @@ class FleetView:
             return
         self.node(f"{parts.node_kind}{parts.node_id}").alive = alive
 
-    def add(self, key: str, msg: dict | None, now_ns: int) -> None:
+    def add(self, key: str, msg: Mapping | JsonRecord | None, now_ns: int) -> None:
         """One arrival; msg is its JSON form (typedwire.JsonRecord, or a dict of its fields), or None if it was
         rejected."""
         parts = _parse(key)
@@ -211,7 +214,7 @@ class Tally:
     def liveliness(self, key: str, alive: bool) -> None:
         pass
 
-    def add(self, key: str, msg: dict | None, now_ns: int) -> None:
+    def add(self, key: str, msg: Mapping | JsonRecord | None, now_ns: int) -> None:
         if _parse(key) is None:
             return  # not a vhfi key: FleetView counts it neither
         if msg is None:

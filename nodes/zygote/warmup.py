@@ -115,7 +115,8 @@ def _warm_plant(cfg: RunConfig) -> None:
 
 
 def _import_controller(cfg: RunConfig) -> None:
-    """Only imports: building a controller may start thread pools (torch), which a fork would break."""
+    """Imports, and for the ID controller one evaluation: building the others may start thread pools (torch),
+    which a fork would break."""
     if cfg.controller == "id":
         # Pinocchio starts no thread: one evaluation at home loads the fixed-order products it calls, per layout.
         from vhfi.dynamics.controllers.factory import make_controller
