@@ -18,9 +18,9 @@ from vhfi.dynamics.controllers.jacobian import (check_rate_budget, controller_re
 from vhfi.dynamics.errors import ControllerStepFailed
 from vhfi.dynamics.linearizer import output_problem
 from vhfi.boards.config import TICK_S
-from vhfi.schema import (BoardState, ImuState, Inbox, Linearization, encode, imu_state_key, linearization_key,
-                         liveliness_key, topic_pattern)  # fmt: skip
+from vhfi.schema import BoardState, ImuState, Inbox, imu_state_key, linearization_key, liveliness_key, topic_pattern
 from vhfi.schema.checks import MAX_TEXT_CHARS
+from vhfi.schema.command_encoder import LinearizationEncoder
 
 from vhfi.nodes.transport.qos import COMMAND
 from vhfi.nodes.context import NodeContext, first_seq
@@ -73,6 +73,7 @@ class ControllerLoop:
         self.inbox_imu = Inbox(ImuState, name="controller/imu")
         self.by_tick: dict[int, dict[int | str, BoardState | ImuState]] = {}
         self.x = np.zeros(self.layout.n_state)
+        self.encoder = LinearizationEncoder("controller")
         self.seq, self.evaluated, self.compute_us, self.transit_us = first_seq(), 0, [], []
         self.cpu = {"decode": 0.0, "evaluate": 0.0}
         self.last_tick = -1
@@ -149,9 +150,10 @@ class ControllerLoop:
             self.withheld += 1
             log.warning("linearization at tick %d withheld: %s", k, problem)
             tau, A, tau_dot = np.zeros(self.n_joints), np.zeros((self.n_joints, layout.n_state)), None
-        self.pub.put(encode(Linearization(sender="controller", seq=self.seq, tick=k, state_tick=k, x=x, tau_nm=tau,
-                                          A=A, controller=self.cfg.controller, compute_us=dt_us,
-                                          withheld=(problem or "")[:MAX_TEXT_CHARS], tau_dot_nm_s=tau_dot)))  # fmt: skip
+        # The bytes of encode(Linearization(...)), without building the message.
+        self.pub.put(self.encoder.encode(seq=self.seq, state_tick=k, x=x, tau_nm=tau, A=A, controller=self.cfg.controller,
+                                         compute_us=dt_us, withheld=(problem or "")[:MAX_TEXT_CHARS],
+                                         tau_dot_nm_s=tau_dot))  # fmt: skip
         self.seq += 1
 
     def result(self) -> dict:

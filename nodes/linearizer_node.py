@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from vhfi.dynamics.linearizer import ArmOrder, ArmPolicy, BoardLaw, LinearizationRejected, Linearizer, feedback_law
+from vhfi.dynamics.linearizer import ArmOrder, ArmPolicy, BoardLaw, LinearizationRejected, Linearizer
 from vhfi.schema import (
     MODE_SAFE,
     ArmCommand,
@@ -23,6 +23,7 @@ from vhfi.schema import (
     liveliness_key,
     topic_pattern,
 )
+from vhfi.schema.command_encoder import FeedbackLawEncoder
 
 from vhfi.nodes.transport.qos import COMMAND
 from vhfi.nodes.context import LINEARIZER_SENDER, NodeContext, first_seq
@@ -50,6 +51,7 @@ class LinearizerLoop:
         self.health_inbox = Inbox(Health, name="linearizer/health")
         self.health: queue.SimpleQueue = queue.SimpleQueue()
         self.law_pubs, self.arm_pubs = law_pubs, arm_pubs
+        self.law_encoder = FeedbackLawEncoder(SENDER)
         self.clock = clock
         self.seq = first_seq()
         self.laws_sent = 0
@@ -121,8 +123,11 @@ class LinearizerLoop:
                                            msg.safe_reason or "")  # fmt: skip
 
     def _send_laws(self, laws: list[BoardLaw]) -> None:
-        for law in laws:
-            self.law_pubs[law.board_id].put(encode(feedback_law(law, sender=SENDER, seq=self.seq)))
+        for law in laws:  # the bytes of encode(feedback_law(law, ...)), without building the message
+            self.law_pubs[law.board_id].put(self.law_encoder.encode(
+                seq=self.seq, board_id=law.board_id, A_rows=law.A_rows, b_nm=law.b_nm, apply_tick=law.apply_tick,
+                state_tick=law.state_tick, mode=law.mode, b_dot_nm_s=law.b_dot_nm_s, base_quat_wxyz=law.base_quat,
+                b_no_imu_nm=law.b_no_imu_nm))  # fmt: skip
             self.seq += 1
 
     def _send_arm(self, order: ArmOrder) -> None:

@@ -1,0 +1,168 @@
+"""The command path's messages, encoded without building them: the same bytes as encode(Linearization(...))
+and encode(FeedbackLaw(...)), at a fraction of the cost.
+
+Building a message validates and copies every field, and encoding it walks the dataclass: on the
+development VM about 85 µs per FeedbackLaw (three per linearization) and about as much per Linearization,
+all of it on the command path's critical loop (state → linearization → law → board). The controller's
+and the linearizer's outputs come from their own checked work, so here each message is checked for what
+its dataclass would refuse, in the common case only (plain ints and floats, float64 arrays), and packed
+directly; the sender is checked once, by a full message, when the encoder is made. Anything outside the
+common case, or failing a check, goes the full way, which gives the same bytes or raises the usual error
+(tests/test_command_encoder.py compares both). The board's BoardState has its own (state_encoder.py).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import msgpack
+import numpy as np
+
+from vhfi.schema.arrays import WIRE_DTYPE
+from vhfi.schema.checks import INT64_MAX, MAX_TEXT_CHARS
+from vhfi.schema.codec import KIND_FIELD, _decoders, encode, optional_wire_fields
+from vhfi.schema.header import SCHEMA_VERSION, SEQ_LIMIT
+from vhfi.schema.messages import BASE_COLUMNS, QUAT_NORM_TOLERANCE, FeedbackLaw, Linearization, state_columns
+from vhfi.schema.modes import LAW_MODES, LAW_WITHHELD, LAW_ZOH
+
+# The wire orders these encoders write; a schema change that moves one makes its encoder refuse to start.
+LAW_WIRE_ORDER = ("version", "sender", "seq", "tick", "wall_ns", "board_id", "A_rows", "b_nm", "apply_tick",
+              "state_tick", "mode", "b_dot_nm_s", "base_quat_wxyz", "b_no_imu_nm")  # fmt: skip
+LAW_OPTIONAL = {"b_dot_nm_s": None, "base_quat_wxyz": None, "b_no_imu_nm": None}  # absent at these defaults
+LINEARIZATION_WIRE_ORDER = ("version", "sender", "seq", "tick", "wall_ns", "state_tick", "x", "tau_nm", "A",
+                            "controller", "compute_us", "withheld", "tau_dot_nm_s")  # fmt: skip
+LINEARIZATION_OPTIONAL = {"withheld": "", "tau_dot_nm_s": None}
+
+
+def _check_wire(cls, order: tuple[str, ...], optional: dict) -> None:
+    if tuple(name for name, _ in _decoders(cls)) != order or dict(optional_wire_fields(cls)) != optional:
+        raise RuntimeError(f"{cls.__name__}'s wire fields changed: update schema/command_encoder.py")
+
+
+def _plain_int(value, hi: int = INT64_MAX) -> bool:
+    return type(value) is int and 0 <= value <= hi
+
+
+def _plain_array(value, shape: tuple[int, ...]) -> bool:
+    """A float64 ndarray of exactly this shape, all finite."""
+    return (type(value) is np.ndarray and value.dtype == np.float64 and value.shape == shape
+            and bool(np.isfinite(value).all()))  # fmt: skip
+
+
+def _plain_text(value, allow_empty: bool = False) -> bool:
+    return type(value) is str and (allow_empty or value != "") and len(value) <= MAX_TEXT_CHARS
+
+
+def _wire(arr: np.ndarray) -> dict:
+    """encode_array's map, for a float64 array already known to be well-formed."""
+    return {"shape": list(arr.shape), "dtype": WIRE_DTYPE, "data": np.ascontiguousarray(arr, dtype=WIRE_DTYPE).tobytes()}
+
+
+class FeedbackLawEncoder:
+    """encode(FeedbackLaw(sender=sender, ...)) of one linearizer's laws; build it once per linearizer."""
+
+    def __init__(self, sender: str):
+        _check_wire(FeedbackLaw, LAW_WIRE_ORDER, LAW_OPTIONAL)
+        template = FeedbackLaw(sender=sender, seq=0, tick=0, board_id=0, A_rows=np.zeros((1, 2)), b_nm=np.zeros(1),
+                               apply_tick=0, state_tick=0, mode=LAW_WITHHELD)  # fmt: skip
+        self.sender = template.sender
+        self._packer = msgpack.Packer(use_bin_type=True)
+
+    def encode(self, *, seq: int, board_id: int, A_rows, b_nm, apply_tick: int, state_tick: int, mode: str,
+               b_dot_nm_s=None, base_quat_wxyz=None, b_no_imu_nm=None, wall_ns: int | None = None) -> bytes:  # fmt: skip
+        """The bytes of the FeedbackLaw with these fields (its header tick is state_tick, as feedback_law's)."""
+        wall_ns = time.time_ns() if wall_ns is None else wall_ns
+        fields = {"board_id": board_id, "A_rows": A_rows, "b_nm": b_nm, "apply_tick": apply_tick,
+                  "state_tick": state_tick, "mode": mode, "b_dot_nm_s": b_dot_nm_s, "base_quat_wxyz": base_quat_wxyz,
+                  "b_no_imu_nm": b_no_imu_nm}  # fmt: skip
+        if not (_plain_int(seq, SEQ_LIMIT - 1) and _plain_int(wall_ns) and self._plain(fields)):
+            return encode(FeedbackLaw(sender=self.sender, seq=seq, tick=state_tick, wall_ns=wall_ns, **fields))
+        wire = {KIND_FIELD: FeedbackLaw.KIND, "version": SCHEMA_VERSION, "sender": self.sender, "seq": seq,
+                "tick": state_tick, "wall_ns": wall_ns, "board_id": board_id, "A_rows": _wire(A_rows),
+                "b_nm": _wire(b_nm), "apply_tick": apply_tick, "state_tick": state_tick, "mode": mode}  # fmt: skip
+        for name in LAW_OPTIONAL:
+            if fields[name] is not None:
+                wire[name] = _wire(fields[name])
+        return self._packer.pack(wire)
+
+    @staticmethod
+    def _plain(f: dict) -> bool:
+        """Everything FeedbackLaw checks, for the common case; False: let it decide (it accepts or says why)."""
+        A = f["A_rows"]
+        if not (type(A) is np.ndarray and A.ndim == 2):
+            return False
+        k, cols = A.shape
+        if not (cols >= 2 and cols % 2 == 0 and 1 <= k <= cols // 2 and _plain_array(A, (k, cols))
+                and _plain_array(f["b_nm"], (k,))):  # fmt: skip
+            return False
+        if not (_plain_int(f["board_id"]) and _plain_int(f["state_tick"]) and _plain_int(f["apply_tick"])
+                and f["apply_tick"] >= f["state_tick"]):  # fmt: skip
+            return False
+        mode = f["mode"]
+        if type(mode) is not str or mode not in LAW_MODES:
+            return False
+        if mode in (LAW_ZOH, LAW_WITHHELD) and A.any():
+            return False
+        if mode == LAW_WITHHELD and (f["b_nm"].any() or f["b_dot_nm_s"] is not None):
+            return False
+        if f["b_dot_nm_s"] is not None and not _plain_array(f["b_dot_nm_s"], (k,)):
+            return False
+        quat, b_no_imu = f["base_quat_wxyz"], f["b_no_imu_nm"]
+        if (quat is None) != (b_no_imu is None):
+            return False
+        if quat is None:
+            return True
+        if cols < 2 + BASE_COLUMNS or not _plain_array(quat, (4,)) or not _plain_array(b_no_imu, (k,)):
+            return False
+        norm = float(np.sqrt(quat @ quat))  # FeedbackLaw's own expression: the same verdict at the bound
+        return math.isfinite(norm) and abs(norm - 1.0) <= QUAT_NORM_TOLERANCE
+
+
+class LinearizationEncoder:
+    """encode(Linearization(sender=sender, ...)) of one controller's outputs; build it once per controller."""
+
+    def __init__(self, sender: str):
+        _check_wire(Linearization, LINEARIZATION_WIRE_ORDER, LINEARIZATION_OPTIONAL)
+        template = Linearization(sender=sender, seq=0, tick=0, state_tick=0, x=np.zeros(2), tau_nm=np.zeros(1),
+                                 A=np.zeros((1, 2)), controller="template", compute_us=0.0)  # fmt: skip
+        self.sender = template.sender
+        self._packer = msgpack.Packer(use_bin_type=True)
+
+    def encode(self, *, seq: int, state_tick: int, x, tau_nm, A, controller: str, compute_us: float,
+               withheld: str = "", tau_dot_nm_s=None, wall_ns: int | None = None) -> bytes:  # fmt: skip
+        """The bytes of the Linearization with these fields (its header tick is state_tick, as the controller's)."""
+        wall_ns = time.time_ns() if wall_ns is None else wall_ns
+        fields = {"state_tick": state_tick, "x": x, "tau_nm": tau_nm, "A": A, "controller": controller,
+                  "compute_us": compute_us, "withheld": withheld, "tau_dot_nm_s": tau_dot_nm_s}  # fmt: skip
+        if not (_plain_int(seq, SEQ_LIMIT - 1) and _plain_int(wall_ns) and self._plain(fields)):
+            return encode(Linearization(sender=self.sender, seq=seq, tick=state_tick, wall_ns=wall_ns, **fields))
+        wire = {KIND_FIELD: Linearization.KIND, "version": SCHEMA_VERSION, "sender": self.sender, "seq": seq,
+                "tick": state_tick, "wall_ns": wall_ns, "state_tick": state_tick, "x": _wire(x),
+                "tau_nm": _wire(tau_nm), "A": _wire(A), "controller": controller, "compute_us": compute_us}  # fmt: skip
+        if withheld != "":
+            wire["withheld"] = withheld
+        if tau_dot_nm_s is not None:
+            wire["tau_dot_nm_s"] = _wire(tau_dot_nm_s)
+        return self._packer.pack(wire)
+
+    @staticmethod
+    def _plain(f: dict) -> bool:
+        """Everything Linearization checks, for the common case; False: let it decide."""
+        x, tau = f["x"], f["tau_nm"]
+        if not (type(x) is np.ndarray and x.ndim == 1 and type(tau) is np.ndarray and tau.ndim == 1):
+            return False
+        n, cols = tau.shape[0], x.shape[0]
+        if not (n >= 1 and cols in (state_columns(n, False), state_columns(n, True)) and _plain_array(x, (cols,))
+                and _plain_array(tau, (n,)) and _plain_array(f["A"], (n, cols))):  # fmt: skip
+            return False
+        compute_us = f["compute_us"]
+        if not (_plain_int(f["state_tick"]) and _plain_text(f["controller"]) and type(compute_us) is float
+                and math.isfinite(compute_us) and compute_us >= 0.0 and _plain_text(f["withheld"], allow_empty=True)):  # fmt: skip
+            return False
+        tau_dot = f["tau_dot_nm_s"]
+        if tau_dot is not None and not _plain_array(tau_dot, (n,)):
+            return False
+        if f["withheld"] and (tau.any() or f["A"].any() or tau_dot is not None):
+            return False
+        return True

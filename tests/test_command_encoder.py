@@ -1,0 +1,184 @@
+"""The command path's encoders (the controller's Linearization, the linearizer's FeedbackLaw) give
+encode(Message(...))'s bytes, take their fast way in the common case, and refuse what the message refuses, with
+the same error."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vhfi.dynamics.linearizer import Linearizer
+from vhfi.dynamics.run_config import RunConfig
+from vhfi.schema import FeedbackLaw, Linearization, encode
+from vhfi.schema.errors import DecodeError
+from vhfi.schema.command_encoder import FeedbackLawEncoder, LinearizationEncoder
+from vhfi.schema.modes import LAW_MODES, LAW_WITHHELD, LAW_ZOH
+
+WALL_NS = 1_797_000_000_000_000_000
+SENDER = "linearizer"
+RNG = np.random.default_rng(11)
+
+
+def full(**fields) -> bytes:
+    return encode(FeedbackLaw(sender=SENDER, tick=fields["state_tick"], wall_ns=WALL_NS, **fields))
+
+
+def outcome(make):
+    try:
+        return make()
+    except DecodeError as exc:
+        return ("refused", exc.reason, str(exc))
+
+
+def agree(enc: FeedbackLawEncoder, **fields) -> bytes | tuple:
+    want = outcome(lambda: full(**fields))
+    got = outcome(lambda: enc.encode(wall_ns=WALL_NS, **fields))
+    assert got == want, fields
+    return got
+
+
+def a_law(mode: str, k: int = 2, cols: int = 12, time_term: bool = False, floating: bool = False) -> dict:
+    held = mode in (LAW_ZOH, LAW_WITHHELD)
+    quat = RNG.normal(size=4)
+    state_tick = int(RNG.integers(0, 2**40))
+    return dict(seq=int(RNG.integers(0, 2**62)), board_id=int(RNG.integers(0, 6)),
+                A_rows=np.zeros((k, cols)) if held else RNG.normal(size=(k, cols)) * 10.0 ** RNG.integers(-3, 4),
+                b_nm=np.zeros(k) if mode == LAW_WITHHELD else RNG.normal(size=k), state_tick=state_tick,
+                apply_tick=state_tick + int(RNG.integers(0, 400)), mode=mode,
+                b_dot_nm_s=RNG.normal(size=k) if time_term and mode != LAW_WITHHELD else None,
+                base_quat_wxyz=quat / np.linalg.norm(quat) if floating else None,
+                b_no_imu_nm=RNG.normal(size=k) if floating else None)  # fmt: skip
+
+
+def test_the_same_bytes_as_building_the_message_for_every_mode_and_shape():
+    enc = FeedbackLawEncoder(SENDER)
+    cases = 0
+    for mode in LAW_MODES:
+        for k, cols, floating in ((2, 12, False), (2, 24, False), (1, 2, False), (2, 30, True)):
+            for time_term in (False, True):
+                for _ in range(5):
+                    law = a_law(mode, k, cols, time_term, floating)
+                    got = agree(enc, **law)
+                    assert isinstance(got, bytes)
+                    assert enc._plain({n: v for n, v in law.items() if n != "seq"}), "took the full way: no gain"
+                    cases += 1
+    assert cases == len(LAW_MODES) * 4 * 2 * 5
+
+
+def test_the_linearizers_own_laws_give_the_same_bytes():
+    cfg = RunConfig(kp=1000.0, mode="interp", duration_s=0.1)
+    fw = cfg.firmware_config()
+    for time_term in (False, True):
+        lin = Linearizer(fw.joint_index, cfg.mode, cfg.latency_ticks, time_term=time_term)
+        n = fw.n_joints
+        x, tau, A = RNG.normal(size=2 * n), RNG.normal(size=n), RNG.normal(size=(n, 2 * n))
+        laws = lin.build(x, tau, A, 400, tau_dot=RNG.normal(size=n) if time_term else None)
+        laws += lin.withheld_laws(480)
+        for seq, law in enumerate(laws):
+            agree(FeedbackLawEncoder(SENDER), seq=seq, board_id=law.board_id, A_rows=law.A_rows, b_nm=law.b_nm,
+                  apply_tick=law.apply_tick, state_tick=law.state_tick, mode=law.mode, b_dot_nm_s=law.b_dot_nm_s,
+                  base_quat_wxyz=law.base_quat, b_no_imu_nm=law.b_no_imu_nm)  # fmt: skip
+
+
+BAD = {
+    "nan in A": lambda f: {**f, "A_rows": np.where(np.eye(*f["A_rows"].shape, dtype=bool), np.nan, f["A_rows"])},
+    "inf in b": lambda f: {**f, "b_nm": np.array([np.inf, 0.0])},
+    "b too long": lambda f: {**f, "b_nm": np.zeros(3)},
+    "odd columns": lambda f: {**f, "A_rows": np.ones((2, 11))},
+    "too many rows": lambda f: {**f, "A_rows": np.ones((7, 12)), "b_nm": np.zeros(7)},
+    "1-D A": lambda f: {**f, "A_rows": np.ones(12)},
+    "apply before state": lambda f: {**f, "apply_tick": f["state_tick"] - 1},
+    "negative board": lambda f: {**f, "board_id": -1},
+    "bool seq": lambda f: {**f, "seq": True},
+    "numpy int tick": lambda f: {**f, "state_tick": np.int64(f["state_tick"]), "apply_tick": np.int64(f["apply_tick"])},
+    "int arrays": lambda f: {**f, "A_rows": np.ones((2, 12), dtype=np.int64), "b_nm": np.ones(2, dtype=np.int64)},
+    "list b": lambda f: {**f, "b_nm": [0.5, 0.25]},
+    "unknown mode": lambda f: {**f, "mode": "fast"},
+    "zoh with A": lambda f: {**f, "mode": LAW_ZOH},
+    "withheld with b": lambda f: {**f, "mode": LAW_WITHHELD, "A_rows": np.zeros((2, 12))},
+    "withheld with a time term": lambda f: {**f, "mode": LAW_WITHHELD, "A_rows": np.zeros((2, 12)),
+                                            "b_nm": np.zeros(2), "b_dot_nm_s": np.ones(2)},  # fmt: skip
+    "time term too short": lambda f: {**f, "b_dot_nm_s": np.ones(1)},
+    "quat without b_no_imu": lambda f: {**f, "base_quat_wxyz": np.array([1.0, 0, 0, 0])},
+    "quat on 12 columns": lambda f: {**f, "base_quat_wxyz": np.array([1.0, 0, 0, 0]), "b_no_imu_nm": np.zeros(2)},
+    "seq too big": lambda f: {**f, "seq": 2**63},
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_what_feedbacklaw_refuses_or_normalizes_the_encoder_does_the_same(case):
+    agree(FeedbackLawEncoder(SENDER), **BAD[case](a_law("interp")))
+
+
+def test_an_attitude_at_the_norm_bound_gets_feedbacklaws_verdict():
+    enc = FeedbackLawEncoder(SENDER)
+    for scale in (1.0 + 0.999e-6, 1.0 + 1.001e-6, 1.0 - 0.999e-6, 1.0 - 1.001e-6, 1.1):
+        law = a_law("interp", 2, 30, floating=True)
+        law["base_quat_wxyz"] = law["base_quat_wxyz"] * scale
+        agree(enc, **law)
+
+
+def test_the_sender_is_checked_once_when_the_encoder_is_made():
+    with pytest.raises(DecodeError, match="sender"):
+        FeedbackLawEncoder("")
+
+
+# -- Linearization ------------------------------------------------------------------------------------------------
+def full_linearization(**fields) -> bytes:
+    return encode(Linearization(sender="controller", tick=fields["state_tick"], wall_ns=WALL_NS, **fields))
+
+
+def agree_linearization(enc: LinearizationEncoder, **fields):
+    want = outcome(lambda: full_linearization(**fields))
+    got = outcome(lambda: enc.encode(wall_ns=WALL_NS, **fields))
+    assert got == want, fields
+    return got
+
+
+def a_linearization(n: int = 6, floating: bool = False, time_term: bool = False, withheld: str = "") -> dict:
+    cols = 2 * n + (6 if floating else 0)
+    zero = bool(withheld)
+    return dict(seq=int(RNG.integers(0, 2**62)), state_tick=int(RNG.integers(0, 2**40)), x=RNG.normal(size=cols),
+                tau_nm=np.zeros(n) if zero else RNG.normal(size=n),
+                A=np.zeros((n, cols)) if zero else RNG.normal(size=(n, cols)) * 10.0 ** RNG.integers(-3, 4),
+                controller="id", compute_us=float(RNG.uniform(0, 500)), withheld=withheld,
+                tau_dot_nm_s=RNG.normal(size=n) if time_term and not zero else None)  # fmt: skip
+
+
+def test_a_linearization_has_the_same_bytes_as_building_it():
+    enc = LinearizationEncoder("controller")
+    for n, floating in ((6, False), (12, False), (12, True), (1, False)):
+        for time_term in (False, True):
+            for withheld in ("", "controller output holds NaN"):
+                lin = a_linearization(n, floating, time_term, withheld)
+                assert isinstance(agree_linearization(enc, **lin), bytes)
+                assert enc._plain({k: v for k, v in lin.items() if k != "seq"}), "took the full way: no gain"
+    # Pinocchio's A is Fortran-ordered; the controller's x a reused buffer.
+    lin = a_linearization()
+    lin["A"] = np.asfortranarray(lin["A"])
+    assert enc._plain({k: v for k, v in lin.items() if k != "seq"})
+    agree_linearization(enc, **lin)
+
+
+BAD_LINEARIZATION = {
+    "nan in x": lambda f: {**f, "x": np.full(12, np.nan)},
+    "inf in A": lambda f: {**f, "A": np.full((6, 12), np.inf)},
+    "odd x": lambda f: {**f, "x": np.zeros(11)},
+    "tau too long": lambda f: {**f, "tau_nm": np.zeros(7)},
+    "A transposed": lambda f: {**f, "A": f["A"].T.copy()},
+    "negative compute": lambda f: {**f, "compute_us": -1.0},
+    "int compute": lambda f: {**f, "compute_us": 3},
+    "nan compute": lambda f: {**f, "compute_us": float("nan")},
+    "empty controller": lambda f: {**f, "controller": ""},
+    "long controller": lambda f: {**f, "controller": "c" * 300},
+    "withheld with torque": lambda f: {**f, "withheld": "no"},
+    "time term too short": lambda f: {**f, "tau_dot_nm_s": np.ones(5)},
+    "list x": lambda f: {**f, "x": list(f["x"])},
+    "negative tick": lambda f: {**f, "state_tick": -4},
+    "float32 tau": lambda f: {**f, "tau_nm": f["tau_nm"].astype(np.float32)},
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_LINEARIZATION))
+def test_what_linearization_refuses_or_normalizes_the_encoder_does_the_same(case):
+    agree_linearization(LinearizationEncoder("controller"), **BAD_LINEARIZATION[case](a_linearization()))
