@@ -87,11 +87,17 @@ class BoardLaw:
     b_no_imu_nm: np.ndarray | None = None  # (k,) [Nm] its b with the IMU's columns frozen at x_k
 
 
+def feedback_law_fields(law: BoardLaw) -> dict:
+    """The one conversion of a board's law to its wire message's fields (besides the header): FeedbackLaw's, and
+    schema.command_encoder.FeedbackLawEncoder.encode's keywords."""
+    return dict(board_id=law.board_id, A_rows=law.A_rows, b_nm=law.b_nm, apply_tick=law.apply_tick,
+                state_tick=law.state_tick, mode=law.mode, b_dot_nm_s=law.b_dot_nm_s, base_quat_wxyz=law.base_quat,
+                b_no_imu_nm=law.b_no_imu_nm)  # fmt: skip
+
+
 def feedback_law(law: BoardLaw, *, sender: str, seq: int) -> FeedbackLaw:
-    """The one conversion of a board's law to its wire message; the header's tick is the law's state tick."""
-    return FeedbackLaw(sender=sender, seq=seq, tick=law.state_tick, board_id=law.board_id, A_rows=law.A_rows,
-                       b_nm=law.b_nm, apply_tick=law.apply_tick, state_tick=law.state_tick, mode=law.mode,
-                       b_dot_nm_s=law.b_dot_nm_s, base_quat_wxyz=law.base_quat, b_no_imu_nm=law.b_no_imu_nm)  # fmt: skip
+    """A board's law as its wire message; the header's tick is the law's state tick."""
+    return FeedbackLaw(sender=sender, seq=seq, tick=law.state_tick, **feedback_law_fields(law))
 
 
 @dataclasses.dataclass(frozen=True)

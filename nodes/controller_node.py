@@ -151,9 +151,9 @@ class ControllerLoop:
             log.warning("linearization at tick %d withheld: %s", k, problem)
             tau, A, tau_dot = np.zeros(self.n_joints), np.zeros((self.n_joints, layout.n_state)), None
         # The bytes of encode(Linearization(...)), without building the message.
-        self.pub.put(self.encoder.encode(seq=self.seq, state_tick=k, x=x, tau_nm=tau, A=A, controller=self.cfg.controller,
-                                         compute_us=dt_us, withheld=(problem or "")[:MAX_TEXT_CHARS],
-                                         tau_dot_nm_s=tau_dot))  # fmt: skip
+        self.pub.put(self.encoder.encode(seq=self.seq, state_tick=k, x=x, tau_nm=tau, A=A,
+                                         controller=self.cfg.controller, compute_us=dt_us,
+                                         withheld=(problem or "")[:MAX_TEXT_CHARS], tau_dot_nm_s=tau_dot))  # fmt: skip
         self.seq += 1
 
     def result(self) -> dict:

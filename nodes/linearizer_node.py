@@ -9,7 +9,8 @@ import time
 
 import numpy as np
 
-from vhfi.dynamics.linearizer import ArmOrder, ArmPolicy, BoardLaw, LinearizationRejected, Linearizer
+from vhfi.dynamics.linearizer import (ArmOrder, ArmPolicy, BoardLaw, LinearizationRejected, Linearizer,
+                                      feedback_law_fields)  # fmt: skip
 from vhfi.schema import (
     MODE_SAFE,
     ArmCommand,
@@ -124,10 +125,7 @@ class LinearizerLoop:
 
     def _send_laws(self, laws: list[BoardLaw]) -> None:
         for law in laws:  # the bytes of encode(feedback_law(law, ...)), without building the message
-            self.law_pubs[law.board_id].put(self.law_encoder.encode(
-                seq=self.seq, board_id=law.board_id, A_rows=law.A_rows, b_nm=law.b_nm, apply_tick=law.apply_tick,
-                state_tick=law.state_tick, mode=law.mode, b_dot_nm_s=law.b_dot_nm_s, base_quat_wxyz=law.base_quat,
-                b_no_imu_nm=law.b_no_imu_nm))  # fmt: skip
+            self.law_pubs[law.board_id].put(self.law_encoder.encode(seq=self.seq, **feedback_law_fields(law)))
             self.seq += 1
 
     def _send_arm(self, order: ArmOrder) -> None:

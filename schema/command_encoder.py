@@ -1,14 +1,16 @@
 """The command path's messages, encoded without building them: the same bytes as encode(Linearization(...))
 and encode(FeedbackLaw(...)), at a fraction of the cost.
 
-Building a message validates and copies every field, and encoding it walks the dataclass: on the
-development VM about 85 µs per FeedbackLaw (three per linearization) and about as much per Linearization,
-all of it on the command path's critical loop (state → linearization → law → board). The controller's
-and the linearizer's outputs come from their own checked work, so here each message is checked for what
-its dataclass would refuse, in the common case only (plain ints and floats, float64 arrays), and packed
-directly; the sender is checked once, by a full message, when the encoder is made. Anything outside the
-common case, or failing a check, goes the full way, which gives the same bytes or raises the usual error
-(tests/test_command_encoder.py compares both). The board's BoardState has its own (state_encoder.py).
+Building a message validates and copies every field, and encoding it walks the dataclass: 63–73 µs per
+FeedbackLaw (three per linearization) and 71–95 µs per Linearization on the development VM (2026-12-17), all
+of it on the command path's critical loop (state → linearization → law → board). The controller's and the
+linearizer's outputs come from their own checked work, so here each message is checked for what its dataclass
+would refuse, in the common case only (exact int, float and str values, native float64 ndarrays), and packed
+from the caller's own arrays (read once, before encode returns: nothing is kept). The sender is checked once,
+by a full message, when the encoder is made. Anything outside the common case, or failing a check, goes the
+full way, which gives the same bytes or raises the usual error (tests/test_command_encoder.py compares both).
+An encoder holds one msgpack Packer: one thread at a time (the nodes call it under their loop's lock). The
+board's BoardState has its own encoder (state_encoder.py).
 """
 
 from __future__ import annotations
@@ -27,16 +29,20 @@ from vhfi.schema.messages import BASE_COLUMNS, QUAT_NORM_TOLERANCE, FeedbackLaw,
 from vhfi.schema.modes import LAW_MODES, LAW_WITHHELD, LAW_ZOH
 
 # The wire orders these encoders write; a schema change that moves one makes its encoder refuse to start.
-LAW_WIRE_ORDER = ("version", "sender", "seq", "tick", "wall_ns", "board_id", "A_rows", "b_nm", "apply_tick",
-              "state_tick", "mode", "b_dot_nm_s", "base_quat_wxyz", "b_no_imu_nm")  # fmt: skip
-LAW_OPTIONAL = {"b_dot_nm_s": None, "base_quat_wxyz": None, "b_no_imu_nm": None}  # absent at these defaults
-LINEARIZATION_WIRE_ORDER = ("version", "sender", "seq", "tick", "wall_ns", "state_tick", "x", "tau_nm", "A",
-                            "controller", "compute_us", "withheld", "tau_dot_nm_s")  # fmt: skip
+# (name, is an array) in wire order, and the optional fields (absent at these defaults) in their wire order.
+LAW_WIRE = (("version", False), ("sender", False), ("seq", False), ("tick", False), ("wall_ns", False),
+            ("board_id", False), ("A_rows", True), ("b_nm", True), ("apply_tick", False), ("state_tick", False),
+            ("mode", False), ("b_dot_nm_s", True), ("base_quat_wxyz", True), ("b_no_imu_nm", True))  # fmt: skip
+LAW_OPTIONAL = {"b_dot_nm_s": None, "base_quat_wxyz": None, "b_no_imu_nm": None}
+LINEARIZATION_WIRE = (("version", False), ("sender", False), ("seq", False), ("tick", False), ("wall_ns", False),
+                      ("state_tick", False), ("x", True), ("tau_nm", True), ("A", True), ("controller", False),
+                      ("compute_us", False), ("withheld", False), ("tau_dot_nm_s", True))  # fmt: skip
 LINEARIZATION_OPTIONAL = {"withheld": "", "tau_dot_nm_s": None}
 
 
-def _check_wire(cls, order: tuple[str, ...], optional: dict) -> None:
-    if tuple(name for name, _ in _decoders(cls)) != order or dict(optional_wire_fields(cls)) != optional:
+def _check_wire(cls, wire: tuple[tuple[str, bool], ...], optional: dict) -> None:
+    """A schema change that moves, adds or retypes a field makes the encoder refuse to start."""
+    if tuple(_decoders(cls)) != wire or tuple(optional_wire_fields(cls).items()) != tuple(optional.items()):
         raise RuntimeError(f"{cls.__name__}'s wire fields changed: update schema/command_encoder.py")
 
 
@@ -56,21 +62,23 @@ def _plain_text(value, allow_empty: bool = False) -> bool:
 
 def _wire(arr: np.ndarray) -> dict:
     """encode_array's map, for a float64 array already known to be well-formed."""
-    return {"shape": list(arr.shape), "dtype": WIRE_DTYPE, "data": np.ascontiguousarray(arr, dtype=WIRE_DTYPE).tobytes()}
+    data = np.ascontiguousarray(arr, dtype=WIRE_DTYPE).tobytes()
+    return {"shape": list(arr.shape), "dtype": WIRE_DTYPE, "data": data}
 
 
 class FeedbackLawEncoder:
     """encode(FeedbackLaw(sender=sender, ...)) of one linearizer's laws; build it once per linearizer."""
 
     def __init__(self, sender: str):
-        _check_wire(FeedbackLaw, LAW_WIRE_ORDER, LAW_OPTIONAL)
+        _check_wire(FeedbackLaw, LAW_WIRE, LAW_OPTIONAL)
         template = FeedbackLaw(sender=sender, seq=0, tick=0, board_id=0, A_rows=np.zeros((1, 2)), b_nm=np.zeros(1),
                                apply_tick=0, state_tick=0, mode=LAW_WITHHELD)  # fmt: skip
         self.sender = template.sender
         self._packer = msgpack.Packer(use_bin_type=True)
 
     def encode(self, *, seq: int, board_id: int, A_rows, b_nm, apply_tick: int, state_tick: int, mode: str,
-               b_dot_nm_s=None, base_quat_wxyz=None, b_no_imu_nm=None, wall_ns: int | None = None) -> bytes:  # fmt: skip
+               b_dot_nm_s=None, base_quat_wxyz=None, b_no_imu_nm=None,
+               wall_ns: int | None = None) -> bytes:  # fmt: skip
         """The bytes of the FeedbackLaw with these fields (its header tick is state_tick, as feedback_law's)."""
         wall_ns = time.time_ns() if wall_ns is None else wall_ns
         fields = {"board_id": board_id, "A_rows": A_rows, "b_nm": b_nm, "apply_tick": apply_tick,
@@ -115,7 +123,9 @@ class FeedbackLawEncoder:
             return True
         if cols < 2 + BASE_COLUMNS or not _plain_array(quat, (4,)) or not _plain_array(b_no_imu, (k,)):
             return False
-        norm = float(np.sqrt(quat @ quat))  # FeedbackLaw's own expression: the same verdict at the bound
+        # FeedbackLaw's own expression on the copy it would make: a strided view's dot sums in another order.
+        q = np.array(quat, dtype=np.float64, order="C")
+        norm = float(np.sqrt(q @ q))
         return math.isfinite(norm) and abs(norm - 1.0) <= QUAT_NORM_TOLERANCE
 
 
@@ -123,7 +133,7 @@ class LinearizationEncoder:
     """encode(Linearization(sender=sender, ...)) of one controller's outputs; build it once per controller."""
 
     def __init__(self, sender: str):
-        _check_wire(Linearization, LINEARIZATION_WIRE_ORDER, LINEARIZATION_OPTIONAL)
+        _check_wire(Linearization, LINEARIZATION_WIRE, LINEARIZATION_OPTIONAL)
         template = Linearization(sender=sender, seq=0, tick=0, state_tick=0, x=np.zeros(2), tau_nm=np.zeros(1),
                                  A=np.zeros((1, 2)), controller="template", compute_us=0.0)  # fmt: skip
         self.sender = template.sender
@@ -157,8 +167,9 @@ class LinearizationEncoder:
                 and _plain_array(tau, (n,)) and _plain_array(f["A"], (n, cols))):  # fmt: skip
             return False
         compute_us = f["compute_us"]
-        if not (_plain_int(f["state_tick"]) and _plain_text(f["controller"]) and type(compute_us) is float
-                and math.isfinite(compute_us) and compute_us >= 0.0 and _plain_text(f["withheld"], allow_empty=True)):  # fmt: skip
+        plain_compute = type(compute_us) is float and math.isfinite(compute_us) and compute_us >= 0.0
+        if not (_plain_int(f["state_tick"]) and _plain_text(f["controller"]) and plain_compute
+                and _plain_text(f["withheld"], allow_empty=True)):  # fmt: skip
             return False
         tau_dot = f["tau_dot_nm_s"]
         if tau_dot is not None and not _plain_array(tau_dot, (n,)):

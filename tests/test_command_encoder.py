@@ -7,16 +7,25 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vhfi.dynamics.linearizer import Linearizer
+from vhfi.dynamics.linearizer import Linearizer, feedback_law_fields
 from vhfi.dynamics.run_config import RunConfig
 from vhfi.schema import FeedbackLaw, Linearization, encode
 from vhfi.schema.errors import DecodeError
+from vhfi.schema import command_encoder
 from vhfi.schema.command_encoder import FeedbackLawEncoder, LinearizationEncoder
 from vhfi.schema.modes import LAW_MODES, LAW_WITHHELD, LAW_ZOH
 
 WALL_NS = 1_797_000_000_000_000_000
 SENDER = "linearizer"
 RNG = np.random.default_rng(11)
+
+
+@pytest.fixture
+def fast_only(monkeypatch):
+    """The encoders' full way (schema.codec.encode) made to fail: a test using this shows the fast way was taken."""
+    def refuse(msg):
+        raise AssertionError(f"took the full way for {type(msg).__name__}: no gain")
+    monkeypatch.setattr(command_encoder, "encode", refuse)
 
 
 def full(**fields) -> bytes:
@@ -52,32 +61,51 @@ def a_law(mode: str, k: int = 2, cols: int = 12, time_term: bool = False, floati
 
 def test_the_same_bytes_as_building_the_message_for_every_mode_and_shape():
     enc = FeedbackLawEncoder(SENDER)
-    cases = 0
+    laws = [a_law(mode, k, cols, time_term, floating) for mode in LAW_MODES
+            for k, cols, floating in ((2, 12, False), (2, 24, False), (1, 2, False), (2, 30, True))
+            for time_term in (False, True) for _ in range(5)]  # fmt: skip
+    for law in laws:
+        assert isinstance(agree(enc, **law), bytes)
+    assert len(laws) == len(LAW_MODES) * 4 * 2 * 5
+
+
+def test_every_such_law_takes_the_fast_way(fast_only):
+    enc = FeedbackLawEncoder(SENDER)
     for mode in LAW_MODES:
-        for k, cols, floating in ((2, 12, False), (2, 24, False), (1, 2, False), (2, 30, True)):
+        for k, cols, floating in ((2, 12, False), (1, 2, False), (2, 30, True)):
             for time_term in (False, True):
-                for _ in range(5):
-                    law = a_law(mode, k, cols, time_term, floating)
-                    got = agree(enc, **law)
-                    assert isinstance(got, bytes)
-                    assert enc._plain({n: v for n, v in law.items() if n != "seq"}), "took the full way: no gain"
-                    cases += 1
-    assert cases == len(LAW_MODES) * 4 * 2 * 5
+                enc.encode(wall_ns=WALL_NS, **a_law(mode, k, cols, time_term, floating))
+
+
+def _linearizers_laws() -> list:
+    """A Linearizer's own laws, as the node sends them: Bolt's and Solo-12 on the ground's, with and without
+    the time term, withheld ones included."""
+    laws = []
+    for robot in ("bolt", "solo12-ground"):
+        cfg = RunConfig(robot=robot, controller="stand" if robot == "solo12-ground" else "id", duration_s=0.1)
+        fw = cfg.firmware_config()
+        floating = cfg.robot_file.floating
+        for time_term in (False, True):
+            lin = Linearizer(fw.joint_index, "interp", cfg.latency_ticks, time_term=time_term, floating=floating)
+            n, cols = fw.n_joints, fw.n_state
+            x = RNG.normal(size=cols)
+            laws += lin.build(x, RNG.normal(size=n), RNG.normal(size=(n, cols)), 400,
+                              tau_dot=RNG.normal(size=n) if time_term else None)  # fmt: skip
+            laws += lin.withheld_laws(480)
+    return laws
 
 
 def test_the_linearizers_own_laws_give_the_same_bytes():
-    cfg = RunConfig(kp=1000.0, mode="interp", duration_s=0.1)
-    fw = cfg.firmware_config()
-    for time_term in (False, True):
-        lin = Linearizer(fw.joint_index, cfg.mode, cfg.latency_ticks, time_term=time_term)
-        n = fw.n_joints
-        x, tau, A = RNG.normal(size=2 * n), RNG.normal(size=n), RNG.normal(size=(n, 2 * n))
-        laws = lin.build(x, tau, A, 400, tau_dot=RNG.normal(size=n) if time_term else None)
-        laws += lin.withheld_laws(480)
-        for seq, law in enumerate(laws):
-            agree(FeedbackLawEncoder(SENDER), seq=seq, board_id=law.board_id, A_rows=law.A_rows, b_nm=law.b_nm,
-                  apply_tick=law.apply_tick, state_tick=law.state_tick, mode=law.mode, b_dot_nm_s=law.b_dot_nm_s,
-                  base_quat_wxyz=law.base_quat, b_no_imu_nm=law.b_no_imu_nm)  # fmt: skip
+    laws = _linearizers_laws()
+    assert {law.base_quat is None for law in laws} == {True, False}  # stand and ground laws both
+    for seq, law in enumerate(laws):
+        agree(FeedbackLawEncoder(SENDER), seq=seq, **feedback_law_fields(law))
+
+
+def test_the_linearizers_own_laws_take_the_fast_way(fast_only):
+    enc = FeedbackLawEncoder(SENDER)
+    for seq, law in enumerate(_linearizers_laws()):
+        enc.encode(seq=seq, **feedback_law_fields(law))
 
 
 BAD = {
@@ -116,6 +144,13 @@ def test_an_attitude_at_the_norm_bound_gets_feedbacklaws_verdict():
         law = a_law("interp", 2, 30, floating=True)
         law["base_quat_wxyz"] = law["base_quat_wxyz"] * scale
         agree(enc, **law)
+    # A strided view's dot product sums in another order than the copy FeedbackLaw makes: this one (found in a
+    # review) has norm 1.000001 as a view and 1.0000010000000001 as a copy here, astride the bound.
+    quat = np.array([0.28135331610154335, 0.5684145905468448, -0.6383155909303895, -0.43623430762414306])
+    column = np.zeros((4, 3))
+    column[:, 1] = quat
+    for view in (column[:, 1], column[::-1, 1][::-1]):
+        agree(enc, **{**a_law("interp", 2, 14, floating=True), "base_quat_wxyz": view})
 
 
 def test_the_sender_is_checked_once_when_the_encoder_is_made():
@@ -145,19 +180,25 @@ def a_linearization(n: int = 6, floating: bool = False, time_term: bool = False,
                 tau_dot_nm_s=RNG.normal(size=n) if time_term and not zero else None)  # fmt: skip
 
 
+LINEARIZATION_CASES = [(n, floating, time_term, withheld)
+                       for n, floating in ((6, False), (12, False), (12, True), (1, False))
+                       for time_term in (False, True) for withheld in ("", "controller output holds NaN")]  # fmt: skip
+
+
 def test_a_linearization_has_the_same_bytes_as_building_it():
     enc = LinearizationEncoder("controller")
-    for n, floating in ((6, False), (12, False), (12, True), (1, False)):
-        for time_term in (False, True):
-            for withheld in ("", "controller output holds NaN"):
-                lin = a_linearization(n, floating, time_term, withheld)
-                assert isinstance(agree_linearization(enc, **lin), bytes)
-                assert enc._plain({k: v for k, v in lin.items() if k != "seq"}), "took the full way: no gain"
-    # Pinocchio's A is Fortran-ordered; the controller's x a reused buffer.
+    for case in LINEARIZATION_CASES:
+        assert isinstance(agree_linearization(enc, **a_linearization(*case)), bytes)
+    lin = a_linearization()  # a Fortran-ordered A, as a controller's products may give
+    agree_linearization(enc, **{**lin, "A": np.asfortranarray(lin["A"])})
+
+
+def test_every_such_linearization_takes_the_fast_way(fast_only):
+    enc = LinearizationEncoder("controller")
+    for case in LINEARIZATION_CASES:
+        enc.encode(wall_ns=WALL_NS, **a_linearization(*case))
     lin = a_linearization()
-    lin["A"] = np.asfortranarray(lin["A"])
-    assert enc._plain({k: v for k, v in lin.items() if k != "seq"})
-    agree_linearization(enc, **lin)
+    enc.encode(wall_ns=WALL_NS, **{**lin, "A": np.asfortranarray(lin["A"])})
 
 
 BAD_LINEARIZATION = {
