@@ -145,6 +145,14 @@ def _check_field_set(obj: dict[Any, Any], cls: type[Message]) -> None:
         )
 
 
+def _fits(msg: Message, n_joints: int, floating: bool) -> bool:
+    try:
+        msg.check_n_joints(n_joints, floating)
+        return True
+    except DecodeError:
+        return False  # the strict path below raises it with the kind's name
+
+
 @overload
 def decode(payload: bytes, expected_kind: type[M], *, n_joints: int | None = None, floating: bool = False) -> M: ...
 @overload
@@ -160,6 +168,22 @@ def decode(payload: bytes, expected_kind: type[Message] | None = None, *, n_join
     floating: with n_joints, the robot stands on the ground: x and A carry the IMU's 6 columns more, and a
         FeedbackLaw its attitude (schema/messages.py, BASE_COLUMNS).
     """
+    if expected_kind is not None and expected_kind not in MESSAGE_TYPES:
+        raise TypeError(f"expected_kind: got {expected_kind!r}, expected one of {[c.__name__ for c in MESSAGE_TYPES]}")
+    if n_joints is not None:
+        validate_n_joints(n_joints)
+    if expected_kind is not None:
+        from vhfi.schema.typed_decode import typed_decode  # imports this module: here, not at its top
+
+        msg = typed_decode(payload, expected_kind)  # the common case, parsed in C; None: decided below
+        if msg is not None and (n_joints is None or _fits(msg, n_joints, floating)):
+            return msg
+    return decode_strict(payload, expected_kind, n_joints=n_joints, floating=floating)
+
+
+def decode_strict(payload: bytes, expected_kind: type[Message] | None = None, *, n_joints: int | None = None,
+                  floating: bool = False) -> Message:
+    """decode() without its typed common case (schema/typed_decode.py): every payload through the checks below."""
     if expected_kind is not None and expected_kind not in MESSAGE_TYPES:
         raise TypeError(f"expected_kind: got {expected_kind!r}, expected one of {[c.__name__ for c in MESSAGE_TYPES]}")
     if n_joints is not None:

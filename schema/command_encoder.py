@@ -66,6 +66,63 @@ def _wire(arr: np.ndarray) -> dict:
     return {"shape": list(arr.shape), "dtype": WIRE_DTYPE, "data": data}
 
 
+def plain_law(f: dict) -> bool:
+    """Everything FeedbackLaw checks of its payload fields (f: its keywords without the header), for the common
+    case; False: let FeedbackLaw decide (it accepts or says why)."""
+    A = f["A_rows"]
+    if not (type(A) is np.ndarray and A.ndim == 2):
+        return False
+    k, cols = A.shape
+    if not (cols >= 2 and cols % 2 == 0 and 1 <= k <= cols // 2 and _plain_array(A, (k, cols))
+            and _plain_array(f["b_nm"], (k,))):  # fmt: skip
+        return False
+    if not (_plain_int(f["board_id"]) and _plain_int(f["state_tick"]) and _plain_int(f["apply_tick"])
+            and f["apply_tick"] >= f["state_tick"]):  # fmt: skip
+        return False
+    mode = f["mode"]
+    if type(mode) is not str or mode not in LAW_MODES:
+        return False
+    if mode in (LAW_ZOH, LAW_WITHHELD) and A.any():
+        return False
+    if mode == LAW_WITHHELD and (f["b_nm"].any() or f["b_dot_nm_s"] is not None):
+        return False
+    if f["b_dot_nm_s"] is not None and not _plain_array(f["b_dot_nm_s"], (k,)):
+        return False
+    quat, b_no_imu = f["base_quat_wxyz"], f["b_no_imu_nm"]
+    if (quat is None) != (b_no_imu is None):
+        return False
+    if quat is None:
+        return True
+    if cols < 2 + BASE_COLUMNS or not _plain_array(quat, (4,)) or not _plain_array(b_no_imu, (k,)):
+        return False
+    # FeedbackLaw's own expression on the copy it would make: a strided view's dot sums in another order.
+    q = np.array(quat, dtype=np.float64, order="C")
+    norm = float(np.sqrt(q @ q))
+    return math.isfinite(norm) and abs(norm - 1.0) <= QUAT_NORM_TOLERANCE
+
+
+def plain_linearization(f: dict) -> bool:
+    """Everything Linearization checks of its payload fields, for the common case; False: let it decide."""
+    x, tau = f["x"], f["tau_nm"]
+    if not (type(x) is np.ndarray and x.ndim == 1 and type(tau) is np.ndarray and tau.ndim == 1):
+        return False
+    n, cols = tau.shape[0], x.shape[0]
+    if not (n >= 1 and cols in (state_columns(n, False), state_columns(n, True)) and _plain_array(x, (cols,))
+            and _plain_array(tau, (n,)) and _plain_array(f["A"], (n, cols))):  # fmt: skip
+        return False
+    compute_us = f["compute_us"]
+    plain_compute = type(compute_us) is float and math.isfinite(compute_us) and compute_us >= 0.0
+    if not (_plain_int(f["state_tick"]) and _plain_text(f["controller"]) and plain_compute
+            and _plain_text(f["withheld"], allow_empty=True)):  # fmt: skip
+        return False
+    tau_dot = f["tau_dot_nm_s"]
+    if tau_dot is not None and not _plain_array(tau_dot, (n,)):
+        return False
+    if f["withheld"] and (tau.any() or f["A"].any() or tau_dot is not None):
+        return False
+    return True
+
+
 class FeedbackLawEncoder:
     """encode(FeedbackLaw(sender=sender, ...)) of one linearizer's laws; build it once per linearizer."""
 
@@ -84,7 +141,7 @@ class FeedbackLawEncoder:
         fields = {"board_id": board_id, "A_rows": A_rows, "b_nm": b_nm, "apply_tick": apply_tick,
                   "state_tick": state_tick, "mode": mode, "b_dot_nm_s": b_dot_nm_s, "base_quat_wxyz": base_quat_wxyz,
                   "b_no_imu_nm": b_no_imu_nm}  # fmt: skip
-        if not (_plain_int(seq, SEQ_LIMIT - 1) and _plain_int(wall_ns) and self._plain(fields)):
+        if not (_plain_int(seq, SEQ_LIMIT - 1) and _plain_int(wall_ns) and plain_law(fields)):
             return encode(FeedbackLaw(sender=self.sender, seq=seq, tick=state_tick, wall_ns=wall_ns, **fields))
         wire = {KIND_FIELD: FeedbackLaw.KIND, "version": SCHEMA_VERSION, "sender": self.sender, "seq": seq,
                 "tick": state_tick, "wall_ns": wall_ns, "board_id": board_id, "A_rows": _wire(A_rows),
@@ -93,40 +150,6 @@ class FeedbackLawEncoder:
             if fields[name] is not None:
                 wire[name] = _wire(fields[name])
         return self._packer.pack(wire)
-
-    @staticmethod
-    def _plain(f: dict) -> bool:
-        """Everything FeedbackLaw checks, for the common case; False: let it decide (it accepts or says why)."""
-        A = f["A_rows"]
-        if not (type(A) is np.ndarray and A.ndim == 2):
-            return False
-        k, cols = A.shape
-        if not (cols >= 2 and cols % 2 == 0 and 1 <= k <= cols // 2 and _plain_array(A, (k, cols))
-                and _plain_array(f["b_nm"], (k,))):  # fmt: skip
-            return False
-        if not (_plain_int(f["board_id"]) and _plain_int(f["state_tick"]) and _plain_int(f["apply_tick"])
-                and f["apply_tick"] >= f["state_tick"]):  # fmt: skip
-            return False
-        mode = f["mode"]
-        if type(mode) is not str or mode not in LAW_MODES:
-            return False
-        if mode in (LAW_ZOH, LAW_WITHHELD) and A.any():
-            return False
-        if mode == LAW_WITHHELD and (f["b_nm"].any() or f["b_dot_nm_s"] is not None):
-            return False
-        if f["b_dot_nm_s"] is not None and not _plain_array(f["b_dot_nm_s"], (k,)):
-            return False
-        quat, b_no_imu = f["base_quat_wxyz"], f["b_no_imu_nm"]
-        if (quat is None) != (b_no_imu is None):
-            return False
-        if quat is None:
-            return True
-        if cols < 2 + BASE_COLUMNS or not _plain_array(quat, (4,)) or not _plain_array(b_no_imu, (k,)):
-            return False
-        # FeedbackLaw's own expression on the copy it would make: a strided view's dot sums in another order.
-        q = np.array(quat, dtype=np.float64, order="C")
-        norm = float(np.sqrt(q @ q))
-        return math.isfinite(norm) and abs(norm - 1.0) <= QUAT_NORM_TOLERANCE
 
 
 class LinearizationEncoder:
@@ -145,7 +168,7 @@ class LinearizationEncoder:
         wall_ns = time.time_ns() if wall_ns is None else wall_ns
         fields = {"state_tick": state_tick, "x": x, "tau_nm": tau_nm, "A": A, "controller": controller,
                   "compute_us": compute_us, "withheld": withheld, "tau_dot_nm_s": tau_dot_nm_s}  # fmt: skip
-        if not (_plain_int(seq, SEQ_LIMIT - 1) and _plain_int(wall_ns) and self._plain(fields)):
+        if not (_plain_int(seq, SEQ_LIMIT - 1) and _plain_int(wall_ns) and plain_linearization(fields)):
             return encode(Linearization(sender=self.sender, seq=seq, tick=state_tick, wall_ns=wall_ns, **fields))
         wire = {KIND_FIELD: Linearization.KIND, "version": SCHEMA_VERSION, "sender": self.sender, "seq": seq,
                 "tick": state_tick, "wall_ns": wall_ns, "state_tick": state_tick, "x": _wire(x),
@@ -155,25 +178,3 @@ class LinearizationEncoder:
         if tau_dot_nm_s is not None:
             wire["tau_dot_nm_s"] = _wire(tau_dot_nm_s)
         return self._packer.pack(wire)
-
-    @staticmethod
-    def _plain(f: dict) -> bool:
-        """Everything Linearization checks, for the common case; False: let it decide."""
-        x, tau = f["x"], f["tau_nm"]
-        if not (type(x) is np.ndarray and x.ndim == 1 and type(tau) is np.ndarray and tau.ndim == 1):
-            return False
-        n, cols = tau.shape[0], x.shape[0]
-        if not (n >= 1 and cols in (state_columns(n, False), state_columns(n, True)) and _plain_array(x, (cols,))
-                and _plain_array(tau, (n,)) and _plain_array(f["A"], (n, cols))):  # fmt: skip
-            return False
-        compute_us = f["compute_us"]
-        plain_compute = type(compute_us) is float and math.isfinite(compute_us) and compute_us >= 0.0
-        if not (_plain_int(f["state_tick"]) and _plain_text(f["controller"]) and plain_compute
-                and _plain_text(f["withheld"], allow_empty=True)):  # fmt: skip
-            return False
-        tau_dot = f["tau_dot_nm_s"]
-        if tau_dot is not None and not _plain_array(tau_dot, (n,)):
-            return False
-        if f["withheld"] and (tau.any() or f["A"].any() or tau_dot is not None):
-            return False
-        return True
