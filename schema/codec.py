@@ -145,6 +145,14 @@ def _check_field_set(obj: dict[Any, Any], cls: type[Message]) -> None:
         )
 
 
+@functools.cache
+def _typed_decode():
+    """schema/typed_decode.py's entry, imported on first use: that module imports this one."""
+    from vhfi.schema.typed_decode import typed_decode
+
+    return typed_decode
+
+
 def _fits(msg: Message, n_joints: int, floating: bool) -> bool:
     try:
         msg.check_n_joints(n_joints, floating)
@@ -173,9 +181,7 @@ def decode(payload: bytes, expected_kind: type[Message] | None = None, *, n_join
     if n_joints is not None:
         validate_n_joints(n_joints)
     if expected_kind is not None:
-        from vhfi.schema.typed_decode import typed_decode  # imports this module: here, not at its top
-
-        msg = typed_decode(payload, expected_kind)  # the common case, parsed in C; None: decided below
+        msg = _typed_decode()(payload, expected_kind)  # the common case, parsed in C; None: decided below
         if msg is not None and (n_joints is None or _fits(msg, n_joints, floating)):
             return msg
     return decode_strict(payload, expected_kind, n_joints=n_joints, floating=floating)

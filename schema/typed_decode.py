@@ -87,9 +87,13 @@ class _FeedbackLaw(_Header, tag_field="kind", tag=FeedbackLaw.KIND, kw_only=True
 
 
 _RECORDS = {BoardState: _BoardState, Linearization: _Linearization, FeedbackLaw: _FeedbackLaw}
-for _cls, _record in _RECORDS.items():  # a schema change that adds, removes or renames a field stops this path
+def _is_array(t) -> bool:
+    return t is _Array or _Array in typing.get_args(t)
+
+
+for _cls, _record in _RECORDS.items():  # a schema change that adds, removes, renames or retypes a field stops this
     _fields = msgspec.structs.fields(_record)
-    if {f.name for f in _fields} != {name for name, _ in _decoders(_cls)} or \
+    if {(f.name, _is_array(f.type)) for f in _fields} != set(_decoders(_cls)) or \
             {f.name for f in _fields if f.default is UNSET} != set(optional_wire_fields(_cls)):  # fmt: skip
         raise RuntimeError(f"{_cls.__name__}'s wire fields changed: update schema/typed_decode.py")
 # One decoder over the union: decoding a single tagged type would take a map without its "kind" as that type.
@@ -97,7 +101,10 @@ _DECODER = msgspec.msgpack.Decoder(typing.Union[tuple(_RECORDS.values())])
 
 
 def _array(wire: _Array) -> np.ndarray | None:
-    """decode_array's result (a read-only float64 view of the payload) for a well-formed map; else None."""
+    """decode_array's result (a read-only float64 view of the payload) for a well-formed 1-D or 2-D map (all
+    these kinds carry); else None."""
+    if not 1 <= len(wire.shape) <= 2:
+        return None
     count = 1
     for d in wire.shape:
         if not 0 <= d <= MAX_ARRAY_ELEMENTS:
@@ -186,10 +193,11 @@ def typed_decode(payload, cls: type) -> object | None:
         return None
     if type(record) is not expected:
         return None  # another kind: the strict path says so
-    header = _header(record)
-    if header is None:
+    try:
+        header = _header(record)
+        fields = None if header is None else _PAYLOAD[type(record)](record)
+    except (TypeError, ValueError, ArithmeticError):  # numpy's surprises: the strict path turns them into refusals
         return None
-    fields = _PAYLOAD[type(record)](record)
     if fields is None:
         return None
     msg = object.__new__(cls)  # the values are the ones the dataclass would keep: set, not checked again

@@ -80,6 +80,8 @@ NASTY = {
     "no kind": lambda w: {k: v for k, v in w.items() if k != "kind"},
     "another kind": lambda w: {**w, "kind": "feedback_law"},
     "bin sender": lambda w: {**w, "sender": b"board0"},
+    "65 dimensions": lambda w: {**w, "q_rad": {"shape": [1] * 65, "dtype": "<f8", "data": bytes(8)}},
+    "65 empty dimensions": lambda w: {**w, "v_rad_s": {"shape": [0] * 65, "dtype": "<f8", "data": b""}},
 }
 
 
@@ -101,7 +103,9 @@ def test_a_linearization_or_law_at_an_edge_gets_the_strict_paths_outcome():
              (FeedbackLaw, {**law, "apply_tick": law["state_tick"] - 1}),
              (FeedbackLaw, {**law, "mode": "zoh"}),  # with a non-zero A
              (FeedbackLaw, {**law, "base_quat_wxyz": {"shape": [4], "dtype": "<f8", "data": np.ones(4).tobytes()}}),
-             (FeedbackLaw, {**law, "b_dot_nm_s": None})]  # fmt: skip
+             (FeedbackLaw, {**law, "b_dot_nm_s": None}),
+             (FeedbackLaw, {**law, "A_rows": {"shape": [1] * 65, "dtype": "<f8", "data": bytes(8)}}),
+             (Linearization, {**lin, "x": {"shape": [1] * 65, "dtype": "<f8", "data": bytes(8)}})]  # fmt: skip
     for cls, wire in cases:
         for kw in SHAPES:
             _agrees(msgpack.packb(wire, use_bin_type=True), cls, **kw)
@@ -142,3 +146,16 @@ def test_a_repeated_key_gets_the_strict_paths_outcome():
                   ("q_rad", {"shape": [2], "dtype": "<f8", "data": np.array([np.nan, 0.0]).tobytes()})):  # fmt: skip
         for pairs in ([extra, *items], [*items, extra]):
             _agrees(_packed_pairs(pairs), BoardState)
+
+
+def test_numpys_errors_inside_the_typed_checks_become_the_strict_paths_refusal():
+    """Under np.errstate(all="raise") a huge attitude overflows in the norm: the strict path refuses it, and so
+    must decode(), never raise FloatingPointError."""
+    law = msgpack.unpackb(encode(canonical_examples()["feedback_law"]), raw=False)
+    cols = law["A_rows"]["shape"][1] + 6
+    k = law["A_rows"]["shape"][0]
+    huge = {**law, "A_rows": {"shape": [k, cols], "dtype": "<f8", "data": np.ones((k, cols)).tobytes()},
+            "base_quat_wxyz": {"shape": [4], "dtype": "<f8", "data": np.array([1e200, 1e200, 0.0, 0.0]).tobytes()},
+            "b_no_imu_nm": {"shape": [k], "dtype": "<f8", "data": np.zeros(k).tobytes()}}  # fmt: skip
+    with np.errstate(all="raise"):
+        _agrees(msgpack.packb(huge, use_bin_type=True), FeedbackLaw)
