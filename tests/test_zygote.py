@@ -17,6 +17,7 @@ from vhfi.nodes.fleet.procs import pid_alive, proc_stat
 from vhfi.nodes.fleet.run_files import NODE_ENV, prepare_run_dir, resolved_run_table
 from vhfi.nodes.fleet.spec import load_fleet
 from vhfi.nodes.zygote.client import ForkedProc, Zygote
+from vhfi.nodes.zygote.jsonlines import line_of
 
 from .fleet_helpers import FleetRun, write_fleet
 
@@ -57,6 +58,55 @@ def test_a_forked_node_gets_its_log_exit_code_and_own_session(fleet_dir):
         # Not a node's command: started by exec, as without a zygote.
         other = zygote.spawn(["true"], dict(os.environ), run_dir / "logs" / "true.log")
         assert isinstance(other, subprocess.Popen) and other.wait(timeout=30) == 0
+
+
+class _ScriptedZygote:
+    """A zygote's two pipes with nobody behind them: the test writes what the zygote would have said."""
+
+    def __init__(self):
+        out_r, self.out_w = os.pipe()
+        self.in_r, in_w = os.pipe()
+        self.stdout, self.stdin, self.pid = os.fdopen(out_r, "rb", buffering=0), os.fdopen(in_w, "wb"), -1
+
+    def say(self, *messages: dict) -> None:
+        os.write(self.out_w, b"".join(line_of(m) for m in messages))  # in one write: one read takes them all
+
+    def close(self) -> None:
+        for f in (self.stdout, self.stdin):
+            f.close()
+        for fd in (self.out_w, self.in_r):
+            os.close(fd)
+
+
+def _scripted_spawn(script: _ScriptedZygote, tmp_path) -> ForkedProc:
+    zygote = Zygote(script, ready_timeout_s=1.0)
+    zygote.ready = {"ready": 0.0, "threads": 1}
+    return zygote.spawn([*NODE, "--node", "fast"], {}, tmp_path / "fast.log")
+
+
+def test_a_node_that_exits_at_once_is_seen_to_exit_though_its_exit_comes_with_the_fork_reply(tmp_path):
+    """A node that fails at once can be reaped before the launcher reads the zygote's reply: both lines then come
+    in one read. Its exit is its own (the zygote says a pid before that pid's exit); found under parallel tests,
+    where a ForkedProc waited 60 s for an exit it had already been told of."""
+    script = _ScriptedZygote()
+    try:
+        script.say({"id": 1, "node": "fast", "pid": 999_999_001}, {"exit": 999_999_001, "returncode": 1})
+        proc = _scripted_spawn(script, tmp_path)
+        assert isinstance(proc, ForkedProc) and proc.wait(timeout=5) == 1
+    finally:
+        script.close()
+
+
+def test_an_earlier_nodes_exit_on_a_recycled_pid_is_not_the_new_nodes(tmp_path):
+    script = _ScriptedZygote()
+    try:
+        script.say({"exit": 999_999_002, "returncode": 0}, {"id": 1, "node": "fast", "pid": 999_999_002})
+        proc = _scripted_spawn(script, tmp_path)
+        assert proc.poll() is None  # the exit before the reply was another node's
+        script.say({"exit": 999_999_002, "returncode": 3})
+        assert proc.wait(timeout=5) == 3
+    finally:
+        script.close()
 
 
 def test_a_killed_forked_node_reports_the_signal_and_close_leaves_nothing(fleet_dir):

@@ -118,8 +118,7 @@ class Zygote:
             node = argv[argv.index("--node") + 1] if "--node" in argv else str(argv)
             reply = self._request({"node": node, "argv": argv, "env": dict(env), "log": str(log_path)})
             if reply is not None and "pid" in reply:
-                pid = int(reply["pid"])
-                self._returncodes.pop(pid, None)  # a recycled pid: an earlier node's exit is not this one's
+                pid = int(reply["pid"])  # (an exit noted for a recycled pid was dropped when the reply came: _note)
                 self._forked[pid] = start_ticks(pid)
                 return ForkedProc(self, pid, list(cmd))
             log.warning("zygote could not fork node %s (%s); starting it by exec", node,
@@ -189,6 +188,11 @@ class Zygote:
                 self._say(f"compiling the 40 kHz loops, once ({len(message['compiling'])} functions; later runs "
                           "load them from numba's cache)")  # fmt: skip
         elif "id" in message:
+            if "pid" in message:
+                # The zygote says a pid before that process's exit (one thread: the reply, then its reaping), so an
+                # exit already noted for this pid was an earlier node's, whose pid was recycled; one noted after
+                # this line is this node's, even when it comes in the same read (a node that fails at once).
+                self._returncodes.pop(int(message["pid"]), None)
             if message["id"] in self._unwanted:
                 if "pid" in message:  # a fork answered after its node was started by exec: not a second copy
                     signal_group(int(message["pid"]), signal.SIGKILL)
