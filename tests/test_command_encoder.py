@@ -39,11 +39,9 @@ def outcome(make):
         return ("refused", exc.reason, str(exc))
 
 
-def agree(enc: FeedbackLawEncoder, **fields) -> bytes | tuple:
-    want = outcome(lambda: full(**fields))
-    got = outcome(lambda: enc.encode(wall_ns=WALL_NS, **fields))
-    assert got == want, fields
-    return got
+def both(enc: FeedbackLawEncoder, **fields) -> tuple:
+    """(the encoder's outcome, FeedbackLaw's): bytes, or the refusal's reason and text."""
+    return outcome(lambda: enc.encode(wall_ns=WALL_NS, **fields)), outcome(lambda: full(**fields))
 
 
 def a_law(mode: str, k: int = 2, cols: int = 12, time_term: bool = False, floating: bool = False) -> dict:
@@ -65,7 +63,8 @@ def test_the_same_bytes_as_building_the_message_for_every_mode_and_shape():
             for k, cols, floating in ((2, 12, False), (2, 24, False), (1, 2, False), (2, 30, True))
             for time_term in (False, True) for _ in range(5)]  # fmt: skip
     for law in laws:
-        assert isinstance(agree(enc, **law), bytes)
+        got, want = both(enc, **law)
+        assert got == want and isinstance(got, bytes)
     assert len(laws) == len(LAW_MODES) * 4 * 2 * 5
 
 
@@ -74,7 +73,8 @@ def test_every_such_law_takes_the_fast_way(fast_only):
     for mode in LAW_MODES:
         for k, cols, floating in ((2, 12, False), (1, 2, False), (2, 30, True)):
             for time_term in (False, True):
-                enc.encode(wall_ns=WALL_NS, **a_law(mode, k, cols, time_term, floating))
+                law = a_law(mode, k, cols, time_term, floating)
+                assert isinstance(enc.encode(wall_ns=WALL_NS, **law), bytes)
 
 
 def _linearizers_laws() -> list:
@@ -99,13 +99,14 @@ def test_the_linearizers_own_laws_give_the_same_bytes():
     laws = _linearizers_laws()
     assert {law.base_quat is None for law in laws} == {True, False}  # stand and ground laws both
     for seq, law in enumerate(laws):
-        agree(FeedbackLawEncoder(SENDER), seq=seq, **feedback_law_fields(law))
+        got, want = both(FeedbackLawEncoder(SENDER), seq=seq, **feedback_law_fields(law))
+        assert got == want
 
 
 def test_the_linearizers_own_laws_take_the_fast_way(fast_only):
     enc = FeedbackLawEncoder(SENDER)
     for seq, law in enumerate(_linearizers_laws()):
-        enc.encode(seq=seq, **feedback_law_fields(law))
+        assert isinstance(enc.encode(seq=seq, **feedback_law_fields(law)), bytes)
 
 
 BAD = {
@@ -135,7 +136,8 @@ BAD = {
 
 @pytest.mark.parametrize("case", sorted(BAD))
 def test_what_feedbacklaw_refuses_or_normalizes_the_encoder_does_the_same(case):
-    agree(FeedbackLawEncoder(SENDER), **BAD[case](a_law("interp")))
+    got, want = both(FeedbackLawEncoder(SENDER), **BAD[case](a_law("interp")))
+    assert got == want
 
 
 def test_an_attitude_at_the_norm_bound_gets_feedbacklaws_verdict():
@@ -143,14 +145,16 @@ def test_an_attitude_at_the_norm_bound_gets_feedbacklaws_verdict():
     for scale in (1.0 + 0.999e-6, 1.0 + 1.001e-6, 1.0 - 0.999e-6, 1.0 - 1.001e-6, 1.1):
         law = a_law("interp", 2, 30, floating=True)
         law["base_quat_wxyz"] = law["base_quat_wxyz"] * scale
-        agree(enc, **law)
+        got, want = both(enc, **law)
+        assert got == want
     # A strided view's dot product sums in another order than the copy FeedbackLaw makes: this one (found in a
     # review) has norm 1.000001 as a view and 1.0000010000000001 as a copy here, astride the bound.
     quat = np.array([0.28135331610154335, 0.5684145905468448, -0.6383155909303895, -0.43623430762414306])
     column = np.zeros((4, 3))
     column[:, 1] = quat
     for view in (column[:, 1], column[::-1, 1][::-1]):
-        agree(enc, **{**a_law("interp", 2, 14, floating=True), "base_quat_wxyz": view})
+        got, want = both(enc, **{**a_law("interp", 2, 14, floating=True), "base_quat_wxyz": view})
+        assert got == want
 
 
 def test_the_sender_is_checked_once_when_the_encoder_is_made():
@@ -163,11 +167,9 @@ def full_linearization(**fields) -> bytes:
     return encode(Linearization(sender="controller", tick=fields["state_tick"], wall_ns=WALL_NS, **fields))
 
 
-def agree_linearization(enc: LinearizationEncoder, **fields):
-    want = outcome(lambda: full_linearization(**fields))
-    got = outcome(lambda: enc.encode(wall_ns=WALL_NS, **fields))
-    assert got == want, fields
-    return got
+def both_linearization(enc: LinearizationEncoder, **fields) -> tuple:
+    """(the encoder's outcome, Linearization's)."""
+    return outcome(lambda: enc.encode(wall_ns=WALL_NS, **fields)), outcome(lambda: full_linearization(**fields))
 
 
 def a_linearization(n: int = 6, floating: bool = False, time_term: bool = False, withheld: str = "") -> dict:
@@ -188,17 +190,19 @@ LINEARIZATION_CASES = [(n, floating, time_term, withheld)
 def test_a_linearization_has_the_same_bytes_as_building_it():
     enc = LinearizationEncoder("controller")
     for case in LINEARIZATION_CASES:
-        assert isinstance(agree_linearization(enc, **a_linearization(*case)), bytes)
+        got, want = both_linearization(enc, **a_linearization(*case))
+        assert got == want and isinstance(got, bytes)
     lin = a_linearization()  # a Fortran-ordered A, as a controller's products may give
-    agree_linearization(enc, **{**lin, "A": np.asfortranarray(lin["A"])})
+    got, want = both_linearization(enc, **{**lin, "A": np.asfortranarray(lin["A"])})
+    assert got == want
 
 
 def test_every_such_linearization_takes_the_fast_way(fast_only):
     enc = LinearizationEncoder("controller")
     for case in LINEARIZATION_CASES:
-        enc.encode(wall_ns=WALL_NS, **a_linearization(*case))
+        assert isinstance(enc.encode(wall_ns=WALL_NS, **a_linearization(*case)), bytes)
     lin = a_linearization()
-    enc.encode(wall_ns=WALL_NS, **{**lin, "A": np.asfortranarray(lin["A"])})
+    assert isinstance(enc.encode(wall_ns=WALL_NS, **{**lin, "A": np.asfortranarray(lin["A"])}), bytes)
 
 
 BAD_LINEARIZATION = {
@@ -222,4 +226,6 @@ BAD_LINEARIZATION = {
 
 @pytest.mark.parametrize("case", sorted(BAD_LINEARIZATION))
 def test_what_linearization_refuses_or_normalizes_the_encoder_does_the_same(case):
-    agree_linearization(LinearizationEncoder("controller"), **BAD_LINEARIZATION[case](a_linearization()))
+    fields = BAD_LINEARIZATION[case](a_linearization())
+    got, want = both_linearization(LinearizationEncoder("controller"), **fields)
+    assert got == want

@@ -43,12 +43,11 @@ def _outcome(decoder, raw, cls, **kw):
         return ("refused", exc.reason, exc.field, str(exc))
 
 
-def _agrees(raw, cls, **kw) -> None:
+def _disagreement(raw, cls, **kw) -> str | None:
+    """None when decode() gives what decode_strict gives (the same message, or the same refusal); else both."""
     want, got = _outcome(decode_strict, raw, cls, **kw), _outcome(decode, raw, cls, **kw)
-    if isinstance(want, tuple) or isinstance(got, tuple):
-        assert got == want
-    else:
-        assert _same(got, want), (got, want)
+    same = got == want if isinstance(want, tuple) or isinstance(got, tuple) else _same(got, want)
+    return None if same else f"decode: {got!r}; decode_strict: {want!r}"
 
 
 @pytest.mark.parametrize("kind", ["board_state", "linearization", "feedback_law"])
@@ -58,7 +57,7 @@ def test_each_kind_takes_the_typed_path_to_the_strict_paths_message(kind):
     assert typed_decode(raw, type(msg)) is not None, "the common case fell back to the strict path"
     for kw in SHAPES:
         for cls in TYPED:
-            _agrees(raw, cls, **kw)
+            assert _disagreement(raw, cls, **kw) is None
 
 
 NASTY = {
@@ -90,7 +89,7 @@ def test_a_nasty_board_state_gets_the_strict_paths_outcome(case):
     wire = msgpack.unpackb(encode(canonical_examples()["board_state"]), raw=False)
     raw = msgpack.packb(NASTY[case](wire), use_bin_type=True)
     for kw in SHAPES[:2]:
-        _agrees(raw, BoardState, **kw)
+        assert _disagreement(raw, BoardState, **kw) is None
 
 
 def test_a_linearization_or_law_at_an_edge_gets_the_strict_paths_outcome():
@@ -108,7 +107,7 @@ def test_a_linearization_or_law_at_an_edge_gets_the_strict_paths_outcome():
              (Linearization, {**lin, "x": {"shape": [1] * 65, "dtype": "<f8", "data": bytes(8)}})]  # fmt: skip
     for cls, wire in cases:
         for kw in SHAPES:
-            _agrees(msgpack.packb(wire, use_bin_type=True), cls, **kw)
+            assert _disagreement(msgpack.packb(wire, use_bin_type=True), cls, **kw) is None
 
 
 @FUZZ
@@ -118,20 +117,20 @@ def test_valid_messages_take_the_typed_path_to_the_strict_paths_message(msg):
     if type(msg) in TYPED:
         assert typed_decode(raw, type(msg)) is not None
     for cls in TYPED:
-        _agrees(raw, cls)
+        assert _disagreement(raw, cls) is None
 
 
 @FUZZ
 @given(raw=one_field_off(EXAMPLES), cls=st.sampled_from(TYPED), shape=st.sampled_from(SHAPES))
 def test_a_message_one_field_off_gets_the_strict_paths_outcome(raw, cls, shape):
-    _agrees(raw, cls, **shape)
+    assert _disagreement(raw, cls, **shape) is None
 
 
 @FUZZ
 @given(raw=msgpack_maps() | st.binary(max_size=256) | msgpack_values.map(lambda v: msgpack.packb(v, use_bin_type=True)),
        cls=st.sampled_from(TYPED))  # fmt: skip
 def test_arbitrary_payloads_get_the_strict_paths_outcome(raw, cls):
-    _agrees(raw, cls)
+    assert _disagreement(raw, cls) is None
 
 
 def _packed_pairs(pairs) -> bytes:
@@ -145,7 +144,7 @@ def test_a_repeated_key_gets_the_strict_paths_outcome():
     for extra in (("kind", "health"), ("kind", "board_state"), ("seq", 7), ("seq", -1), ("mode", "idle"),
                   ("q_rad", {"shape": [2], "dtype": "<f8", "data": np.array([np.nan, 0.0]).tobytes()})):  # fmt: skip
         for pairs in ([extra, *items], [*items, extra]):
-            _agrees(_packed_pairs(pairs), BoardState)
+            assert _disagreement(_packed_pairs(pairs), BoardState) is None
 
 
 def test_numpys_errors_inside_the_typed_checks_become_the_strict_paths_refusal():
@@ -158,4 +157,4 @@ def test_numpys_errors_inside_the_typed_checks_become_the_strict_paths_refusal()
             "base_quat_wxyz": {"shape": [4], "dtype": "<f8", "data": np.array([1e200, 1e200, 0.0, 0.0]).tobytes()},
             "b_no_imu_nm": {"shape": [k], "dtype": "<f8", "data": np.zeros(k).tobytes()}}  # fmt: skip
     with np.errstate(all="raise"):
-        _agrees(msgpack.packb(huge, use_bin_type=True), FeedbackLaw)
+        assert _disagreement(msgpack.packb(huge, use_bin_type=True), FeedbackLaw) is None

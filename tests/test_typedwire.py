@@ -38,12 +38,18 @@ def _outcome(raw: bytes):
         return ("rejected", exc.reason, str(exc)), None
 
 
-def _agrees(raw: bytes) -> None:
+def _disagreements(raw: bytes) -> list[str]:
+    """What differs between the typed path and the strict path on raw: bytes or refusal, header, dict."""
     (want, obj), (got, rec) = _strict(raw), _outcome(raw)
-    assert got == want
+    if got != want:
+        return [f"typed {got!r}; strict {want!r}"]
+    out = []
     if rec is not None:  # the header the recorder reads, and the dict the dashboard reads
-        assert (rec.kind, rec.sender, rec.seq, rec.wall_ns) == (obj["kind"], obj["sender"], obj["seq"], obj["wall_ns"])
-        assert rec.fields == obj and list(rec.fields) == list(obj)
+        if (rec.kind, rec.sender, rec.seq, rec.wall_ns) != (obj["kind"], obj["sender"], obj["seq"], obj["wall_ns"]):
+            out.append(f"header {(rec.kind, rec.sender, rec.seq, rec.wall_ns)!r}")
+        if rec.fields != obj or list(rec.fields) != list(obj):
+            out.append(f"fields {rec.fields!r}; strict {obj!r}")
+    return out
 
 
 def _typed_takes(raw: bytes) -> bool:
@@ -57,7 +63,7 @@ def _typed_takes(raw: bytes) -> bool:
 def test_every_kind_takes_the_typed_path_with_the_strict_paths_bytes(kind):
     raw = encode(canonical_examples()[kind])
     assert _typed_takes(raw), f"{kind}: the common case fell back to the strict path"
-    _agrees(raw)
+    assert _disagreements(raw) == []
 
 
 def test_a_laws_optional_terms_present_or_absent_give_the_strict_paths_bytes():
@@ -68,7 +74,7 @@ def test_a_laws_optional_terms_present_or_absent_give_the_strict_paths_bytes():
     for msg in (law, with_terms):
         raw = encode(msg)
         assert _typed_takes(raw)
-        _agrees(raw)
+        assert _disagreements(raw) == []
 
 
 NASTY = {
@@ -91,7 +97,7 @@ NASTY = {
 @pytest.mark.parametrize("case", sorted(NASTY))
 def test_a_nasty_board_state_gives_the_strict_paths_outcome(case):
     wire = msgpack.unpackb(encode(canonical_examples()["board_state"]), raw=False)
-    _agrees(msgpack.packb(NASTY[case](wire), use_bin_type=True))
+    assert _disagreements(msgpack.packb(NASTY[case](wire), use_bin_type=True)) == []
 
 
 def test_a_foreign_key_order_is_recorded_in_the_schemas_order_with_the_same_values():
@@ -119,7 +125,7 @@ def test_a_non_finite_scalar_or_mapping_value_is_refused_with_the_strict_reason(
         wire = msgpack.unpackb(encode(canonical_examples()[kind]), raw=False)
         raw = msgpack.packb({**wire, field: value}, use_bin_type=True)
         assert not _typed_takes(raw)
-        _agrees(raw)
+        assert _disagreements(raw) == []
         assert _strict(raw)[0][1] == "non_finite"
 
 
@@ -127,16 +133,16 @@ def test_a_non_finite_scalar_or_mapping_value_is_refused_with_the_strict_reason(
 @given(raw=valid_messages().map(encode))
 def test_valid_messages_take_the_typed_path_with_the_strict_paths_bytes(raw):
     assert _typed_takes(raw)
-    _agrees(raw)
+    assert _disagreements(raw) == []
 
 
 @FUZZ
 @given(raw=one_field_off(EXAMPLES))
 def test_a_message_one_field_off_gives_the_strict_paths_outcome(raw):
-    _agrees(raw)
+    assert _disagreements(raw) == []
 
 
 @FUZZ
 @given(raw=msgpack_maps() | st.binary(max_size=256) | msgpack_values.map(lambda v: msgpack.packb(v, use_bin_type=True)))
 def test_arbitrary_payloads_give_the_strict_paths_outcome(raw):
-    _agrees(raw)
+    assert _disagreements(raw) == []
