@@ -3,8 +3,9 @@
 decode() unpacks the msgpack to plain values and then checks, in Python, the field set, every wire array's
 envelope, and each field again as the dataclass is built: about 50 µs per FeedbackLaw on the development VM
 (2026-12-17), at every board for every law, and as much per BoardState at the controller, all on the command
-path's critical loop. Here msgspec decodes a BoardState, a Linearization or a FeedbackLaw straight into a typed
-record, which checks the kind, exactly the kind's fields and each one's wire type as it parses. What is left
+path's critical loop. Here msgspec decodes a BoardState, a Linearization or a FeedbackLaw straight into its typed
+record (schema/typed_records.py, the monitor's too), which checks the kind, exactly the kind's fields and each
+one's wire type as it parses. What is left
 (ranges, shapes, finite values, modes, the attitude's norm) is the dataclass's own checks in the common case
 (command_encoder.plain_law and plain_linearization, plain_board_state here), and the message is then built
 from those values without checking them again.
@@ -17,6 +18,7 @@ and random payloads).
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import typing
 
@@ -24,83 +26,34 @@ import msgspec
 import numpy as np
 
 from vhfi.schema.arrays import MAX_ARRAY_ELEMENTS, WIRE_DTYPE
-from vhfi.schema.checks import INT64_MAX
-from vhfi.schema.codec import MAX_PAYLOAD_BYTES, _decoders, optional_wire_fields
+from vhfi.schema.codec import MAX_PAYLOAD_BYTES
 from vhfi.schema.command_encoder import _plain_array, _plain_int, _plain_text, plain_law, plain_linearization
 from vhfi.schema.header import SCHEMA_VERSION, SEQ_LIMIT
 from vhfi.schema.messages import BoardState, FeedbackLaw, Linearization
 from vhfi.schema.modes import BOARD_MODES, MODE_SAFE, SAFE_NONE, SAFE_REASONS
+from vhfi.schema.typed_records import WireArray, typed_record
 
 _NATIVE_IS_WIRE = sys.byteorder == "little"  # np.frombuffer reads the wire's little-endian float64 as native
 UNSET = msgspec.UNSET
-Unset = msgspec.UnsetType
 
 
-class _Array(msgspec.Struct, forbid_unknown_fields=True):
-    """A wire array's map (schema/arrays.py), exactly its three keys."""
-
-    shape: list[int]
-    dtype: str
-    data: bytes
-
-
-class _Header(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    version: int
-    sender: str
-    seq: int
-    tick: int
-    wall_ns: int
-
-
-class _BoardState(_Header, tag_field="kind", tag=BoardState.KIND, kw_only=True):
-    board_id: int
-    joint_index: list[int]
-    q_rad: _Array
-    v_rad_s: _Array
-    tau_nm: _Array
-    mode: str
-    safe_reason: str
-    law_seq: int
-
-
-class _Linearization(_Header, tag_field="kind", tag=Linearization.KIND, kw_only=True):
-    state_tick: int
-    x: _Array
-    tau_nm: _Array
-    A: _Array
-    controller: str
-    compute_us: typing.Union[int, float]  # an int is the strict path's to widen
-    withheld: typing.Union[str, Unset] = UNSET
-    tau_dot_nm_s: typing.Union[_Array, Unset] = UNSET
-
-
-class _FeedbackLaw(_Header, tag_field="kind", tag=FeedbackLaw.KIND, kw_only=True):
-    board_id: int
-    A_rows: _Array
-    b_nm: _Array
-    apply_tick: int
-    state_tick: int
-    mode: str
-    b_dot_nm_s: typing.Union[_Array, Unset] = UNSET
-    base_quat_wxyz: typing.Union[_Array, Unset] = UNSET
-    b_no_imu_nm: typing.Union[_Array, Unset] = UNSET
-
-
-_RECORDS = {BoardState: _BoardState, Linearization: _Linearization, FeedbackLaw: _FeedbackLaw}
-def _is_array(t) -> bool:
-    return t is _Array or _Array in typing.get_args(t)
-
-
-for _cls, _record in _RECORDS.items():  # a schema change that adds, removes, renames or retypes a field stops this
-    _fields = msgspec.structs.fields(_record)
-    if {(f.name, _is_array(f.type)) for f in _fields} != set(_decoders(_cls)) or \
-            {f.name for f in _fields if f.default is UNSET} != set(optional_wire_fields(_cls)):  # fmt: skip
-        raise RuntimeError(f"{_cls.__name__}'s wire fields changed: update schema/typed_decode.py")
+TYPED = (BoardState, Linearization, FeedbackLaw)
+_RECORDS = {cls: typed_record(cls).struct for cls in TYPED}
+_HEADER = ("version", "sender", "seq", "tick", "wall_ns")
+# The payload fields each builder below sets: a schema change that adds or removes one stops this path, since the
+# message is built from these alone.
+_BUILT = {BoardState: ("board_id", "joint_index", "q_rad", "v_rad_s", "tau_nm", "mode", "safe_reason", "law_seq"),
+          Linearization: ("state_tick", "x", "tau_nm", "A", "controller", "compute_us", "withheld", "tau_dot_nm_s"),
+          FeedbackLaw: ("board_id", "A_rows", "b_nm", "apply_tick", "state_tick", "mode", "b_dot_nm_s",
+                        "base_quat_wxyz", "b_no_imu_nm")}  # fmt: skip
+for _cls, _names in _BUILT.items():
+    if {*_HEADER, *_names} != {f.name for f in dataclasses.fields(_cls)}:
+        raise RuntimeError(f"{_cls.__name__}'s fields changed: update schema/typed_decode.py")
 # One decoder over the union: decoding a single tagged type would take a map without its "kind" as that type.
 _DECODER = msgspec.msgpack.Decoder(typing.Union[tuple(_RECORDS.values())])
 
 
-def _array(wire: _Array) -> np.ndarray | None:
+def _array(wire: WireArray) -> np.ndarray | None:
     """decode_array's result (a read-only float64 view of the payload) for a well-formed 1-D or 2-D map (all
     these kinds carry); else None."""
     if not 1 <= len(wire.shape) <= 2:
@@ -150,7 +103,7 @@ def plain_board_state(f: dict) -> bool:
             and type(law_seq) is int and -1 <= law_seq <= SEQ_LIMIT - 1)  # fmt: skip
 
 
-def _board_state(record: _BoardState) -> dict | None:
+def _board_state(record) -> dict | None:
     arrays = _arrays(record, ("q_rad", "v_rad_s", "tau_nm"))
     if arrays is None:
         return None
@@ -159,7 +112,7 @@ def _board_state(record: _BoardState) -> dict | None:
     return f if plain_board_state(f) else None
 
 
-def _linearization(record: _Linearization) -> dict | None:
+def _linearization(record) -> dict | None:
     if record.withheld == "":
         return None  # present at its default: the strict path refuses that encoding
     arrays = _arrays(record, ("x", "tau_nm", "A", "tau_dot_nm_s"))
@@ -170,7 +123,7 @@ def _linearization(record: _Linearization) -> dict | None:
     return f if plain_linearization(f) else None
 
 
-def _feedback_law(record: _FeedbackLaw) -> dict | None:
+def _feedback_law(record) -> dict | None:
     arrays = _arrays(record, ("A_rows", "b_nm", "b_dot_nm_s", "base_quat_wxyz", "b_no_imu_nm"))
     if arrays is None:
         return None
@@ -179,7 +132,8 @@ def _feedback_law(record: _FeedbackLaw) -> dict | None:
     return f if plain_law(f) else None
 
 
-_PAYLOAD = {_BoardState: _board_state, _Linearization: _linearization, _FeedbackLaw: _feedback_law}
+_PAYLOAD = {_RECORDS[BoardState]: _board_state, _RECORDS[Linearization]: _linearization,
+            _RECORDS[FeedbackLaw]: _feedback_law}
 
 
 def typed_decode(payload, cls: type) -> object | None:

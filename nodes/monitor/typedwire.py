@@ -3,10 +3,9 @@
 jsonwire.wire_to_json_dict decodes to plain values and then checks, in
 Python, every field's presence and type: at full rate that was most of the
 monitor's own cost (docs/monitor.md, "Cost"). Here msgspec decodes straight
-into a typed record generated from the schema's dataclass, one per kind
-(tagged by "kind"): the kind, the version, exactly the kind's fields, each of
-its type, header counters >= 0 and the wire arrays' envelope are checked by
-the parser itself. Python is left with what msgspec cannot say: the arrays'
+into the kind's typed record (schema/typed_records.py): the kind, the version,
+exactly the kind's fields, each of its type, header counters >= 0 and the
+wire arrays' envelope are checked by the parser itself. Python is left with what msgspec cannot say: the arrays'
 shape against their data, and no NaN or inf in a float.
 
 Anything the typed decoder refuses, or any check here that fails, takes the
@@ -23,91 +22,22 @@ sender's order.
 from __future__ import annotations
 
 import array
-import dataclasses
-import functools
 import math
 import sys
 import typing
-from collections.abc import Mapping
 
 import msgspec
 
-from vhfi.schema.arrays import MAX_ARRAY_ELEMENTS, WIRE_DTYPE, is_array_field
-from vhfi.schema.codec import KINDS, optional_wire_fields
-from vhfi.schema.header import SCHEMA_VERSION, Message
+from vhfi.schema.arrays import MAX_ARRAY_ELEMENTS
+from vhfi.schema.codec import KINDS
+from vhfi.schema.typed_records import WireArray, typed_record
 
 from vhfi.nodes.monitor.jsonwire import KIND_FIELD, json_bytes, wire_to_json_dict
 
-_COUNTERS = ("seq", "tick", "wall_ns")  # header ints the strict path requires >= 0
 _NATIVE_IS_WIRE = sys.byteorder == "little"  # array('d') is native float64; the wire's is little-endian
 
 
-class WireArray(msgspec.Struct, forbid_unknown_fields=True):
-    """A wire array's envelope (schema/arrays.py: encode_array), exactly its three keys."""
-
-    dtype: typing.Literal[WIRE_DTYPE]  # type: ignore[valid-type]
-    shape: list[int]
-    data: bytes
-
-
-class _Typed(typing.NamedTuple):
-    """One kind's typed record, and what is left for Python to check in it."""
-
-    struct: type[msgspec.Struct]
-    arrays: tuple[str, ...]  # wire array fields (optional ones may be UNSET)
-    floats: tuple[str, ...]  # scalar float fields, Optional ones included
-    float_maps: tuple[str, ...]  # mappings of str to float
-
-
-def _field_type(hint):
-    """The msgspec type accepting what jsonwire's _type_check accepts, or less (never more)."""
-    if hint in (int, str, bool):
-        return hint
-    if hint is float:
-        return int | float  # an int stays an int in the JSON, as on the strict path; finiteness checked after
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin is tuple:  # tuple[int, int] or tuple[int, ...]: the strict path checks the elements only
-        return list[_field_type(args[0])]
-    if origin is Mapping or hint is Mapping:
-        return dict[str, _field_type(args[1])]
-    inner = [a for a in args if a is not type(None)]
-    if len(inner) == 1 and type(None) in args:
-        return _field_type(inner[0]) | None
-    raise TypeError(f"no typed wire field for {hint!r}")
-
-
-def _is_float(hint) -> bool:
-    return hint is float or (type(None) in typing.get_args(hint) and float in typing.get_args(hint))
-
-
-@functools.cache
-def _typed(cls: type[Message]) -> _Typed:
-    hints = typing.get_type_hints(cls)
-    optional = optional_wire_fields(cls)
-    fields, arrays, floats, float_maps = [], [], [], []
-    for f in dataclasses.fields(cls):
-        if is_array_field(f):
-            t = WireArray
-            arrays.append(f.name)
-        elif f.name == "version":
-            t = typing.Literal[SCHEMA_VERSION]
-        elif f.name in _COUNTERS:
-            t = typing.Annotated[int, msgspec.Meta(ge=0)]
-        else:
-            t = _field_type(hints[f.name])
-            hint = hints[f.name]
-            if _is_float(hint):
-                floats.append(f.name)
-            elif typing.get_origin(hint) is Mapping and typing.get_args(hint)[1] is float:
-                float_maps.append(f.name)
-        # A field the wire omits at its default: absent stays absent in the JSON (UNSET is not encoded).
-        fields.append((f.name, t | msgspec.UnsetType, msgspec.UNSET) if f.name in optional else (f.name, t))
-    struct = msgspec.defstruct(f"Typed{cls.__name__}", fields, tag_field=KIND_FIELD, tag=cls.KIND,
-                               forbid_unknown_fields=True, kw_only=True)  # fmt: skip
-    return _Typed(struct, tuple(arrays), tuple(floats), tuple(float_maps))
-
-
-_BY_STRUCT = {t.struct: t for t in map(_typed, KINDS.values())}
+_BY_STRUCT = {t.struct: t for t in map(typed_record, KINDS.values())}
 _DECODER = msgspec.msgpack.Decoder(typing.Union[tuple(_BY_STRUCT)])
 _ENCODER = msgspec.json.Encoder()
 
