@@ -28,8 +28,12 @@ demo: $(VENV) bytecode
 sweep: $(VENV) bytecode
 	$(BIN)/vhfi experiment id --kp 100,500,1000,2000,5000 --modes zoh,interp --duration 2 --out out/sweep --json out/sweep/results.json
 
+# Two pytest-xdist workers: on the 2-core VM the suite took 170-180 s so, against 280-310 s in one
+# process (docs/benchmarks.md). TEST_WORKERS=0 runs it in one process.
+TEST_WORKERS ?= 2
+
 test: $(VENV) bytecode
-	$(BIN)/python -m pytest -q --durations=20
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --durations=20
 
 bench: $(VENV) bytecode
 	$(BIN)/vhfi bench --json out/bench.json
