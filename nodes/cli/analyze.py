@@ -104,6 +104,6 @@ def _print_comparison(rows: list[dict], axis_names: list[str]) -> None:
         table.add_row(*(str(r[n]) for n in axis_names), r["mode"],
                       *("none" if r[k] is None else f"{r[k]:g}" for k in ("predicted_kp", "simulated_kp")),
                       "yes" if r["agrees"] else "NO")  # fmt: skip
-    Console(width=140).print(table)
+    Console(width=140, markup=False).print(table)
     matched = sum(r["agrees"] for r in rows)
     console.print(f"{matched} of {len(rows)} boundaries agree within one grid step or {RELATIVE_AGREEMENT:.0%}")

@@ -119,9 +119,9 @@ def print_table(records: list[dict], title: str, extra_cols: tuple[str, ...] = (
             f"{pe['p50']:.2f}", f"{pe['p5']:.2f}–{pe['p95']:.2f}", f"{ve['p5']:.3f}–{ve['p95']:.3f}",
             f"{rec['vibration']:.2g}", aborted,
         )  # fmt: skip
-    out = Console()
+    out = Console(markup=False)  # a cell's "[mm]" is a unit, not a style
     if not out.is_terminal:
-        out = Console(width=140)  # a log file should not wrap the table
+        out = Console(width=140, markup=False)  # a log file should not wrap the table
     out.print(table)
 
 
@@ -139,9 +139,9 @@ def print_stand_table(records: list[dict], title: str, extra_cols: tuple[str, ..
                       f"{att['p50']:.3f}", f"{att['p5']:.3f}–{att['p95']:.3f}", f"{rec['imu_att_err_deg']['p50']:.3f}",
                       f"{rec['feet_lifted']} / {rec['feet_slipped']}",
                       f"{rec['laws_contact_changed']} of {rec['laws_judged']}", f"{rec['vibration']:.2g}", aborted)  # fmt: skip
-    out = Console()
+    out = Console(markup=False)  # a cell's "[deg]" is a unit, not a style
     if not out.is_terminal:
-        out = Console(width=160)
+        out = Console(width=160, markup=False)
     out.print(table)
 
 

@@ -149,7 +149,7 @@ def print_boundaries(found: list[dict], axis_names: list[str], modes,
         row = {b["mode"]: b["max_stable_kp"] for b in found if tuple(b[n] for n in axis_names) == key}
         table.add_row(*(f"{v:g}" if isinstance(v, float) else str(v) for v in key),
                       *("none" if row[m] is None else f"{row[m]:g}" for m in modes))  # fmt: skip
-    Console(width=140).print(table)
+    Console(width=140, markup=False).print(table)
 
 
 def boundary_figure(found: list[dict], axes, kps, modes, path: pathlib.Path, what: str = "tracks") -> pathlib.Path:

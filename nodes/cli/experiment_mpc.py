@@ -73,9 +73,9 @@ def print_mpc_table(records: list[dict], title: str) -> None:
         table.add_row(name, f"{rec['controller_rate_hz']:g}", rec["mode"], f"{pe['p50']:.2f}",
                       f"{pe['p5']:.2f}–{pe['p95']:.2f}", f"{ve['p50']:.3f}", f"{rec['vibration']:.2g}", solve,
                       str(rec.get("mpc_overruns", "–")), str(rec.get("mpc_failures", "–")), aborted)  # fmt: skip
-    out = Console()
+    out = Console(markup=False)  # a cell's "[mm]" is a unit, not a style
     if not out.is_terminal:
-        out = Console(width=160)
+        out = Console(width=160, markup=False)
     out.print(table)
 
 

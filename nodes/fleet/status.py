@@ -89,7 +89,7 @@ def format_status(status: dict[str, Any]) -> str:
                       "-" if n.get("pid") is None else str(n["pid"]), alive, str(n.get("restarts", 0)),
                       exit_s, _reason(n), str(n.get("log", "")))
     buf = io.StringIO()
-    Console(file=buf, width=160, color_system=None, force_terminal=False).print(table)
+    Console(file=buf, width=160, color_system=None, force_terminal=False, markup=False).print(table)
     out = buf.getvalue()
     orphans = [k for k, n in status.get("nodes", {}).items() if n.get("alive")]
     if not status.get("launcher_alive") and orphans:

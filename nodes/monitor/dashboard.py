@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from rich.console import Group
+from rich.markup import escape
 from rich.table import Table
 from rich.text import Text
 
@@ -45,7 +46,7 @@ def _age(now_ns: int, last_ns: int) -> str:
 def render(view: FleetView, now_ns: int, title: str = "vhfi monitor") -> Group:
     nodes = Table(title=title, title_justify="left", expand=False)
     for col in ("node", "alive", "rates [Hz]", "last message"):
-        nodes.add_column(col)
+        nodes.add_column(escape(col))  # "[Hz]" is a unit, not a style
     for name in sorted(view.nodes):
         n = view.nodes[name]
         alive = {True: Text("yes", "green"), False: Text("gone", "bold red"), None: Text("?", "yellow")}[n.alive]
@@ -55,7 +56,7 @@ def render(view: FleetView, now_ns: int, title: str = "vhfi monitor") -> Group:
     boards = Table(title="boards", title_justify="left")
     for col in ("board", "mode", "latched", "tick", "rejected", "ring stale [ticks]", "state→law p50/p99 [µs]",
                 "torque [N m] (last ~10 s)"):  # fmt: skip
-        boards.add_column(col)
+        boards.add_column(escape(col))
     for b in sorted(view.boards):
         st = view.boards[b]
         counters = view.board_health.get(b, {})
