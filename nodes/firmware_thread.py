@@ -3,12 +3,25 @@
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable, Mapping
+from typing import TypeVar
 
 from vhfi.nodes.dataplane.atomics import WAIT_OK, WAIT_STOP, publish
 from vhfi.nodes.dataplane.loops import RUN_HALTED
 from vhfi.nodes.dataplane.mailbox import HOT_EXITED
 from vhfi.nodes.plant_node import pid_alive
+
+T = TypeVar("T")
+
+
+def with_thread_cpu_s(work: Callable[[], T]) -> tuple[T, float]:
+    """work()'s result, and the CPU [s] the calling thread spent in it: a ring member reports its firmware
+    thread's and its communication thread's apart, so that the fleet's CPU splits into the 40 kHz loops and
+    the command path (the fleet summary's cpu_split_s)."""
+    cpu0_s = time.thread_time()
+    result = work()
+    return result, time.thread_time() - cpu0_s
 
 
 def run_firmware(run_once: Callable[[], int], plant_pid: Callable[[], int], mailbox, who: str,

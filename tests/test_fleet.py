@@ -100,11 +100,20 @@ def test_lockstep_fleet_equals_in_process_bit_for_bit(fleet):
         assert all(law["tick"] == law["state_tick"] + cfg.latency_ticks for law in laws)  # apply tick k + L
     # The summary holds what docs/fleet.md says it holds.
     for key in ("rtf", "trajectory_sha256", "latency_us", "overruns", "time_dilation", "realtime_warning", "startup_s",
-                "ready_s", "cpu_s", "tracking", "rejected_linearizations", "first_rejection", "last_rejection"):  # fmt: skip
+                "ready_s", "cpu_s", "cpu_split_s", "tracking", "rejected_linearizations", "first_rejection",
+                "last_rejection"):  # fmt: skip
         assert key in summary, f"docs/fleet.md names summary key {key!r}, which the summary lacks"
     assert set(summary["tracking"]) >= {"pos_err_mm", "vel_err_m_s", "vibration_rad_s"}
     assert summary["rejected_linearizations"] == 0 and summary["first_rejection"] == ""
     assert set(summary["cpu_s"]) == {"plant", "board0", "board1", "board2", "controller", "linearizer"}
+    # Each board's two threads ran and took part of its CPU; the split counts every node's CPU once.
+    boards = [run.result(f"board{b}") for b in range(3)]
+    assert all(0 < r["firmware_thread_cpu_s"] and 0 < r["comm_thread_cpu_s"] for r in boards), boards
+    assert all(r["firmware_thread_cpu_s"] + r["comm_thread_cpu_s"] <= r["run_cpu_s"] for r in boards), boards
+    split = summary["cpu_split_s"]
+    assert split["hot_loops"] > 0 and split["command_path"] > 0 and split["monitor"] == 0, split
+    total = sum(run.result(n)["run_cpu_s"] for n in summary["cpu_s"])
+    assert abs(sum(split.values()) - total) < 0.01, (split, total)
 
 
 def test_lockstep_rl_fleet_equals_in_process_bit_for_bit(tmp_path, monkeypatch):

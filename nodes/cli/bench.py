@@ -198,6 +198,20 @@ def _linear(W, b, tanh: bool) -> list:
     return [layer, torch.nn.Tanh()] if tanh else [layer]
 
 
+def command_path_stall(full: dict, hot: dict) -> dict:
+    """docs/fleet.md's two-core check, from a lockstep fleet's summary and that of its 40 kHz loops alone.
+
+    The command path adds ΔC of CPU to the run (controller, linearizer, the boards' law traffic and the
+    controller's subscription to their states); the stall σ is how much of it the run's wall time grew by,
+    σ = (wall − T_hot) / ΔC: 1 when none of it overlaps the 40 kHz chain, 0 when spare cores absorb it all.
+    """
+    t_hot_s = hot["run_wall_s"]
+    extra_cpu_s = full["cpu_split_s"]["command_path"] - hot["cpu_split_s"]["command_path"]
+    return {"fleet_hot_loops_wall_s": t_hot_s, "fleet_hot_loops_rtf": hot["rtf"],
+            "fleet_command_path_cpu_s": extra_cpu_s,
+            "fleet_command_path_stall": (full["run_wall_s"] - t_hot_s) / extra_cpu_s if extra_cpu_s > 0 else None}  # fmt: skip
+
+
 def bench_fleet(duration_s: float) -> dict:
     """The fleet from deploy/bolt-id.toml, lockstep then realtime, in temporary run folders."""
     import tempfile
@@ -205,9 +219,11 @@ def bench_fleet(duration_s: float) -> dict:
     from vhfi.nodes.fleet.launcher import fleet_up
 
     fleet_file = pathlib.Path(__file__).resolve().parents[2] / "deploy" / "bolt-id.toml"
+    hot_loops_file = fleet_file.with_name("bolt-hot-loops.toml")  # the same plant and boards, no command path
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         lock = fleet_up(str(fleet_file), clock="lockstep", duration_s=duration_s, run_dir=f"{tmp}/lockstep", quiet=True)
+        hot = fleet_up(str(hot_loops_file), clock="lockstep", duration_s=duration_s, run_dir=f"{tmp}/hot", quiet=True)
         real = fleet_up(str(fleet_file), clock="realtime", duration_s=duration_s, run_dir=f"{tmp}/realtime", quiet=True)
         # A third run with a recording monitor node, so that the monitor perturbs neither figure above.
         watched = fleet_up(str(fleet_file), clock="lockstep", duration_s=duration_s, run_dir=f"{tmp}/monitored",
@@ -222,6 +238,8 @@ def bench_fleet(duration_s: float) -> dict:
     out["fleet_cpu_s_lockstep"] = sum(v for v in lock["cpu_s"].values() if v is not None)
     out["fleet_run_wall_s_lockstep"] = lock["run_wall_s"]
     out["fleet_usable_cores"] = len(os.sched_getaffinity(0))
+    out["fleet_cpu_split_s_lockstep"] = lock["cpu_split_s"]
+    out.update(command_path_stall(lock, hot))
     out["fleet_lockstep_completed"] = lock["completed"]
     out["fleet_rtf_realtime"] = real["rtf"]
     out["fleet_realtime_latency_us"] = real["latency_us"]
@@ -353,6 +371,11 @@ def cmd_bench(args) -> int:
         if result.get("fleet_startup_s") is not None:
             table.add_row("fleet_startup_s (spawn to go, warm cache)", f"{result['fleet_startup_s']:.2f}")
         table.add_row("fleet_rtf_lockstep", f"{result['fleet_rtf_lockstep']:.3f}")
+        table.add_row("its 40 kHz loops alone (deploy/bolt-hot-loops.toml): RTF, wall [s]",
+                      f"{result['fleet_hot_loops_rtf']:.3f}, {result['fleet_hot_loops_wall_s']:.2f}")
+        stall = result["fleet_command_path_stall"]
+        table.add_row("lockstep command path: CPU added [s]; stall (share of it on the wall)",
+                      f"{result['fleet_command_path_cpu_s']:.2f}; " + ("n/a" if stall is None else f"{stall:.2f}"))
         table.add_row("fleet_rtf_realtime (time dilation)",
                       f"{result['fleet_rtf_realtime']:.3f} ({result['fleet_realtime_time_dilation']:.2f})")
         table.add_row("monitor_cpu_pct (recording, lockstep fleet)",
@@ -367,7 +390,7 @@ def cmd_bench(args) -> int:
         table.add_row("realtime overruns", str(result["fleet_realtime_overruns"]))
         rt = result["zenoh_round_trip_us"]
         table.add_row("zenoh round trip p50/p99 [µs]", f"{rt['p50']:.0f} / {rt['p99']:.0f}")
-    Console().print(table)
+    Console(markup=False).print(table)  # a row's "[s]" is a unit, not rich's strike-through
     if args.json:
         path = pathlib.Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -51,9 +51,12 @@ def cmd_fleet(args) -> int:
         table.add_row(name, f"{board['mode']} {board['safe_reason'] or ''} laws={board['laws_applied']}")
     for name, cpu in summary["cpu_s"].items():
         table.add_row(f"cpu {name} [s]", f"{cpu:.2f}" if cpu is not None else "-")
+    split = summary.get("cpu_split_s")
+    if split:  # docs/fleet.md, "How it scales with cores"
+        table.add_row("cpu 40 kHz loops / command path [s]", f"{split['hot_loops']:.2f} / {split['command_path']:.2f}")
     if summary.get("startup_s") is not None:
         table.add_row("startup [s]", f"{summary['startup_s']:.2f}")
-    Console().print(table)
+    Console(markup=False).print(table)  # a row's "[s]" is a unit, not rich's strike-through
     if summary.get("realtime_warning"):
         Console(stderr=True).print(f"[yellow]{summary['realtime_warning']}")
     # Starts and clean exits are in the logs; say here only what went wrong.

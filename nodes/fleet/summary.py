@@ -23,6 +23,34 @@ def dilation_warning(clock: str, time_dilation: float | None) -> str | None:
     return f"this run was {time_dilation:.2f}× slower than real time on this machine"
 
 
+RING_MEMBERS = ("board", "imu")  # kinds whose firmware thread is a 40 kHz loop
+
+
+def cpu_split_s(results: dict[str, dict]) -> dict[str, float]:
+    """The run's CPU from the go [s], as docs/fleet.md's model counts it ("How it scales with cores").
+
+    hot_loops: the plant's loop and every ring member's firmware thread. command_path: the controller, the
+    linearizer, and each ring member's other threads (its communication thread, Zenoh's, whose callbacks
+    take in laws and arm commands). monitor: a monitor node. other: the plant's CPU outside its loop (start-up
+    of the loop, the result), and any other node."""
+    split = {"hot_loops": 0.0, "command_path": 0.0, "monitor": 0.0, "other": 0.0}
+    for r in results.values():
+        kind, run_cpu = r.get("kind"), r.get("run_cpu_s") or 0.0
+        if kind == "plant" and r.get("loop_cpu_s") is not None:
+            split["hot_loops"] += r["loop_cpu_s"]
+            split["other"] += run_cpu - r["loop_cpu_s"]
+        elif kind in RING_MEMBERS and r.get("firmware_thread_cpu_s") is not None:
+            split["hot_loops"] += r["firmware_thread_cpu_s"]
+            split["command_path"] += run_cpu - r["firmware_thread_cpu_s"]
+        elif kind in ("controller", "linearizer"):
+            split["command_path"] += run_cpu
+        elif kind == "monitor":
+            split["monitor"] += run_cpu
+        else:
+            split["other"] += run_cpu
+    return split
+
+
 def summarize(rd: pathlib.Path, spec: FleetSpec, events: list[str], run_wall_s: float | None) -> dict:
     results = {}
     for f in sorted((rd / "results").glob("*.json")):
@@ -46,6 +74,7 @@ def summarize(rd: pathlib.Path, spec: FleetSpec, events: list[str], run_wall_s: 
         "time_dilation": plant.get("time_dilation"),
         "realtime_warning": dilation_warning(spec.clock, plant.get("time_dilation")),
         "cpu_s": {k: v.get("cpu_s") for k, v in results.items()},
+        "cpu_split_s": cpu_split_s(results),
         "recording": results.get("monitor", {}).get("recording"),
         "jacobian_source": results.get("controller", {}).get("jacobian_source"),  # where A came from; None: elsewhere
         # An MPC's solves (controllers/mpc.py): times, overruns of its period, failures; None for other controllers.
