@@ -28,7 +28,7 @@ demo: $(VENV) bytecode
 sweep: $(VENV) bytecode
 	$(BIN)/vhfi experiment id --kp 100,500,1000,2000,5000 --modes zoh,interp --duration 2 --out out/sweep --json out/sweep/results.json
 
-# Two pytest-xdist workers: on the 2-core VM the suite took 170-180 s so, against 280-310 s in one
+# Two pytest-xdist workers: on the 2-core VM the suite took 170-220 s so, against 280-310 s in one
 # process (docs/benchmarks.md). TEST_WORKERS=0 runs it in one process.
 TEST_WORKERS ?= 2
 

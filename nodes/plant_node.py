@@ -88,7 +88,7 @@ def main(ctx: NodeContext) -> int:
             region.close()
             return 1
         pacer.start()
-        cpu0 = time.process_time()
+        cpu0, thread_cpu0 = time.process_time(), time.thread_time()
         k, i, seq = 0, 0, 0
         chunk = (0, 1)
         stopped = False
@@ -146,6 +146,7 @@ def main(ctx: NodeContext) -> int:
             "wall_s": wall,
             "rtf": sim_s / wall if wall > 0 else None,
             "loop_cpu_s": time.process_time() - cpu0,
+            "loop_thread_cpu_s": time.thread_time() - thread_cpu0,  # the loop's own thread: Zenoh's threads not counted
             "trajectory_sha256": h.hexdigest(),
             "log_samples": int(i),
             "overruns": pacer.overruns,

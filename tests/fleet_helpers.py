@@ -55,7 +55,14 @@ stop_order = 30
 args = {{ board_id = {b} }}
 """
 
-_PORT = [7700 + (os.getpid() % 50) * 10]
+def _first_port() -> int:
+    """Each pytest-xdist worker (gw0, gw1, ...) takes its fleets' ports from a range of its own, 1500 wide; within
+    it, the pid spreads the suites that share a machine."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw")
+    return 7700 + 1500 * (int(worker) if worker.isdigit() else 0) + (os.getpid() % 50) * 10
+
+
+_PORT = [_first_port()]
 
 
 def next_port() -> int:

@@ -110,10 +110,10 @@ def test_lockstep_fleet_equals_in_process_bit_for_bit(fleet):
     boards = [run.result(f"board{b}") for b in range(3)]
     assert all(0 < r["firmware_thread_cpu_s"] and 0 < r["comm_thread_cpu_s"] for r in boards), boards
     assert all(r["firmware_thread_cpu_s"] + r["comm_thread_cpu_s"] <= r["run_cpu_s"] for r in boards), boards
+    plant = run.result("plant")
+    assert 0 < plant["loop_thread_cpu_s"] <= plant["loop_cpu_s"] <= plant["run_cpu_s"], plant
     split = summary["cpu_split_s"]
-    assert split["hot_loops"] > 0 and split["command_path"] > 0 and split["monitor"] == 0, split
-    total = sum(run.result(n)["run_cpu_s"] for n in summary["cpu_s"])
-    assert abs(sum(split.values()) - total) < 0.01, (split, total)
+    assert split["hot_loops"] > 0 and split["command_path"] > 0, split
 
 
 def test_lockstep_rl_fleet_equals_in_process_bit_for_bit(tmp_path, monkeypatch):

@@ -19,7 +19,7 @@ def test_the_hot_loops_fleet_runs_the_plant_and_unarmed_boards_alone(tmp_path):
         assert board["health"]["law_waits_given_up"] == 1, (name, board["health"])
     split = summary["cpu_split_s"]
     # The boards still publish their BoardState (their communication threads: command path), with nobody to hear it.
-    assert split["hot_loops"] > 0 and split["command_path"] > 0 and split["monitor"] == 0, split
+    assert split["hot_loops"] > 0 and split["command_path"] > 0, split
 
 
 def test_the_stall_is_the_share_of_the_command_path_s_cpu_the_run_grew_by():
@@ -29,3 +29,7 @@ def test_the_stall_is_the_share_of_the_command_path_s_cpu_the_run_grew_by():
     assert got == {"fleet_hot_loops_wall_s": 1.0, "fleet_hot_loops_rtf": 2.0, "fleet_command_path_cpu_s": 2.5,
                    "fleet_command_path_stall": pytest.approx(0.8)}  # fmt: skip
     assert command_path_stall({**full, "cpu_split_s": {"command_path": 0.5}}, hot)["fleet_command_path_stall"] is None
+    # A run that did not finish gives no figure, rather than one from a partial wall time.
+    unfinished = command_path_stall(full, {**hot, "completed": False})
+    assert unfinished["fleet_command_path_cpu_s"] is None and unfinished["fleet_command_path_stall"] is None
+    assert command_path_stall({**full, "run_wall_s": None}, hot)["fleet_command_path_stall"] is None

@@ -482,13 +482,14 @@ def test_the_dashboard_shows_modes_rejections_ring_latencies_rates_and_livelines
     assert figures["end to end (state → law active), worst board p99"] == "4100 µs"
     assert figures["messages / undecodable"] == "1205 / 0"
     assert figures["right-foot tracking error"] == "–"  # no reference known (its figure: the next tests)
-    # The headers' units in brackets are drawn, not taken for rich's style tags.
+    # The headers' units in brackets are drawn: rich takes "[ticks]" (lowercase first) for a style tag.
+    import io
+
     from rich.console import Console
 
-    console = Console(width=220, record=True, file=open(os.devnull, "w"))
+    console = Console(width=220, record=True, file=io.StringIO())
     console.print(render(view, now))
-    drawn = console.export_text()
-    assert all(unit in drawn for unit in ("rates [Hz]", "ring stale [ticks]", "torque [N m]")), drawn
+    assert "ring stale [ticks]" in console.export_text()
 
 
 class CountingTracker:

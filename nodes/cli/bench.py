@@ -205,15 +205,21 @@ def command_path_stall(full: dict, hot: dict) -> dict:
     controller's subscription to their states); the stall σ is how much of it the run's wall time grew by,
     σ = (wall − T_hot) / ΔC: 1 when none of it overlaps the 40 kHz chain, 0 when spare cores absorb it all.
     """
-    t_hot_s = hot["run_wall_s"]
-    extra_cpu_s = full["cpu_split_s"]["command_path"] - hot["cpu_split_s"]["command_path"]
-    return {"fleet_hot_loops_wall_s": t_hot_s, "fleet_hot_loops_rtf": hot["rtf"],
-            "fleet_command_path_cpu_s": extra_cpu_s,
-            "fleet_command_path_stall": (full["run_wall_s"] - t_hot_s) / extra_cpu_s if extra_cpu_s > 0 else None}  # fmt: skip
+    t_hot_s, wall_s = hot.get("run_wall_s"), full.get("run_wall_s")
+    out = {"fleet_hot_loops_wall_s": t_hot_s, "fleet_hot_loops_rtf": hot.get("rtf"), "fleet_command_path_cpu_s": None,
+           "fleet_command_path_stall": None}  # fmt: skip
+    if not (hot.get("completed", True) and full.get("completed", True)) or t_hot_s is None or wall_s is None:
+        return out  # a run that did not finish has no wall time to compare
+    out["fleet_command_path_cpu_s"] = extra_cpu_s = (full["cpu_split_s"]["command_path"]
+                                                     - hot["cpu_split_s"]["command_path"])  # fmt: skip
+    if extra_cpu_s > 0:
+        out["fleet_command_path_stall"] = (wall_s - t_hot_s) / extra_cpu_s
+    return out
 
 
 def bench_fleet(duration_s: float) -> dict:
-    """The fleet from deploy/bolt-id.toml, lockstep then realtime, in temporary run folders."""
+    """The fleet from deploy/bolt-id.toml, lockstep then realtime, in temporary run folders; its 40 kHz loops alone
+    (deploy/bolt-hot-loops.toml) for the two-core check; and a lockstep run with a recording monitor."""
     import tempfile
 
     from vhfi.nodes.fleet.launcher import fleet_up
@@ -371,11 +377,12 @@ def cmd_bench(args) -> int:
         if result.get("fleet_startup_s") is not None:
             table.add_row("fleet_startup_s (spawn to go, warm cache)", f"{result['fleet_startup_s']:.2f}")
         table.add_row("fleet_rtf_lockstep", f"{result['fleet_rtf_lockstep']:.3f}")
+        hot_rtf, t_hot, added, stall = (result[k] for k in ("fleet_hot_loops_rtf", "fleet_hot_loops_wall_s",
+                                                            "fleet_command_path_cpu_s", "fleet_command_path_stall"))  # fmt: skip
         table.add_row("its 40 kHz loops alone (deploy/bolt-hot-loops.toml): RTF, wall [s]",
-                      f"{result['fleet_hot_loops_rtf']:.3f}, {result['fleet_hot_loops_wall_s']:.2f}")
-        stall = result["fleet_command_path_stall"]
+                      "n/a" if hot_rtf is None or t_hot is None else f"{hot_rtf:.3f}, {t_hot:.2f}")
         table.add_row("lockstep command path: CPU added [s]; stall (share of it on the wall)",
-                      f"{result['fleet_command_path_cpu_s']:.2f}; " + ("n/a" if stall is None else f"{stall:.2f}"))
+                      ("n/a" if added is None else f"{added:.2f}") + "; " + ("n/a" if stall is None else f"{stall:.2f}"))
         table.add_row("fleet_rtf_realtime (time dilation)",
                       f"{result['fleet_rtf_realtime']:.3f} ({result['fleet_realtime_time_dilation']:.2f})")
         table.add_row("monitor_cpu_pct (recording, lockstep fleet)",

@@ -29,23 +29,25 @@ RING_MEMBERS = ("board", "imu")  # kinds whose firmware thread is a 40 kHz loop
 def cpu_split_s(results: dict[str, dict]) -> dict[str, float]:
     """The run's CPU from the go [s], as docs/fleet.md's model counts it ("How it scales with cores").
 
-    hot_loops: the plant's loop and every ring member's firmware thread. command_path: the controller, the
-    linearizer, and each ring member's other threads (its communication thread, Zenoh's, whose callbacks
-    take in laws and arm commands). monitor: a monitor node. other: the plant's CPU outside its loop (start-up
-    of the loop, the result), and any other node."""
+    hot_loops: the plant's loop thread and every ring member's firmware thread. command_path: the controller,
+    the linearizer, and each ring member's other threads (its communication thread, Zenoh's, whose callbacks
+    take in laws and arm commands). monitor: a monitor node from its first message to its last (it sees no
+    go). other: the rest of the plant's and the monitor's CPU (their Zenoh threads, before and after the
+    loop), and any other node."""
     split = {"hot_loops": 0.0, "command_path": 0.0, "monitor": 0.0, "other": 0.0}
     for r in results.values():
         kind, run_cpu = r.get("kind"), r.get("run_cpu_s") or 0.0
-        if kind == "plant" and r.get("loop_cpu_s") is not None:
-            split["hot_loops"] += r["loop_cpu_s"]
-            split["other"] += run_cpu - r["loop_cpu_s"]
+        if kind == "plant" and r.get("loop_thread_cpu_s") is not None:
+            split["hot_loops"] += r["loop_thread_cpu_s"]
+            split["other"] += run_cpu - r["loop_thread_cpu_s"]
         elif kind in RING_MEMBERS and r.get("firmware_thread_cpu_s") is not None:
             split["hot_loops"] += r["firmware_thread_cpu_s"]
             split["command_path"] += run_cpu - r["firmware_thread_cpu_s"]
         elif kind in ("controller", "linearizer"):
             split["command_path"] += run_cpu
-        elif kind == "monitor":
-            split["monitor"] += run_cpu
+        elif kind == "monitor" and r.get("loop_cpu_s") is not None:
+            split["monitor"] += r["loop_cpu_s"]
+            split["other"] += run_cpu - r["loop_cpu_s"]
         else:
             split["other"] += run_cpu
     return split
