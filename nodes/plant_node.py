@@ -145,8 +145,9 @@ def main(ctx: NodeContext) -> int:
             "sim_s": sim_s,
             "wall_s": wall,
             "rtf": sim_s / wall if wall > 0 else None,
+            # The loop's own thread (Zenoh's threads not counted), read inside the process's interval: never more.
+            "loop_thread_cpu_s": time.thread_time() - thread_cpu0,
             "loop_cpu_s": time.process_time() - cpu0,
-            "loop_thread_cpu_s": time.thread_time() - thread_cpu0,  # the loop's own thread: Zenoh's threads not counted
             "trajectory_sha256": h.hexdigest(),
             "log_samples": int(i),
             "overruns": pacer.overruns,
