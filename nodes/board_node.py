@@ -65,7 +65,7 @@ from vhfi.nodes.dataplane.mailbox import (
     Mailbox,
 )
 from vhfi.nodes.dataplane.shm import ShmRegion
-from vhfi.nodes.firmware_thread import run_firmware, with_thread_cpu_s
+from vhfi.nodes.firmware_thread import ThreadCpu, run_firmware
 from vhfi.nodes.transport.qos import HOUSEKEEPING, state_qos
 from vhfi.nodes.context import LINEARIZER_SENDER, NodeContext, first_seq
 from vhfi.nodes.sched import release_thread_pin, set_thread_command_path
@@ -112,7 +112,7 @@ class BoardNode:
         self.applied_laws = AppliedLawRecord()
         self.seq = first_seq()
         self.exit_reason = "never started"
-        self.firmware_cpu_s = self.comm_cpu_s = 0.0  # [s] of each thread's CPU over the run, once it has run
+        self.thread_cpu = ThreadCpu()
         # The status row keeps the latest latch only; the first is what a fault test checks against the watchdog.
         self.first_safe: tuple[int, str] | None = None  # (safe_tick, safe_reason)
         # The firmware thread's resumable loop state (the first law is due L ticks in).
@@ -160,9 +160,9 @@ class BoardNode:
     # -- firmware thread -----------------------------------------------------------
     def firmware_thread(self, k_last: int) -> None:
         period = self.cfg.controller_period_ticks
-        self.exit_reason, self.firmware_cpu_s = with_thread_cpu_s(lambda: run_firmware(
+        self.exit_reason = run_firmware(
             lambda: board_run(self.b, k_last, self.realtime, period, self.run_state, **self.memory),
-            lambda: int(self.ctr[PLANT_PID]), self.mb, f"board {self.b}", log))  # fmt: skip
+            lambda: int(self.ctr[PLANT_PID]), self.mb, f"board {self.b}", log, self.thread_cpu)  # fmt: skip
 
     # -- communication thread ----------------------------------------------------
     def publish_sample(self, pub_state, pub_health, sample) -> None:
@@ -245,7 +245,7 @@ class BoardNode:
                 set_thread_command_path(True)
                 # and off the boards' core, so that it can run whenever a core is free.
                 release_thread_pin()
-                _, self.comm_cpu_s = with_thread_cpu_s(lambda: self.communicate(pub_state, pub_health, firmware))
+                self.thread_cpu.communicate(lambda: self.communicate(pub_state, pub_health, firmware))
             self.run_s = time.perf_counter() - t_start
             ctx.write_result(self.result())
             for sub in subs:
@@ -274,11 +274,6 @@ class BoardNode:
             self.publish_sample(pub_state, pub_health, sample)
         self.note_swaps()
 
-    def thread_cpu(self) -> dict[str, float]:
-        """[s] of CPU: the 40 kHz loop's thread, the communication thread; the rest of the process's is Zenoh's
-        threads, the law and arm callbacks included."""
-        return {"firmware_thread_cpu_s": self.firmware_cpu_s, "comm_thread_cpu_s": self.comm_cpu_s}
-
     def result(self) -> dict:
         status = self.bank.status(self.b)
         lat = np.asarray(self.latency.latency_us)
@@ -286,7 +281,7 @@ class BoardNode:
             "board_id": self.b,
             "law_transit_us_p50": float(np.median(self.law_transit_us)) if self.law_transit_us else None,
             "run_s": getattr(self, "run_s", None),
-            **self.thread_cpu(),
+            **self.thread_cpu.fields(),
             "exit_reason": self.exit_reason,
             "mode": status.mode,
             "safe_reason": status.safe_reason,

@@ -39,7 +39,7 @@ from vhfi.nodes.dataplane.layout import (
 from vhfi.nodes.dataplane.loops import new_run_state
 from vhfi.nodes.dataplane.mailbox import HOT_EXITED, SAMPLES_DROPPED, Mailbox
 from vhfi.nodes.dataplane.shm import ShmRegion
-from vhfi.nodes.firmware_thread import run_firmware, with_thread_cpu_s
+from vhfi.nodes.firmware_thread import ThreadCpu, run_firmware
 from vhfi.nodes.transport.qos import HOUSEKEEPING, state_qos
 from vhfi.nodes.context import NodeContext, first_seq
 from vhfi.nodes.sched import release_thread_pin, set_thread_command_path
@@ -75,7 +75,7 @@ class ImuNode:
         self.seq = first_seq()
         self.published = 0
         self.exit_reason = "never started"
-        self.firmware_cpu_s = self.comm_cpu_s = 0.0  # [s] of each thread's CPU over the run, once it has run
+        self.thread_cpu = ThreadCpu()
         self.memory = dict(plant=PlantShm.of(self.plant), fw=self.bank.mem, inl=ring_link(self.inl),
                            outl=ring_link(self.out), mb=self.mb.memory)  # fmt: skip
 
@@ -90,9 +90,9 @@ class ImuNode:
     # -- firmware thread -----------------------------------------------------------
     def firmware_thread(self, k_last: int, imu: ImuLoopMemory) -> None:
         noise_out = "the IMU's noise table ran out (a run longer than its last tick)"
-        self.exit_reason, self.firmware_cpu_s = with_thread_cpu_s(lambda: run_firmware(
-            lambda: imu_run(k_last, self.realtime, self.run_state, imu=imu, **self.memory),
-            lambda: int(self.ctr[PLANT_PID]), self.mb, "imu", log, {RUN_NOISE_EXHAUSTED: noise_out}))  # fmt: skip
+        self.exit_reason = run_firmware(lambda: imu_run(k_last, self.realtime, self.run_state, imu=imu, **self.memory),
+                                        lambda: int(self.ctr[PLANT_PID]), self.mb, "imu", log, self.thread_cpu,
+                                        {RUN_NOISE_EXHAUSTED: noise_out})  # fmt: skip
 
     # -- communication thread ----------------------------------------------------
     def counters(self) -> dict[str, int]:
@@ -139,7 +139,7 @@ class ImuNode:
                 firmware.start()
                 set_thread_command_path(True)  # θ and ω feed the controller
                 release_thread_pin()
-                _, self.comm_cpu_s = with_thread_cpu_s(lambda: self.communicate(pub_state, pub_health, firmware))
+                self.thread_cpu.communicate(lambda: self.communicate(pub_state, pub_health, firmware))
             self.run_s = time.perf_counter() - t_start
             ctx.write_result(self.result())
             token.undeclare()
@@ -149,9 +149,7 @@ class ImuNode:
 
     def result(self) -> dict:
         return {"member": self.me, "exit_reason": self.exit_reason, "run_s": getattr(self, "run_s", None),
-                "states_published": self.published, **self.counters(),
-                # [s] of CPU, as a board reports them (BoardNode.thread_cpu)
-                "firmware_thread_cpu_s": self.firmware_cpu_s, "comm_thread_cpu_s": self.comm_cpu_s}  # fmt: skip
+                "states_published": self.published, **self.counters(), **self.thread_cpu.fields()}  # fmt: skip
 
 
 def main(ctx: NodeContext) -> int:

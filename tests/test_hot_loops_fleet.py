@@ -2,11 +2,24 @@
 
 from __future__ import annotations
 
+import pathlib
+import tomllib
+
 import pytest
 
 from vhfi.nodes.cli.bench import command_path_stall
 
 from .fleet_helpers import run_shipped_fleet
+
+DEPLOY = pathlib.Path(__file__).resolve().parents[1] / "deploy"
+
+
+def test_the_hot_loops_fleet_is_bolt_id_without_its_command_path():
+    """The two-core check compares the two files' runs: they must differ by the command path alone."""
+    hot, full = (tomllib.loads((DEPLOY / name).read_text()) for name in ("bolt-hot-loops.toml", "bolt-id.toml"))
+    assert {**hot["fleet"], "name": full["fleet"]["name"]} == full["fleet"]
+    assert {k: v for k, v in hot["run"].items() if k != "lockstep_law_wait_s"} == full["run"]
+    assert hot["node"] == [n for n in full["node"] if n["kind"] not in ("controller", "linearizer")]
 
 
 def test_the_hot_loops_fleet_runs_the_plant_and_unarmed_boards_alone(tmp_path):

@@ -94,8 +94,9 @@ def comparison(predicted: list[dict], simulated: list[dict], axis_names: list[st
 
 
 def _print_comparison(rows: list[dict], axis_names: list[str]) -> None:
-    from rich.console import Console
     from rich.table import Table
+
+    from vhfi.nodes.cli.tables import show_table
 
     table = Table(title="largest Kp: predicted by the linear model against simulated [1/s^2]")
     for col in (*axis_names, "mode", "predicted", "simulated", "agrees"):
@@ -104,6 +105,6 @@ def _print_comparison(rows: list[dict], axis_names: list[str]) -> None:
         table.add_row(*(str(r[n]) for n in axis_names), r["mode"],
                       *("none" if r[k] is None else f"{r[k]:g}" for k in ("predicted_kp", "simulated_kp")),
                       "yes" if r["agrees"] else "NO")  # fmt: skip
-    Console(width=140, markup=False).print(table)
+    show_table(table, width=140)
     matched = sum(r["agrees"] for r in rows)
     console.print(f"{matched} of {len(rows)} boundaries agree within one grid step or {RELATIVE_AGREEMENT:.0%}")

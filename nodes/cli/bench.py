@@ -28,6 +28,8 @@ from vhfi.dynamics.plant import Plant
 from vhfi.dynamics.robot import N_JOINTS, Q_HOME_RAD
 from vhfi.dynamics.run_config import RunConfig
 
+from vhfi.nodes.cli.tables import show_table
+
 console = Console(stderr=True)
 
 
@@ -397,7 +399,7 @@ def cmd_bench(args) -> int:
         table.add_row("realtime overruns", str(result["fleet_realtime_overruns"]))
         rt = result["zenoh_round_trip_us"]
         table.add_row("zenoh round trip p50/p99 [µs]", f"{rt['p50']:.0f} / {rt['p99']:.0f}")
-    Console(markup=False).print(table)  # a row's "[s]" is a unit, not rich's strike-through
+    show_table(table)
     if args.json:
         path = pathlib.Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)

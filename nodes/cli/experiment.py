@@ -18,6 +18,7 @@ from vhfi.dynamics.inprocess.experiment import run_many, sweep_configs, with_set
 from vhfi.dynamics.run_config import RunConfig
 
 from vhfi.nodes.cli.run_flags import run_config_from_args
+from vhfi.nodes.cli.tables import show_table
 
 console = Console(stderr=True)
 
@@ -119,10 +120,7 @@ def print_table(records: list[dict], title: str, extra_cols: tuple[str, ...] = (
             f"{pe['p50']:.2f}", f"{pe['p5']:.2f}–{pe['p95']:.2f}", f"{ve['p5']:.3f}–{ve['p95']:.3f}",
             f"{rec['vibration']:.2g}", aborted,
         )  # fmt: skip
-    out = Console(markup=False)  # a cell's "[mm]" is a unit, not a style
-    if not out.is_terminal:
-        out = Console(width=140, markup=False)  # a log file should not wrap the table
-    out.print(table)
+    show_table(table, width_off_terminal=140)
 
 
 def print_stand_table(records: list[dict], title: str, extra_cols: tuple[str, ...] = ()) -> None:
@@ -139,10 +137,7 @@ def print_stand_table(records: list[dict], title: str, extra_cols: tuple[str, ..
                       f"{att['p50']:.3f}", f"{att['p5']:.3f}–{att['p95']:.3f}", f"{rec['imu_att_err_deg']['p50']:.3f}",
                       f"{rec['feet_lifted']} / {rec['feet_slipped']}",
                       f"{rec['laws_contact_changed']} of {rec['laws_judged']}", f"{rec['vibration']:.2g}", aborted)  # fmt: skip
-    out = Console(markup=False)  # a cell's "[deg]" is a unit, not a style
-    if not out.is_terminal:
-        out = Console(width=160, markup=False)
-    out.print(table)
+    show_table(table, width_off_terminal=160)
 
 
 def cmd_experiment_id(args) -> int:

@@ -134,8 +134,9 @@ def cmd_experiment_map(args) -> int:
 
 def print_boundaries(found: list[dict], axis_names: list[str], modes,
                       title: str = "largest Kp that tracks without abort or shaking [1/s^2]") -> None:  # fmt: skip
-    from rich.console import Console
     from rich.table import Table
+
+    from vhfi.nodes.cli.tables import show_table
 
     table = Table(title=title)
     for col in (*axis_names, *modes):
@@ -149,7 +150,7 @@ def print_boundaries(found: list[dict], axis_names: list[str], modes,
         row = {b["mode"]: b["max_stable_kp"] for b in found if tuple(b[n] for n in axis_names) == key}
         table.add_row(*(f"{v:g}" if isinstance(v, float) else str(v) for v in key),
                       *("none" if row[m] is None else f"{row[m]:g}" for m in modes))  # fmt: skip
-    Console(width=140, markup=False).print(table)
+    show_table(table, width=140)
 
 
 def boundary_figure(found: list[dict], axes, kps, modes, path: pathlib.Path, what: str = "tracks") -> pathlib.Path:

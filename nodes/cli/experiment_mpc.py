@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pathlib
 
-from rich.console import Console
 from rich.table import Table
 
 from vhfi.dynamics.controllers.mpc import RESOLVE_MODES
@@ -15,6 +14,7 @@ from vhfi.nodes.cli import figures
 from vhfi.nodes.cli.experiment import (SHAKING_VIBRATION_RAD_S, console, finish, parse_floats, parse_modes,
                                        run_with_progress, tracks)  # fmt: skip
 from vhfi.nodes.cli.run_flags import run_config_from_args
+from vhfi.nodes.cli.tables import show_table
 
 REFERENCE_MODES = ("zoh", "interp")  # ID's and RL's modes beside the MPC's
 
@@ -73,10 +73,7 @@ def print_mpc_table(records: list[dict], title: str) -> None:
         table.add_row(name, f"{rec['controller_rate_hz']:g}", rec["mode"], f"{pe['p50']:.2f}",
                       f"{pe['p5']:.2f}–{pe['p95']:.2f}", f"{ve['p50']:.3f}", f"{rec['vibration']:.2g}", solve,
                       str(rec.get("mpc_overruns", "–")), str(rec.get("mpc_failures", "–")), aborted)  # fmt: skip
-    out = Console(markup=False)  # a cell's "[mm]" is a unit, not a style
-    if not out.is_terminal:
-        out = Console(width=160, markup=False)
-    out.print(table)
+    show_table(table, width_off_terminal=160)
 
 
 def cmd_experiment_mpc(args) -> int:

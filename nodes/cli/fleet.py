@@ -9,6 +9,7 @@ import pathlib
 from rich.console import Console
 from rich.table import Table
 
+from vhfi.nodes.cli.tables import show_table
 from vhfi.nodes.fleet.spec import launch_spec
 from vhfi.nodes.fleet.status import format_status, read_status
 from vhfi.nodes.zygote.client import start_zygote
@@ -56,7 +57,7 @@ def cmd_fleet(args) -> int:
         table.add_row("cpu 40 kHz loops / command path [s]", f"{split['hot_loops']:.2f} / {split['command_path']:.2f}")
     if summary.get("startup_s") is not None:
         table.add_row("startup [s]", f"{summary['startup_s']:.2f}")
-    Console(markup=False).print(table)  # a row's "[s]" is a unit, not rich's strike-through
+    show_table(table)
     if summary.get("realtime_warning"):
         Console(stderr=True).print(f"[yellow]{summary['realtime_warning']}")
     # Starts and clean exits are in the logs; say here only what went wrong.
