@@ -32,7 +32,9 @@ The route of a law, and the one check made at each step:
 2. linearizer (``Linearizer.build``): its own policy only, the sanity bound |A| <= max_gain on the
    controller's output; a breach is a ``LinearizationRejected``, counted, and no law is built. Then A by
    mode, b = τ_k − A x_k, and the rows of each board in board-map order (``BoardLaw``).
-3. wire: ``feedback_law`` is the one conversion BoardLaw -> FeedbackLaw; ``encode`` makes the bytes.
+3. wire: ``feedback_law_fields`` is the one conversion BoardLaw -> FeedbackLaw's fields; ``feedback_law``
+   builds the message from them and ``encode`` makes its bytes, or the fleet's FeedbackLawEncoder writes the
+   same bytes from them directly (schema/command_encoder.py).
 4. inbox (``schema/inbox.py``): the strict decoder checks format (shapes, dtypes, finite, vocabulary)
    and the Inbox per-sender order and the addressee. In-process there are no bytes and no inbox.
 5. queue: the board's mailbox (fleet) or the host link's in-flight queue (in-process) holds the law

@@ -33,7 +33,8 @@ class ThreadCpu:
 
 
 def run_firmware(run_once: Callable[[], int], plant_pid: Callable[[], int], mailbox, who: str,
-                 log: logging.Logger, cpu: ThreadCpu, more_reasons: Mapping[int, str] | None = None) -> str:  # fmt: skip
+                 log: logging.Logger, cpu: ThreadCpu,
+                 more_reasons: Mapping[int, str] | None = None) -> str:  # fmt: skip
     """Call run_once (the compiled loop, resuming where it returned) until the run is over for this member; why
     it ended. A silent plant that is still alive is only slow: the loop is called again. Whatever happens, the
     thread's CPU goes into cpu and the mailbox hears HOT_EXITED last, so that the communication thread drains

@@ -70,7 +70,21 @@ def frozen_array(value: Any, field: str, *, ndim: int) -> FloatArray:
 def encode_array(arr: FloatArray) -> dict[str, Any]:
     """Wire map for one array; C order, little-endian regardless of host byte order."""
     data = np.ascontiguousarray(arr, dtype=WIRE_DTYPE).tobytes()
-    return {"shape": [int(s) for s in arr.shape], "dtype": WIRE_DTYPE, "data": data}
+    return {"shape": list(arr.shape), "dtype": WIRE_DTYPE, "data": data}
+
+
+def wire_count(shape, data: bytes) -> int | None:
+    """The element count of a well-formed 1-D or 2-D wire array (shape: its dimensions, ints; each and their
+    product within MAX_ARRAY_ELEMENTS; data 8 bytes an element), else None: the fast paths' envelope check,
+    which refers anything else to decode_array."""
+    if not 1 <= len(shape) <= 2:
+        return None
+    count = 1
+    for d in shape:
+        if not 0 <= d <= MAX_ARRAY_ELEMENTS:
+            return None
+        count *= d
+    return count if count <= MAX_ARRAY_ELEMENTS and len(data) == 8 * count else None
 
 
 def decode_array(obj: Any, field: str) -> FloatArray:

@@ -176,24 +176,31 @@ def decode(payload: bytes, expected_kind: type[Message] | None = None, *, n_join
     floating: with n_joints, the robot stands on the ground: x and A carry the IMU's 6 columns more, and a
         FeedbackLaw its attitude (schema/messages.py, BASE_COLUMNS).
     """
-    if expected_kind is not None and expected_kind not in MESSAGE_TYPES:
-        raise TypeError(f"expected_kind: got {expected_kind!r}, expected one of {[c.__name__ for c in MESSAGE_TYPES]}")
-    if n_joints is not None:
-        validate_n_joints(n_joints)
+    _check_arguments(expected_kind, n_joints)
     if expected_kind is not None:
         msg = _typed_decode()(payload, expected_kind)  # the common case, parsed in C; None: decided below
         if msg is not None and (n_joints is None or _fits(msg, n_joints, floating)):
             return msg
-    return decode_strict(payload, expected_kind, n_joints=n_joints, floating=floating)
+    return _decode_strict(payload, expected_kind, n_joints, floating)
 
 
 def decode_strict(payload: bytes, expected_kind: type[Message] | None = None, *, n_joints: int | None = None,
                   floating: bool = False) -> Message:
     """decode() without its typed common case (schema/typed_decode.py): every payload through the checks below."""
+    _check_arguments(expected_kind, n_joints)
+    return _decode_strict(payload, expected_kind, n_joints, floating)
+
+
+def _check_arguments(expected_kind: type[Message] | None, n_joints: int | None) -> None:
+    """The caller's arguments (not the payload): a programming error, raised as such."""
     if expected_kind is not None and expected_kind not in MESSAGE_TYPES:
         raise TypeError(f"expected_kind: got {expected_kind!r}, expected one of {[c.__name__ for c in MESSAGE_TYPES]}")
     if n_joints is not None:
         validate_n_joints(n_joints)
+
+
+def _decode_strict(payload: bytes, expected_kind: type[Message] | None, n_joints: int | None,
+                   floating: bool) -> Message:  # fmt: skip
     obj = _unpack(payload)
     cls = _kind_class(obj, expected_kind)
     _check_version(obj, cls.KIND)

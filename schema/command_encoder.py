@@ -21,7 +21,7 @@ import time
 import msgpack
 import numpy as np
 
-from vhfi.schema.arrays import WIRE_DTYPE
+from vhfi.schema.arrays import encode_array
 from vhfi.schema.checks import INT64_MAX, MAX_TEXT_CHARS
 from vhfi.schema.codec import KIND_FIELD, _decoders, encode, optional_wire_fields
 from vhfi.schema.header import SCHEMA_VERSION, SEQ_LIMIT
@@ -58,12 +58,6 @@ def _plain_array(value, shape: tuple[int, ...]) -> bool:
 
 def _plain_text(value, allow_empty: bool = False) -> bool:
     return type(value) is str and (allow_empty or value != "") and len(value) <= MAX_TEXT_CHARS
-
-
-def _wire(arr: np.ndarray) -> dict:
-    """encode_array's map, for a float64 array already known to be well-formed."""
-    data = np.ascontiguousarray(arr, dtype=WIRE_DTYPE).tobytes()
-    return {"shape": list(arr.shape), "dtype": WIRE_DTYPE, "data": data}
 
 
 def plain_law(f: dict) -> bool:
@@ -144,11 +138,12 @@ class FeedbackLawEncoder:
         if not (_plain_int(seq, SEQ_LIMIT - 1) and _plain_int(wall_ns) and plain_law(fields)):
             return encode(FeedbackLaw(sender=self.sender, seq=seq, tick=state_tick, wall_ns=wall_ns, **fields))
         wire = {KIND_FIELD: FeedbackLaw.KIND, "version": SCHEMA_VERSION, "sender": self.sender, "seq": seq,
-                "tick": state_tick, "wall_ns": wall_ns, "board_id": board_id, "A_rows": _wire(A_rows),
-                "b_nm": _wire(b_nm), "apply_tick": apply_tick, "state_tick": state_tick, "mode": mode}  # fmt: skip
+                "tick": state_tick, "wall_ns": wall_ns, "board_id": board_id, "A_rows": encode_array(A_rows),
+                "b_nm": encode_array(b_nm), "apply_tick": apply_tick, "state_tick": state_tick,
+                "mode": mode}  # fmt: skip
         for name in LAW_OPTIONAL:
             if fields[name] is not None:
-                wire[name] = _wire(fields[name])
+                wire[name] = encode_array(fields[name])
         return self._packer.pack(wire)
 
 
@@ -171,10 +166,11 @@ class LinearizationEncoder:
         if not (_plain_int(seq, SEQ_LIMIT - 1) and _plain_int(wall_ns) and plain_linearization(fields)):
             return encode(Linearization(sender=self.sender, seq=seq, tick=state_tick, wall_ns=wall_ns, **fields))
         wire = {KIND_FIELD: Linearization.KIND, "version": SCHEMA_VERSION, "sender": self.sender, "seq": seq,
-                "tick": state_tick, "wall_ns": wall_ns, "state_tick": state_tick, "x": _wire(x),
-                "tau_nm": _wire(tau_nm), "A": _wire(A), "controller": controller, "compute_us": compute_us}  # fmt: skip
+                "tick": state_tick, "wall_ns": wall_ns, "state_tick": state_tick, "x": encode_array(x),
+                "tau_nm": encode_array(tau_nm), "A": encode_array(A), "controller": controller,
+                "compute_us": compute_us}  # fmt: skip
         if withheld != "":
             wire["withheld"] = withheld
         if tau_dot_nm_s is not None:
-            wire["tau_dot_nm_s"] = _wire(tau_dot_nm_s)
+            wire["tau_dot_nm_s"] = encode_array(tau_dot_nm_s)
         return self._packer.pack(wire)

@@ -25,10 +25,10 @@ import typing
 import msgspec
 import numpy as np
 
-from vhfi.schema.arrays import MAX_ARRAY_ELEMENTS, WIRE_DTYPE
+from vhfi.schema.arrays import WIRE_DTYPE, wire_count
 from vhfi.schema.codec import MAX_PAYLOAD_BYTES
 from vhfi.schema.command_encoder import _plain_array, _plain_int, _plain_text, plain_law, plain_linearization
-from vhfi.schema.header import SCHEMA_VERSION, SEQ_LIMIT
+from vhfi.schema.header import HEADER_FIELDS, SCHEMA_VERSION, SEQ_LIMIT
 from vhfi.schema.messages import BoardState, FeedbackLaw, Linearization
 from vhfi.schema.modes import BOARD_MODES, MODE_SAFE, SAFE_NONE, SAFE_REASONS
 from vhfi.schema.typed_records import WireArray, typed_record
@@ -39,7 +39,7 @@ UNSET = msgspec.UNSET
 
 TYPED = (BoardState, Linearization, FeedbackLaw)
 _RECORDS = {cls: typed_record(cls).struct for cls in TYPED}
-_HEADER = ("version", "sender", "seq", "tick", "wall_ns")
+_HEADER = HEADER_FIELDS
 # The payload fields each builder below sets: a schema change that adds or removes one stops this path, since the
 # message is built from these alone.
 _BUILT = {BoardState: ("board_id", "joint_index", "q_rad", "v_rad_s", "tau_nm", "mode", "safe_reason", "law_seq"),
@@ -55,15 +55,8 @@ _DECODER = msgspec.msgpack.Decoder(typing.Union[tuple(_RECORDS.values())])
 
 def _array(wire: WireArray) -> np.ndarray | None:
     """decode_array's result (a read-only float64 view of the payload) for a well-formed 1-D or 2-D map (all
-    these kinds carry); else None."""
-    if not 1 <= len(wire.shape) <= 2:
-        return None
-    count = 1
-    for d in wire.shape:
-        if not 0 <= d <= MAX_ARRAY_ELEMENTS:
-            return None
-        count *= d
-    if wire.dtype != WIRE_DTYPE or count > MAX_ARRAY_ELEMENTS or len(wire.data) != 8 * count:
+    these kinds carry); else None. (The record's type has already refused any dtype but the wire's.)"""
+    if wire_count(wire.shape, wire.data) is None:
         return None
     return np.frombuffer(wire.data, dtype=WIRE_DTYPE).reshape(wire.shape)
 

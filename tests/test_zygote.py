@@ -180,3 +180,33 @@ def _cmdline(pid: int) -> str:
         return pathlib.Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
     except OSError:
         return ""
+
+
+WARM_LINEARIZER = """
+import json, sys
+from vhfi.dynamics.fixed_order import _mat_vec
+from vhfi.nodes.context import run_config_from_table
+from vhfi.nodes.fleet.run_files import resolved_run_table
+from vhfi.nodes.fleet.spec import launch_spec
+from vhfi.nodes.zygote.warmup import warm
+
+loaded = {}
+for path in sys.argv[1:]:
+    spec = launch_spec(path)
+    warm("linearizer", run_config_from_table(resolved_run_table(spec), spec.duration_s))
+    loaded[path] = len(_mat_vec.signatures)
+print(json.dumps(loaded))
+"""
+
+
+def test_the_linearizer_warm_up_loads_the_products_for_the_arrays_the_node_passes():
+    """A floating robot's law also multiplies a strided block of A by a read-only slice of x: another compiled
+    version, which the warm-up must load too (it runs the node's own path on a zero linearization)."""
+    import json
+
+    fixed, floating = (str(REPO / "deploy" / name) for name in ("bolt-id.toml", "solo12-stand.toml"))
+    out = subprocess.run([sys.executable, "-c", WARM_LINEARIZER, fixed, floating], capture_output=True, text=True,
+                         timeout=300)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    loaded = json.loads(out.stdout.strip().splitlines()[-1])
+    assert loaded[fixed] >= 1 and loaded[floating] > loaded[fixed], loaded

@@ -258,7 +258,8 @@ class InverseDynamicsController:
         da_star_dt = np.zeros(self._n)
         for leg, J_inv in zip(self._legs, self._J_invs):
             rows = leg.reference.sample(t_s)  # p*, ṗ*, p̈*
-            da_star_dt[leg.joints] = matmul(J_inv, leg.reference.jerk_m_s3(t_s) + self._kd * rows[2] + self._kp * rows[1])
+            rhs = leg.reference.jerk_m_s3(t_s) + self._kd * rows[2] + self._kp * rows[1]
+            matmul(J_inv, rhs, out=da_star_dt[leg.joints])
         M = pin.crba(self._model, self._data, x[: self._n])
         M[self._tril] = M.T[self._tril]  # crba fills the upper triangle
         return matmul(M, da_star_dt)

@@ -28,7 +28,7 @@ from collections.abc import Mapping
 import msgspec
 import numpy as np
 
-from vhfi.schema.arrays import MAX_ARRAY_ELEMENTS, WIRE_DTYPE, decode_array, is_array_field
+from vhfi.schema.arrays import WIRE_DTYPE, decode_array, is_array_field, wire_count
 from vhfi.schema.codec import KINDS, optional_wire_fields, wire_fields
 from vhfi.schema.errors import REASON_MALFORMED, REASON_NON_FINITE, REASON_UNKNOWN_KIND, REASON_VERSION, DecodeError, RejectedData
 from vhfi.schema.header import SCHEMA_VERSION, Message
@@ -117,7 +117,7 @@ def _holds_non_finite(value: object, depth: int = 0) -> bool:
 _DECODER = msgspec.msgpack.Decoder()  # untyped: maps, lists, str, bytes, int, float as msgpack.unpackb gives them
 
 
-def _non_finite(values) -> bool:
+def non_finite(values) -> bool:
     """Whether any float is NaN or infinite; a finite sum (one C loop) rules both out for all of them."""
     total = sum(values)
     return total - total != 0.0 and not all(map(math.isfinite, values))
@@ -174,18 +174,15 @@ def _array_as_lists(wire: object, name: str) -> list:
     """
     if _NATIVE_IS_WIRE and type(wire) is dict and len(wire) == 3 and wire.get("dtype") == WIRE_DTYPE:
         dims, data = wire.get("shape"), wire.get("data")
-        if type(dims) is list and type(data) is bytes and 1 <= len(dims) <= 2 and all(
-            type(d) is int and 0 <= d <= MAX_ARRAY_ELEMENTS for d in dims
-        ):
-            count = dims[0] if len(dims) == 1 else dims[0] * dims[1]
-            if count <= MAX_ARRAY_ELEMENTS and len(data) == 8 * count:
-                flat = array.array("d", data).tolist()
-                if _non_finite(flat):
-                    raise WireRejected(REASON_NON_FINITE, f"array {name!r} holds NaN or inf; JSON holds neither")
-                if len(dims) == 1:
-                    return flat
-                cols = dims[1]
-                return [flat[i * cols:(i + 1) * cols] for i in range(dims[0])]
+        if (type(dims) is list and type(data) is bytes and all(type(d) is int for d in dims)
+                and wire_count(dims, data) is not None):  # fmt: skip
+            flat = array.array("d", data).tolist()
+            if non_finite(flat):
+                raise WireRejected(REASON_NON_FINITE, f"array {name!r} holds NaN or inf; JSON holds neither")
+            if len(dims) == 1:
+                return flat
+            cols = dims[1]
+            return [flat[i * cols:(i + 1) * cols] for i in range(dims[0])]
     try:
         values = decode_array(wire, name)
     except DecodeError as exc:

@@ -28,11 +28,11 @@ import typing
 
 import msgspec
 
-from vhfi.schema.arrays import MAX_ARRAY_ELEMENTS
+from vhfi.schema.arrays import wire_count
 from vhfi.schema.codec import KINDS
 from vhfi.schema.typed_records import WireArray, typed_record
 
-from vhfi.nodes.monitor.jsonwire import KIND_FIELD, json_bytes, wire_to_json_dict
+from vhfi.nodes.monitor.jsonwire import KIND_FIELD, json_bytes, non_finite, wire_to_json_dict
 
 _NATIVE_IS_WIRE = sys.byteorder == "little"  # array('d') is native float64; the wire's is little-endian
 
@@ -45,22 +45,15 @@ _ENCODER = msgspec.json.Encoder()
 def _as_lists(wire: WireArray) -> list | None:
     """A well-formed 1-D or 2-D array as (nested) lists of finite floats; None refers it to the strict path."""
     dims = wire.shape
-    if len(dims) == 1:
-        rows, cols = 1, dims[0]
-    elif len(dims) == 2:
-        rows, cols = dims
-    else:
-        return None
-    if not (0 <= rows <= MAX_ARRAY_ELEMENTS and 0 <= cols <= MAX_ARRAY_ELEMENTS and rows * cols <= MAX_ARRAY_ELEMENTS
-            and len(wire.data) == 8 * rows * cols):  # fmt: skip
+    if wire_count(dims, wire.data) is None:
         return None
     flat = array.array("d", wire.data).tolist()
-    total = sum(flat)
-    if total - total != 0.0:  # NaN or inf somewhere (or an overflowing sum: referred, the strict path knows)
+    if non_finite(flat):  # NaN or inf somewhere: referred, the strict path says why
         return None
     if len(dims) == 1:
         return flat
-    return [flat[i * cols:(i + 1) * cols] for i in range(rows)]
+    cols = dims[1]
+    return [flat[i * cols:(i + 1) * cols] for i in range(dims[0])]
 
 
 class JsonRecord:

@@ -46,7 +46,7 @@ def warm(kind: str, cfg: RunConfig) -> None:
     elif kind == "controller":
         _import_controller(cfg)
     elif kind == "linearizer":
-        _warm_linearizer(cfg)
+        _warm_linearizer(module, cfg)
 
 
 def _private_context(kind: str, cfg: RunConfig, args: dict) -> NodeContext:
@@ -129,12 +129,28 @@ def _import_controller(cfg: RunConfig) -> None:
         importlib.import_module("vhfi.dynamics.controllers.policy")
 
 
-def _warm_linearizer(cfg: RunConfig) -> None:
-    """b = τ − A·x: the fixed-order product's loop, loaded for the law's shapes."""
-    from vhfi.dynamics.fixed_order import matmul
+class _Discard:
+    """A publisher that sends nothing: the warm-up has no Zenoh session."""
 
-    n_state = cfg.firmware_config().n_state
-    matmul(np.zeros((cfg.robot_file.n_joints, n_state)), np.zeros(n_state))
+    def put(self, payload: bytes) -> None:
+        pass
+
+
+def _warm_linearizer(linearizer_node, cfg: RunConfig) -> None:
+    """One zero linearization through the node's own path (decode, build, encode): the fixed-order products load
+    for the very array types the node passes them, a floating robot's strided and read-only ones included."""
+    from vhfi.schema.command_encoder import LinearizationEncoder
+
+    n_joints, n_state = cfg.robot_file.n_joints, cfg.firmware_config().n_state
+    pubs = [_Discard()] * cfg.firmware_config().n_boards
+    loop = linearizer_node.LinearizerLoop(cfg, pubs, pubs)
+    loop.start()
+    loop.on_payload(LinearizationEncoder("controller").encode(
+        seq=1, state_tick=0, x=np.zeros(n_state), tau_nm=np.zeros(n_joints), A=np.zeros((n_joints, n_state)),
+        controller=cfg.controller, compute_us=0.0,
+        tau_dot_nm_s=np.zeros(n_joints) if cfg.time_term else None))  # fmt: skip
+    if loop.laws_sent == 0:
+        raise RuntimeError(f"the linearizer's warm-up built no law ({loop.result()})")
 
 
 def _remove_dir(path: pathlib.Path) -> None:
